@@ -1,0 +1,23 @@
+"""Exceptions with messages meant for people.
+
+Every error that bad input can cause is raised as a :class:`JaxmecError`
+subclass *before* anything is traced by JAX, with a message that names the
+file and/or field and says what was expected. The CLI turns these into a
+one-line ``jaxmec: error: ...`` message and exit status 2.
+"""
+
+
+class JaxmecError(Exception):
+    """Base class of all errors jaxmec raises on purpose."""
+
+
+class ConfigError(JaxmecError, ValueError):
+    """An invalid configuration value (names the field and what was expected)."""
+
+
+class TraceError(JaxmecError, ValueError):
+    """A missing, malformed or inconsistent trace / network / route file."""
+
+
+class SumoError(JaxmecError, RuntimeError):
+    """A SUMO tool (netgenerate, netconvert, randomTrips, libsumo) failed."""
