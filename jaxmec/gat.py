@@ -1,0 +1,252 @@
+"""The M-AGCDRL actor-critic: CNN encoders + masked graph attention over agents.
+
+Per agent ``i`` (MODEL.md section 7, the paper's Fig. 4):
+
+1. a small CNN encodes the local window ``local [L, L, 4]`` and another the
+   low-resolution global map ``global_map [G, G, 4]``; the flattened features
+   are concatenated with the vector features ``vector [6]`` and projected to
+   ``hc_i [E]`` (``E = embed_dim``);
+2. a multi-head GATv2 layer (Brody et al., ICLR 2022) over the *agent axis*
+   aggregates the neighbours' ``hc_j`` into ``h_i [H * F]`` (``H`` heads of
+   width ``F``); the adjacency is fully connected without self-loops (the
+   paper) or "within communication range" from ``uav_positions_m``;
+3. the actor head maps ``[hc_i, h_i]`` to categorical logits over the ``A``
+   moves, illegal moves (``action_mask == False``) set to ``MASK_LOGIT``;
+   the critic head maps ``[hc_i, h_i]`` to a value ``V_i`` (decentralised), or,
+   with ``critic="central"`` (MAPPO style), ``[hc_i, h_i, mean_j hc_j]`` to a
+   value per agent that sees every agent's features.
+
+All weights are shared across agents (the agent axis is just a batch axis for
+the CNN and heads, and the GAT is permutation-equivariant), so one set of
+parameters runs any number of agents ``N``. ``use_gat=False`` removes the
+attention layer (``h_i = 0`` is not fed; the heads see ``hc_i`` only): the
+paper's "ordinary actor-critic" baseline ``ac``.
+
+The module is Flax *linen*. Inputs may carry any leading batch axes:
+``local [..., N, L, L, 4]`` etc.; outputs are ``logits [..., N, A]`` and
+``value [..., N]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Array = jax.Array
+
+#: Logit given to illegal actions: ``exp(MASK_LOGIT - max)`` underflows to 0 in float32.
+MASK_LOGIT: float = -1e9
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes of the actor-critic (static, hashable).
+
+    Defaults are sized for 2 CPU cores (see docs/training.md: ~15k parameters,
+    ~0.05 MFLOP per agent forward).
+    """
+
+    #: Output channels of the local-window CNN layers (3x3 kernels).
+    local_channels: tuple[int, ...] = (8,)
+    #: Stride of every local-window conv layer (VALID padding).
+    local_stride: int = 2
+    #: Output channels of the global-map CNN layers (3x3, stride 1, VALID).
+    global_channels: tuple[int, ...] = (4,)
+    #: Width of ``hc_i`` (CNN features + vector, projected).
+    embed_dim: int = 32
+    #: Attention heads of the GAT layer.
+    gat_heads: int = 2
+    #: Width of each head's output; ``h_i`` has ``gat_heads * gat_head_dim`` units.
+    gat_head_dim: int = 16
+    #: Include the graph-attention layer (``False``: the ``ac`` baseline).
+    use_gat: bool = True
+    #: ``"full"`` (every other agent, the paper) or ``"range"`` (within ``comm_range_m``).
+    adjacency: Literal["full", "range"] = "full"
+    #: Communication range for ``adjacency="range"`` (m, 3-D distance).
+    comm_range_m: float = 1000.0
+    #: Hidden units of the actor and critic heads (one hidden layer each).
+    head_hidden: tuple[int, ...] = (32,)
+    #: ``"local"`` (V_i from ``[hc_i, h_i]``) or ``"central"`` (adds ``mean_j hc_j``).
+    critic: Literal["local", "central"] = "local"
+
+
+def adjacency_matrix(
+    positions_m: Array, mode: str = "full", comm_range_m: float = 1000.0
+) -> Array:
+    """Boolean adjacency ``adj[..., i, j]`` = agent ``i`` receives from ``j``; no self-loops.
+
+    Args:
+      positions_m: ``[..., N, 3]`` UAV positions (m).
+      mode: ``"full"`` (all pairs ``i != j``) or ``"range"`` (3-D distance <= range).
+      comm_range_m: communication range (m) for ``mode="range"``.
+
+    Returns:
+      ``[..., N, N]`` bool.
+    """
+    n = positions_m.shape[-2]
+    not_self = ~jnp.eye(n, dtype=bool)
+    if mode == "full":
+        return jnp.broadcast_to(not_self, positions_m.shape[:-2] + (n, n))
+    if mode == "range":
+        diff = positions_m[..., :, None, :] - positions_m[..., None, :, :]
+        d2 = jnp.sum(diff * diff, axis=-1)
+        return (d2 <= comm_range_m * comm_range_m) & not_self
+    raise ValueError(f"adjacency mode must be 'full' or 'range', got {mode!r}")
+
+
+class GATv2Layer(nn.Module):
+    """Masked multi-head GATv2 over the agent axis.
+
+    ``e_ij^k = a_k . LeakyReLU(W_r^k x_i + W_l^k x_j)``, ``alpha_ij = softmax_j(e_ij)``
+    over neighbours, ``h_i = ELU(concat_k sum_j alpha_ij^k W_l^k x_j)``. An agent
+    with no neighbour gets ``h_i = 0`` (no NaN).
+    """
+
+    heads: int
+    head_dim: int
+
+    @nn.compact
+    def __call__(self, x: Array, adj: Array) -> Array:
+        """``x [..., N, D]``, ``adj [..., N, N]`` bool -> ``h [..., N, heads * head_dim]``."""
+        h, f = self.heads, self.head_dim
+        xl = nn.Dense(h * f, name="W_l")(x).reshape(x.shape[:-1] + (h, f))  # [..., N, H, F]
+        xr = nn.Dense(h * f, name="W_r")(x).reshape(x.shape[:-1] + (h, f))
+        a = self.param("attn", nn.initializers.lecun_normal(), (h, f))
+        s = nn.leaky_relu(xr[..., :, None, :, :] + xl[..., None, :, :, :], 0.2)  # [..., i, j, H, F]
+        e = jnp.einsum("...ijhf,hf->...ijh", s, a)
+        mask = adj[..., None]  # [..., i, j, 1]
+        e = jnp.where(mask, e, MASK_LOGIT)
+        e = e - jax.lax.stop_gradient(jnp.max(e, axis=-2, keepdims=True))
+        w = jnp.where(mask, jnp.exp(e), 0.0)
+        denom = jnp.sum(w, axis=-2, keepdims=True)
+        alpha = w / jnp.maximum(denom, 1e-30)  # rows without neighbours: all 0
+        out = jnp.einsum("...ijh,...jhf->...ihf", alpha, xl)
+        out = out.reshape(out.shape[:-2] + (h * f,))
+        return nn.elu(out)
+
+
+def _conv_stack(x: Array, channels: Sequence[int], stride: int, prefix: str) -> Array:
+    """3x3 VALID convs + ReLU on ``x [..., H, W, C]``, flattened to ``[..., F]``.
+
+    Must be called inside a ``@nn.compact`` method (the convs become its submodules).
+    """
+    for k, c in enumerate(channels):
+        x = nn.Conv(c, (3, 3), strides=(stride, stride), padding="VALID", name=f"{prefix}{k}")(x)
+        x = nn.relu(x)
+    return x.reshape(x.shape[:-3] + (-1,))
+
+
+class ActorCritic(nn.Module):
+    """The M-AGCDRL actor-critic (or the ``ac`` baseline with ``use_gat=False``).
+
+    Call with the observation fields; every input has the same leading axes
+    ``[...]`` (e.g. ``[B]`` envs) followed by the agent axis ``N``.
+    """
+
+    num_actions: int
+    config: NetworkConfig = NetworkConfig()
+
+    @nn.compact
+    def __call__(
+        self,
+        local: Array,
+        global_map: Array,
+        vector: Array,
+        action_mask: Array,
+        uav_positions_m: Array,
+    ) -> tuple[Array, Array]:
+        """Return ``(logits [..., N, A], value [..., N])``.
+
+        Args:
+          local: ``[..., N, L, L, C]`` local window.
+          global_map: ``[..., N, G, G, C]`` low-resolution global map.
+          vector: ``[..., N, V]`` vector features.
+          action_mask: ``[..., N, A]`` bool, ``False`` = illegal.
+          uav_positions_m: ``[..., N, 3]`` (m), for range adjacency.
+        """
+        cfg = self.config
+        fl = _conv_stack(local, cfg.local_channels, cfg.local_stride, "local_conv")
+        fg = _conv_stack(global_map, cfg.global_channels, 1, "global_conv")
+        hc = nn.relu(nn.Dense(cfg.embed_dim, name="embed")(jnp.concatenate([fl, fg, vector], -1)))
+        if cfg.use_gat:
+            adj = adjacency_matrix(uav_positions_m, cfg.adjacency, cfg.comm_range_m)
+            h = GATv2Layer(cfg.gat_heads, cfg.gat_head_dim, name="gat")(hc, adj)
+            z = jnp.concatenate([hc, h], -1)
+        else:
+            z = hc
+        a = z
+        for k, u in enumerate(cfg.head_hidden):
+            a = nn.tanh(nn.Dense(u, name=f"actor{k}")(a))
+        logits = nn.Dense(
+            self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="actor_out"
+        )(a)
+        logits = jnp.where(action_mask, logits, MASK_LOGIT)
+        v = z
+        if cfg.critic == "central":
+            pooled = jnp.broadcast_to(jnp.mean(hc, axis=-2, keepdims=True), hc.shape)
+            v = jnp.concatenate([z, pooled], -1)
+        for k, u in enumerate(cfg.head_hidden):
+            v = nn.tanh(nn.Dense(u, name=f"critic{k}")(v))
+        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_out")(v)
+        return logits, value[..., 0]
+
+    def apply_obs(self, params: Any, obs: Any) -> tuple[Array, Array]:
+        """``self.apply`` on an ``Observation`` (any leading axes)."""
+        return self.apply(
+            params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m
+        )
+
+
+def init_params(net: ActorCritic, key: Array, obs: Any) -> Any:
+    """Initialise ``net`` from one example observation (any leading axes)."""
+    return net.init(
+        key, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m
+    )
+
+
+def param_count(params: Any) -> int:
+    """Number of scalar parameters in a pytree."""
+    return int(sum(np.prod(x.shape) for x in jax.tree.leaves(params)))
+
+
+def forward_flops_per_agent(
+    cfg: NetworkConfig,
+    num_actions: int,
+    num_agents: int,
+    local_shape: tuple[int, int, int],
+    global_shape: tuple[int, int, int],
+    vector_dim: int,
+) -> int:
+    """Multiply-add FLOPs (2 per MAC) of one agent's forward pass (matmuls/convs only)."""
+
+    def conv(shape: tuple[int, int, int], chans: Sequence[int], stride: int) -> tuple[int, int]:
+        h, w, c = shape
+        fl = 0
+        for co in chans:
+            h, w = (h - 3) // stride + 1, (w - 3) // stride + 1
+            fl += 2 * h * w * 9 * c * co
+            c = co
+        return fl, h * w * c
+
+    f1, d1 = conv(local_shape, cfg.local_channels, cfg.local_stride)
+    f2, d2 = conv(global_shape, cfg.global_channels, 1)
+    flops = f1 + f2 + 2 * (d1 + d2 + vector_dim) * cfg.embed_dim
+    z = cfg.embed_dim
+    if cfg.use_gat:
+        hf = cfg.gat_heads * cfg.gat_head_dim
+        flops += 2 * 2 * cfg.embed_dim * hf  # W_l, W_r
+        flops += num_agents * (3 * hf + 2 * hf)  # leaky-relu sum, score, weighted sum
+        z += hf
+    critic_in = z + (cfg.embed_dim if cfg.critic == "central" else 0)
+    for d, out in ((z, num_actions), (critic_in, 1)):
+        for u in cfg.head_hidden:
+            flops += 2 * d * u
+            d = u
+        flops += 2 * d * out
+    return int(flops)

@@ -1,0 +1,393 @@
+"""End-to-end jitted, parameter-shared multi-agent PPO (PureJaxRL shape).
+
+One *update* = a rollout of ``num_steps`` slots in ``num_envs`` parallel envs
+(``lax.scan`` over ``vmap(env.step)``), GAE, then ``update_epochs`` epochs of
+``num_minibatches`` minibatches (nested ``lax.scan``), all inside one jit. The
+N agents share the network weights and the team reward; every agent is a PPO
+sample (its own ratio, advantage and value target), but a minibatch keeps all
+agents of an env-slot together because the GAT mixes them.
+
+Truncation: the env auto-resets inside ``step``; on a truncated slot the value
+of the *next* state is ``V(info["final_obs"])`` (the last observation of the
+finished episode), not 0 and not the value of the reset observation.
+
+Public API:
+
+- :class:`PPOConfig` (static, hashable hyper-parameters);
+- :func:`compute_gae` (pure, tested against NumPy);
+- :func:`make_init`, :func:`make_update_chunk` (``K`` updates per jitted call,
+  what the runner loops over), :func:`make_train` (``train(key)``: everything
+  in one call, PureJaxRL style; ``jax.vmap`` it over seeds);
+- :func:`make_act` (the policy for evaluation).
+
+All functions here are written for *one* seed; the runner ``vmap``s them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxmec.gat import ActorCritic, NetworkConfig, init_params
+
+Array = jax.Array
+
+#: Metrics every update reports (the runner's CSV columns, besides bookkeeping).
+METRIC_NAMES: tuple[str, ...] = (
+    "episode_return",
+    "episodes_finished",
+    "mean_mos",
+    "offloading_rate",
+    "uavs_offloading",
+    "outage_share",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+)
+
+#: ``info`` scalars averaged over the rollout into the update's metrics.
+INFO_METRICS: tuple[str, ...] = ("mean_mos", "offloading_rate", "uavs_offloading", "outage_share")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (static, hashable)."""
+
+    #: Parallel environments per seed.
+    num_envs: int = 256
+    #: Rollout length per update (slots).
+    num_steps: int = 50
+    #: Adam learning rate.
+    lr: float = 2.5e-3
+    #: Linearly anneal the learning rate to 0 over the run.
+    anneal_lr: bool = True
+    #: Epochs over each rollout.
+    update_epochs: int = 2
+    #: Minibatches per epoch (the ``num_envs * num_steps`` env-slots are split).
+    num_minibatches: int = 2
+    #: Discount (the paper: 0.9).
+    gamma: float = 0.9
+    #: GAE lambda.
+    gae_lambda: float = 0.9
+    #: PPO ratio clip.
+    clip_eps: float = 0.2
+    #: Entropy bonus coefficient.
+    ent_coef: float = 0.01
+    #: Value-loss coefficient.
+    vf_coef: float = 0.5
+    #: Global gradient-norm clip.
+    max_grad_norm: float = 0.5
+    #: Normalise advantages per minibatch.
+    norm_adv: bool = True
+
+
+@struct.dataclass
+class RunnerState:
+    """Everything one seed's training carries between updates (checkpointed whole).
+
+    Shapes (``B`` envs): ``env_state``/``obs`` leaves ``[B, ...]``,
+    ``ep_return [B]``, ``rng`` a raw ``uint32[2]`` key, ``update`` int32 scalar.
+    """
+
+    params: Any
+    opt_state: Any
+    env_state: Any
+    obs: Any
+    ep_return: Array
+    rng: Array
+    update: Array
+
+
+@struct.dataclass
+class Transition:
+    """One rollout slot for ``B`` envs and ``N`` agents."""
+
+    obs: Any  # Observation, leaves [B, N, ...]
+    action: Array  # [B, N] int32
+    log_prob: Array  # [B, N]
+    value: Array  # [B, N]
+    reward: Array  # [B]
+    terminated: Array  # [B] bool
+    done: Array  # [B] bool (terminated | truncated)
+    next_value_final: Array  # [B, N] V(final_obs) where truncated, else 0
+
+
+def compute_gae(
+    rewards: Array,
+    values: Array,
+    next_values: Array,
+    terminated: Array,
+    dones: Array,
+    gamma: float,
+    lam: float,
+) -> tuple[Array, Array]:
+    """Generalised advantage estimation with explicit next-state values.
+
+    ``delta_t = r_t + gamma * (1 - terminated_t) * next_values_t - values_t``,
+    ``A_t = delta_t + gamma * lam * (1 - done_t) * A_{t+1}``. With auto-reset,
+    ``next_values_t`` must be ``V(final_obs_t)`` on truncated slots and
+    ``V(obs_{t+1})`` elsewhere (``V(last_obs)`` for the last slot).
+
+    Args:
+      rewards, terminated, dones: ``[T, ...]`` (broadcastable to ``values``).
+      values, next_values: ``[T, ...]``.
+
+    Returns:
+      ``(advantages, targets)``, both ``values``-shaped; ``targets = A + V``.
+    """
+    values = jnp.asarray(values)
+    shape = values.shape
+    r = jnp.broadcast_to(rewards, shape).astype(values.dtype)
+    term = jnp.broadcast_to(terminated, shape).astype(values.dtype)
+    done = jnp.broadcast_to(dones, shape).astype(values.dtype)
+    deltas = r + gamma * (1.0 - term) * next_values - values
+
+    def body(adv_next: Array, x: tuple[Array, Array]) -> tuple[Array, Array]:
+        delta, d = x
+        adv = delta + gamma * lam * (1.0 - d) * adv_next
+        return adv, adv
+
+    _, adv = jax.lax.scan(body, jnp.zeros(shape[1:], values.dtype), (deltas, done), reverse=True)
+    return adv, adv + values
+
+
+def _expand(x: Array, ndim: int) -> Array:
+    """Append trailing unit axes to ``x`` until it has ``ndim`` axes."""
+    return x.reshape(x.shape + (1,) * (ndim - x.ndim))
+
+
+def num_updates_for(total_steps: int, cfg: PPOConfig) -> int:
+    """Updates needed for ``total_steps`` env-slots per seed (at least 1)."""
+    return max(1, total_steps // (cfg.num_envs * cfg.num_steps))
+
+
+def make_optimizer(cfg: PPOConfig, num_updates: int) -> optax.GradientTransformation:
+    """Adam with grad-norm clipping and an optional linear LR schedule."""
+    if cfg.anneal_lr:
+        total = num_updates * cfg.update_epochs * cfg.num_minibatches
+        lr: Any = optax.linear_schedule(cfg.lr, 0.0, total)
+    else:
+        lr = cfg.lr
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=1e-5))
+
+
+def _masked_log_probs(logits: Array) -> Array:
+    return jax.nn.log_softmax(logits, axis=-1)
+
+
+def _entropy(logits: Array) -> Array:
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    return -jnp.sum(jnp.exp(logp) * logp, axis=-1)
+
+
+def make_init(
+    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int
+) -> Callable[[Array, Any], RunnerState]:
+    """``init(key, env_params) -> RunnerState`` for one seed."""
+    tx = make_optimizer(cfg, num_updates)
+
+    def init(key: Array, env_params: Any) -> RunnerState:
+        k_net, k_env, k_run = jax.random.split(key, 3)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(k_env, cfg.num_envs), env_params
+        )
+        params = init_params(net, k_net, obs)
+        return RunnerState(
+            params=params,
+            opt_state=tx.init(params),
+            env_state=env_state,
+            obs=obs,
+            ep_return=jnp.zeros((cfg.num_envs,), jnp.float32),
+            rng=k_run,
+            update=jnp.zeros((), jnp.int32),
+        )
+
+    return init
+
+
+def make_update_step(
+    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int
+) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
+    """One PPO update ``(state, env_params) -> (state, metrics)`` (scalars), for one seed."""
+    tx = make_optimizer(cfg, num_updates)
+    step_env = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    batch = cfg.num_envs * cfg.num_steps
+    mb_size = batch // cfg.num_minibatches
+
+    def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
+        params = state.params
+
+        # ---------------- rollout ----------------
+        def env_step(carry: tuple, _: None) -> tuple[tuple, tuple]:
+            env_state, obs, ep_ret, fin_sum, fin_cnt, rng = carry
+            rng, k_act, k_env = jax.random.split(rng, 3)
+            logits, value = net.apply_obs(params, obs)  # [B, N, A], [B, N]
+            action = jax.random.categorical(k_act, logits).astype(jnp.int32)
+            log_prob = jnp.take_along_axis(
+                _masked_log_probs(logits), action[..., None], axis=-1
+            )[..., 0]
+            obs2, env_state2, reward, term, trunc, info = step_env(
+                jax.random.split(k_env, cfg.num_envs), env_state, action, env_params
+            )
+            term = jnp.asarray(term, bool)
+            done = term | jnp.asarray(trunc, bool)
+            boot = jnp.asarray(trunc, bool) & ~term
+            # V(final_obs) only matters on truncated slots; skip the forward otherwise.
+            next_final = jax.lax.cond(
+                jnp.any(boot),
+                lambda: jnp.where(boot[:, None], net.apply_obs(params, info["final_obs"])[1], 0.0),
+                lambda: jnp.zeros_like(value),
+            )
+            ep_ret = ep_ret + reward
+            fin_sum = fin_sum + jnp.sum(jnp.where(done, ep_ret, 0.0))
+            fin_cnt = fin_cnt + jnp.sum(done.astype(jnp.float32))
+            ep_ret = jnp.where(done, 0.0, ep_ret)
+            tr = Transition(obs, action, log_prob, value, reward, term, done, next_final)
+            infos = {k: jnp.mean(info[k]) for k in INFO_METRICS}
+            return (env_state2, obs2, ep_ret, fin_sum, fin_cnt, rng), (tr, infos)
+
+        zero = jnp.zeros((), jnp.float32)
+        carry0 = (state.env_state, state.obs, state.ep_return, zero, zero, state.rng)
+        (env_state, last_obs, ep_ret, fin_sum, fin_cnt, rng), (traj, infos) = jax.lax.scan(
+            env_step, carry0, None, length=cfg.num_steps
+        )
+
+        # ---------------- GAE ----------------
+        _, last_val = net.apply_obs(params, last_obs)  # [B, N]
+        next_vals = jnp.concatenate([traj.value[1:], last_val[None]], axis=0)
+        boot = traj.done & ~traj.terminated
+        next_vals = jnp.where(boot[..., None], traj.next_value_final, next_vals)
+        adv, targets = compute_gae(
+            traj.reward[..., None],
+            traj.value,
+            next_vals,
+            traj.terminated[..., None],
+            traj.done[..., None],
+            cfg.gamma,
+            cfg.gae_lambda,
+        )
+
+        # ---------------- epochs x minibatches ----------------
+        def loss_fn(p: Any, mb: tuple) -> tuple[Array, tuple]:
+            obs, action, old_logp, old_v, a, tgt = mb
+            logits, v = net.apply_obs(p, obs)
+            logp_all = _masked_log_probs(logits)
+            logp = jnp.take_along_axis(logp_all, action[..., None], axis=-1)[..., 0]
+            if cfg.norm_adv:
+                a = (a - a.mean()) / (a.std() + 1e-8)
+            log_ratio = logp - old_logp
+            ratio = jnp.exp(log_ratio)
+            pg = -jnp.mean(
+                jnp.minimum(ratio * a, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * a)
+            )
+            v_clip = old_v + jnp.clip(v - old_v, -cfg.clip_eps, cfg.clip_eps)
+            vl = 0.5 * jnp.mean(jnp.maximum((v - tgt) ** 2, (v_clip - tgt) ** 2))
+            ent = jnp.mean(_entropy(logits))
+            kl = jnp.mean((ratio - 1.0) - log_ratio)
+            total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
+            return total, (pg, vl, ent, kl)
+
+        data = (traj.obs, traj.action, traj.log_prob, traj.value, adv, targets)
+        data = jax.tree.map(lambda x: x.reshape((batch,) + x.shape[2:]), data)
+
+        def epoch(carry: tuple, _: None) -> tuple[tuple, tuple]:
+            p, o, rng = carry
+            rng, k = jax.random.split(rng)
+            perm = jax.random.permutation(k, batch)
+            shuffled = jax.tree.map(
+                lambda x: jnp.take(x, perm, axis=0).reshape(
+                    (cfg.num_minibatches, mb_size) + x.shape[1:]
+                ),
+                data,
+            )
+
+            def minibatch(c: tuple, mb: tuple) -> tuple[tuple, tuple]:
+                p, o = c
+                (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, mb)
+                updates, o = tx.update(grads, o, p)
+                p = optax.apply_updates(p, updates)
+                return (p, o), aux
+
+            (p, o), aux = jax.lax.scan(minibatch, (p, o), shuffled)
+            return (p, o, rng), aux
+
+        (params, opt_state, rng), (pg, vl, ent, kl) = jax.lax.scan(
+            epoch, (params, state.opt_state, rng), None, length=cfg.update_epochs
+        )
+
+        metrics = {
+            "episode_return": jnp.where(fin_cnt > 0, fin_sum / jnp.maximum(fin_cnt, 1.0), jnp.nan),
+            "episodes_finished": fin_cnt,
+            **{k: jnp.mean(v) for k, v in infos.items()},
+            "policy_loss": jnp.mean(pg),
+            "value_loss": jnp.mean(vl),
+            "entropy": jnp.mean(ent),
+            "approx_kl": jnp.mean(kl),
+        }
+        new_state = RunnerState(
+            params=params,
+            opt_state=opt_state,
+            env_state=env_state,
+            obs=last_obs,
+            ep_return=ep_ret,
+            rng=rng,
+            update=state.update + 1,
+        )
+        return new_state, metrics
+
+    return update
+
+
+def make_update_chunk(
+    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int, chunk: int
+) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
+    """``chunk`` updates in one ``lax.scan``: ``(state, env_params) -> (state, metrics [chunk])``.
+
+    Not jitted here: the runner wraps it in ``jax.jit(jax.vmap(...))`` over seeds.
+    """
+    update = make_update_step(env, net, cfg, num_updates)
+
+    def run_chunk(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
+        return jax.lax.scan(lambda s, _: update(s, env_params), state, None, length=chunk)
+
+    return run_chunk
+
+
+def make_train(
+    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int
+) -> Callable[[Array, Any], tuple[RunnerState, dict[str, Array]]]:
+    """``train(key, env_params) -> (final_state, metrics [num_updates])``, one seed, one call.
+
+    ``jax.jit(jax.vmap(train, in_axes=(0, None)))(keys, env_params)`` trains seeds in parallel.
+    """
+    init = make_init(env, net, cfg, num_updates)
+    run = make_update_chunk(env, net, cfg, num_updates, num_updates)
+
+    def train(key: Array, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
+        return run(init(key, env_params), env_params)
+
+    return train
+
+
+def make_act(net: ActorCritic) -> Callable[[Any, Any, Array, bool], Array]:
+    """``act(params, obs, key, deterministic) -> actions [..., N]`` (greedy = argmax)."""
+
+    def act(params: Any, obs: Any, key: Array, deterministic: bool) -> Array:
+        logits, _ = net.apply_obs(params, obs)
+        if deterministic:
+            return jnp.argmax(logits, axis=-1).astype(jnp.int32)
+        return jax.random.categorical(key, logits).astype(jnp.int32)
+
+    return act
+
+
+def build_network(num_actions: int, net_cfg: NetworkConfig, use_gat: bool) -> ActorCritic:
+    """The actor-critic for ``magcdrl`` (``use_gat=True``) or ``ac`` (``False``)."""
+    return ActorCritic(num_actions, dataclasses.replace(net_cfg, use_gat=use_gat))
