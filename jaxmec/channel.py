@@ -20,7 +20,7 @@ Formulas and sources:
   Cui et al. (TWC 2018) and Liu et al. (TVT 2019).
 
 Performance notes (XLA:CPU, see docs/performance.md): the elevation angle is
-computed with ``atan2`` (``arcsin`` is not vectorised there), powers as
+computed with a polynomial ``atan`` (``arcsin``/``atan2`` are not vectorised there), powers as
 ``exp(b * log(x))``, and association uses ``max`` + equality instead of
 ``argmax``.
 
@@ -92,20 +92,41 @@ def horizontal_distance(dx_m: ArrayLike, dy_m: ArrayLike) -> Array:
 
 
 def distance_3d(horizontal_m: ArrayLike, height_m: ArrayLike) -> Array:
-    """3-D distance (m) from horizontal distance and height difference."""
+    """3-D distance (m) from horizontal distance and height difference.
+
+    Smoothed like :func:`horizontal_distance` (``+1e-6 m^2``) so that the
+    gradient is finite at zero distance.
+    """
     r = jnp.asarray(horizontal_m, jnp.float32)
     h = jnp.asarray(height_m, jnp.float32)
-    return jnp.sqrt(r * r + h * h)
+    return jnp.sqrt(r * r + h * h + _NORM_EPS_M2)
+
+
+def _atan_nonneg(z: Array) -> Array:
+    """``arctan(z)`` for ``z >= 0`` (radians), max abs error 2e-6 rad.
+
+    A degree-11 odd minimax polynomial on [0, 1] and ``pi/2 - atan(1/z)``
+    above. XLA:CPU does not vectorise ``atan``/``atan2``/``arcsin`` (measured
+    ~15-25 ns per element against ~1 ns for this form).
+    """
+    inv = z > 1.0
+    t = jnp.where(inv, 1.0 / jnp.where(inv, z, 1.0), z)
+    t2 = t * t
+    poly = t * (0.99997726 + t2 * (-0.33262347 + t2 * (0.19354346 + t2 * (-0.11643287
+                + t2 * (0.05265332 + t2 * -0.01172120)))))
+    return jnp.where(inv, 0.5 * math.pi - poly, poly)
 
 
 def elevation_deg(horizontal_m: ArrayLike, height_m: ArrayLike) -> Array:
     """Elevation angle (degrees) of the UAV seen from the vehicle.
 
-    ``theta = arcsin(h / d) = atan2(h, r)``; computed with ``atan2`` (vectorised
-    on XLA:CPU, unlike ``arcsin``). Degrees appear only here and in the LoS
-    formulas.
+    ``theta = arcsin(h / d) = atan2(h, r)`` for horizontal distance ``r > 0``;
+    computed as ``sign(h) atan(|h| / r)`` with a vectorisable polynomial
+    (error < 1.2e-4 degrees). Degrees appear only here and in the LoS formulas.
     """
-    return jnp.arctan2(jnp.asarray(height_m, jnp.float32), jnp.asarray(horizontal_m, jnp.float32)) * _RAD_TO_DEG
+    h = jnp.asarray(height_m, jnp.float32)
+    r = jnp.maximum(jnp.asarray(horizontal_m, jnp.float32), 1e-3)
+    return jnp.sign(h) * _atan_nonneg(jnp.abs(h) / r) * _RAD_TO_DEG
 
 
 # ----------------------------------------------------------------------------
@@ -342,9 +363,10 @@ def associate_max_snr(snr: ArrayLike, eligible: ArrayLike, snr_threshold: ArrayL
     masked = jnp.where(ok, snr, -1.0)
     best = masked.max(axis=-2, keepdims=True)
     is_best = ok & (masked == best)
-    # Tie rule: keep the first AP that attains the maximum.
-    first = jnp.cumsum(is_best.astype(jnp.int32), axis=-2) == 1
-    return (is_best & first).astype(jnp.float32)
+    # Tie rule: keep the first AP that attains the maximum (min over indices, no argmax).
+    ap = jax.lax.broadcasted_iota(jnp.int32, snr.shape, snr.ndim - 2)
+    first = jnp.where(is_best, ap, snr.shape[-2]).min(axis=-2, keepdims=True)
+    return (is_best & (ap == first)).astype(jnp.float32)
 
 
 class SlotMetrics(NamedTuple):

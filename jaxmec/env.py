@@ -312,23 +312,19 @@ class UAVMecEnv:
         r, w, g = cfg.raster_size, cfg.window_size, cfg.global_size
         n = cfg.num_uavs
         m_slots = res.present.shape[0]
-        vc = self._raster_cells(res.vehicle_xy, params)  # [M, 2]
         present_f = res.present.astype(jnp.float32)
         poor_f = present_f * (res.mos < params.poor_mos).astype(jnp.float32)
-        cells = jnp.arange(r)
-        ox = (vc[:, 0:1] == cells[None, :]).astype(jnp.float32)  # [M, R]
-        oy = (vc[:, 1:2] == cells[None, :]).astype(jnp.float32)
-        scale = (r * r) / m_slots
-        vehicle_ch = jnp.einsum("mi,mj->ij", ox * present_f[:, None], oy) * scale
-        poor_ch = jnp.einsum("mi,mj->ij", ox * poor_f[:, None], oy) * scale
+        # Raster by scatter-add (one-hot counting is ~50x slower on XLA:CPU).
+        vc = self._raster_cells(res.vehicle_xy, params)  # [M, 2]
         uc = self._raster_cells(res.uav_xyz[:, :2], params)  # [N, 2]
-        ux = (uc[:, 0:1] == cells[None, :]).astype(jnp.float32)  # [N, R]
-        uy = (uc[:, 1:2] == cells[None, :]).astype(jnp.float32)
-        own = ux[:, :, None] * uy[:, None, :]  # [N, R, R]
-        all_uav = own.sum(0)
-        shared = jnp.stack([vehicle_ch, poor_ch, all_uav], axis=-1)  # [R, R, 3]
+        scale = (r * r) / m_slots
+        veh = jnp.stack([present_f, poor_f], axis=-1) * scale  # [M, 2]
+        raster = jnp.zeros((r * r, 3), jnp.float32)
+        raster = raster.at[vc[:, 0] * r + vc[:, 1], :2].add(veh)
+        raster = raster.at[uc[:, 0] * r + uc[:, 1], 2].add(1.0)
+        shared = raster.reshape(r, r, 3)  # vehicles, poor QoE, all UAVs
 
-        # Local window: the own UAV is always at the centre.
+        # Local window (gather from the zero-padded raster); the own UAV is always at the centre.
         p = w // 2
         padded = jnp.pad(shared, ((p, p), (p, p), (0, 0)))
         win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1], 0), (w, w, 3)))(uc)  # [N,w,w,3]
@@ -338,15 +334,16 @@ class UAVMecEnv:
             [win[..., :2], (win[..., 2] - own_local)[..., None], own_local[..., None]], axis=-1
         )
 
-        # Global map: average pooling of the raster.
+        # Global map: average pooling of the raster; the own UAV as a one-hot of its pooled cell.
         k = r // g
-        pool = lambda a: a.reshape(a.shape[:-2] + (g, k, g, k)).mean((-3, -1))  # noqa: E731
-        shared_g = pool(jnp.moveaxis(shared, -1, 0))  # [3, G, G]
-        own_g = pool(own)  # [N, G, G]
+        shared_g = shared.reshape(g, k, g, k, 3).mean((1, 3))  # [G, G, 3]
+        gc = uc // k  # [N, 2]
+        own_g = jnp.zeros((n, g * g), jnp.float32).at[jnp.arange(n), gc[:, 0] * g + gc[:, 1]].set(1.0 / (k * k))
+        own_g = own_g.reshape(n, g, g)
         global_map = jnp.concatenate(
             [
-                jnp.broadcast_to(jnp.moveaxis(shared_g[:2], 0, -1), (n, g, g, 2)),
-                (shared_g[2][None] - own_g)[..., None],
+                jnp.broadcast_to(shared_g[..., :2], (n, g, g, 2)),
+                (shared_g[None, ..., 2] - own_g)[..., None],
                 own_g[..., None],
             ],
             axis=-1,
@@ -356,9 +353,8 @@ class UAVMecEnv:
         served = (res.association[1:] * present_f[None, :]).sum(-1)  # [N]
         n_present = jnp.maximum(present_f.sum(), 1.0)
         blocks = params.trace.block_centres  # [K, 2]
-        dk = channel.horizontal_distance(blocks[None, :, 0] - res.uav_xyz[:, None, 0],
-                                         blocks[None, :, 1] - res.uav_xyz[:, None, 1])
-        shortage = ((dk <= params.coverage_radius_m) & res.short[None, :]).any(-1)
+        dk2 = ((blocks[None, :, :] - res.uav_xyz[:, None, :2]) ** 2).sum(-1)  # [N, K] m^2
+        shortage = ((dk2 <= params.coverage_radius_m**2) & res.short[None, :]).any(-1)
         vector = jnp.stack(
             [
                 res.uav_xyz[:, 0] / params.trace.area[0],

@@ -1,1 +1,1 @@
-"""Plain NumPy reference implementations (readable, not fast), used by tests and as benchmark baselines."""  # noqa: E501
+"""Plain NumPy reference implementations (readable, not fast), used by tests and as benchmark baselines."""

@@ -230,12 +230,7 @@ def page_load_delay_s(rate_bps, rtt_s=0.1, file_size_bit=8e6, mss_bit=11680.0) -
     l2 = np.log2(fs / (2.0 * mss) + 1.0) - 1.0
     rounds = np.maximum(0.0, np.minimum(l1, l2))
     with np.errstate(divide="ignore", invalid="ignore"):
-        delay = (
-            3.0 * rtt
-            + fs / r
-            + rounds * (mss / r + rtt)
-            - 2.0 * mss * (2.0**rounds - 1.0) / r
-        )
+        delay = 3.0 * rtt + fs / r + rounds * (mss / r + rtt) - 2.0 * mss * (2.0**rounds - 1.0) / r
     return np.where(r > 0.0, delay, np.inf)
 
 
