@@ -334,20 +334,23 @@ class UAVMecEnv:
             [win[..., :2], (win[..., 2] - own_local)[..., None], own_local[..., None]], axis=-1
         )
 
-        # Global map: average pooling of the raster; the own UAV as a one-hot of its pooled cell.
+        # Global map = the raster average-pooled to G x G, computed directly by scatter-adding into
+        # pooled cells (cheaper than pooling the raster); the own UAV is a one-hot of its pooled cell.
         k = r // g
-        shared_g = shared.reshape(g, k, g, k, 3).mean((1, 3))  # [G, G, 3]
-        gc = uc // k  # [N, 2]
-        own_g = jnp.zeros((n, g * g), jnp.float32).at[jnp.arange(n), gc[:, 0] * g + gc[:, 1]].set(1.0 / (k * k))
-        own_g = own_g.reshape(n, g, g)
+        vg, ug = vc // k, uc // k
+        pooled = jnp.zeros((g * g, 3), jnp.float32)
+        pooled = pooled.at[vg[:, 0] * g + vg[:, 1], :2].add(veh)
+        pooled = pooled.at[ug[:, 0] * g + ug[:, 1], 2].add(1.0)
+        pooled = pooled * (1.0 / (k * k))
+        own_g = (ug[:, 0:1] * g + ug[:, 1:2] == jnp.arange(g * g)[None, :]).astype(jnp.float32) * (1.0 / (k * k))
         global_map = jnp.concatenate(
             [
-                jnp.broadcast_to(shared_g[..., :2], (n, g, g, 2)),
-                (shared_g[None, ..., 2] - own_g)[..., None],
+                jnp.broadcast_to(pooled[None, :, :2], (n, g * g, 2)),
+                (pooled[None, :, 2] - own_g)[..., None],
                 own_g[..., None],
             ],
             axis=-1,
-        )
+        ).reshape(n, g, g, 4)
 
         # Vector features.
         served = (res.association[1:] * present_f[None, :]).sum(-1)  # [N]
@@ -463,6 +466,34 @@ class UAVMecEnv:
         done = terminated | truncated
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state_re, state_st)
         obs = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), obs_re, obs_st)
+        info["final_obs"] = obs_st
+        return obs, state, reward, terminated, truncated, info
+
+    def step_batch(
+        self, keys: Array, state: EnvState, actions: Array, params: EnvParams
+    ) -> tuple[Observation, EnvState, Array, Array, Array, dict[str, Any]]:
+        """:meth:`step` for a batch of ``B`` envs, computing resets only in slots where one ends.
+
+        Same results as ``jax.vmap(env.step, in_axes=(0, 0, 0, None))`` with
+        the same keys, but the reset branch sits behind a ``lax.cond`` on
+        "any env done", so synchronised episodes (the trainer's case) pay for
+        a reset once per episode instead of every slot.
+
+        Args: ``keys [B, 2]``, ``state`` batched ``[B, ...]``, ``actions [B, N]``.
+        """
+        split = jax.vmap(jax.random.split)(keys)  # [B, 2, 2]
+        k_step, k_reset = split[:, 0], split[:, 1]
+        obs_st, state_st, reward, terminated, truncated, info = jax.vmap(self.step_env, in_axes=(0, 0, 0, None))(
+            k_step, state, actions, params
+        )
+        done = terminated | truncated
+
+        def with_reset(_):
+            obs_re, state_re = jax.vmap(self.reset, in_axes=(0, None))(k_reset, params)
+            pick = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+            return jax.tree_util.tree_map(pick, obs_re, obs_st), jax.tree_util.tree_map(pick, state_re, state_st)
+
+        obs, state = jax.lax.cond(done.any(), with_reset, lambda _: (obs_st, state_st), None)
         info["final_obs"] = obs_st
         return obs, state, reward, terminated, truncated, info
 

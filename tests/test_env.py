@@ -281,3 +281,34 @@ def test_param_errors_name_the_field(trace, kw, field):
 def test_episode_longer_than_trace_is_refused(trace):
     with pytest.raises(ConfigError, match="episode_slots"):
         UAVMecEnv(EnvConfig(episode_slots=trace.num_frames), trace)
+
+
+def test_step_batch_equals_vmapped_step(trace):
+    env, params = _env(trace, episode_slots=3, deployment="random")
+    b = 6
+    keys = jax.random.split(jax.random.PRNGKey(0), b)
+    _, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    # Desynchronise the episodes so that only some envs end in a given slot.
+    state = state.replace(t=jnp.arange(b, dtype=jnp.int32) % 3)
+    vstep = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    bstep = jax.jit(env.step_batch)
+    s1 = s2 = state
+    for i in range(4):
+        k = jax.random.split(jax.random.PRNGKey(i + 1), b)
+        acts = jax.random.randint(jax.random.PRNGKey(100 + i), (b, env.num_agents), 0, env.num_actions)
+        out1 = vstep(k, s1, acts, params)
+        out2 = bstep(k, s2, acts, params)
+        chex.assert_trees_all_close(out1, out2, rtol=1e-6, atol=1e-6)
+        s1, s2 = out1[1], out2[1]
+
+
+def test_numpy_vectorised_observation_equals_loop_version(trace):
+    env, params = _env(trace, num_uavs=4, action_set="full27")
+    ref = NumpyUAVMecEnv(env.config, params)
+    rng = np.random.default_rng(1)
+    cells = np.stack([rng.integers(0, 10, (3, 4)), rng.integers(0, 10, (3, 4)), rng.integers(0, 4, (3, 4))], -1)
+    res = ref.evaluate(cells, np.array([0, 1, 2]), np.array([0, 5, 9]))
+    t = np.array([0, 3, 7])
+    slow, fast = ref.observe(res, cells, t), ref.observe_vectorised(res, cells, t)
+    for key in slow:
+        np.testing.assert_allclose(fast[key], slow[key], atol=1e-12, err_msg=key)

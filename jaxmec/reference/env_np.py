@@ -30,12 +30,15 @@ class NumpyUAVMecEnv:
     Args:
       config: the same static configuration as the JAX env (``shadowing`` must be False).
       params: the JAX env's :class:`EnvParams` (copied to float64 NumPy).
+      vectorised_obs: build observations with :meth:`observe_vectorised`
+        (fast; the benchmark baseline) instead of the explicit loops.
     """
 
-    def __init__(self, config: EnvConfig, params: EnvParams) -> None:
+    def __init__(self, config: EnvConfig, params: EnvParams, vectorised_obs: bool = False) -> None:
         if config.shadowing:
             raise ValueError("the NumPy reference env has no shadowing (stochastic) mode")
         self.cfg = config
+        self.vectorised_obs = vectorised_obs
         self.p = {k: np.asarray(v, np.float64) for k, v in vars(params).items() if k != "trace"}
         tr = params.trace
         self.positions = np.asarray(tr.positions, np.float64)
@@ -178,6 +181,53 @@ class NumpyUAVMecEnv:
         mask = ((nxt >= 0) & (nxt <= self.lattice_max)).all(-1)
         return dict(local=local, global_map=global_map, vector=vector, action_mask=mask, uav_positions_m=res["uav"])
 
+    def observe_vectorised(self, res: dict[str, Any], cell: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
+        """The same observation as :meth:`observe` with NumPy array ops (what a NumPy user would write).
+
+        Used as the benchmark baseline; tests check it equals the loop version.
+        """
+        cfg, p = self.cfg, self.p
+        r, w, g, n = cfg.raster_size, cfg.window_size, cfg.global_size, cfg.num_uavs
+        b, m = res["present"].shape
+        half, k = w // 2, r // g
+        scale = r * r / m
+        vc = self._raster_cell(res["pos"])  # [B, M, 2]
+        uc = self._raster_cell(res["uav"][..., :2])  # [B, N, 2]
+        present = res["present"].astype(float)
+        poor = present * (res["mos"] < p["poor_mos"])
+        raster = np.zeros((b, r * r, 3))
+        env_idx = np.repeat(np.arange(b), m)
+        flat = (vc[..., 0] * r + vc[..., 1]).reshape(-1)
+        np.add.at(raster, (env_idx, flat, 0), present.reshape(-1) * scale)
+        np.add.at(raster, (env_idx, flat, 1), poor.reshape(-1) * scale)
+        np.add.at(raster, (np.repeat(np.arange(b), n), (uc[..., 0] * r + uc[..., 1]).reshape(-1), 2), 1.0)
+        raster = raster.reshape(b, r, r, 3)
+        padded = np.pad(raster, ((0, 0), (half, half), (half, half), (0, 0)))
+        ox = uc[..., 0, None] + np.arange(w)  # [B, N, w] rows in padded coordinates
+        oy = uc[..., 1, None] + np.arange(w)
+        win = padded[np.arange(b)[:, None, None, None], ox[:, :, :, None], oy[:, :, None, :]]  # [B, N, w, w, 3]
+        own = np.zeros((w, w))
+        own[half, half] = 1.0
+        local = np.concatenate([win[..., :2], (win[..., 2] - own)[..., None],
+                                np.broadcast_to(own, (b, n, w, w))[..., None]], axis=-1)
+        pooled = raster.reshape(b, g, k, g, k, 3).mean(axis=(2, 4))  # [B, G, G, 3]
+        own_g = np.zeros((b, n, g, g))
+        gc = uc // k
+        own_g[np.arange(b)[:, None], np.arange(n)[None, :], gc[..., 0], gc[..., 1]] = 1.0 / (k * k)
+        global_map = np.concatenate([np.broadcast_to(pooled[:, None, ..., :2], (b, n, g, g, 2)),
+                                     (pooled[:, None, ..., 2] - own_g)[..., None], own_g[..., None]], axis=-1)
+        served = (res["assoc"][:, 1:] * present[:, None, :]).sum(-1)
+        n_present = np.maximum(present.sum(-1), 1.0)
+        d2 = ((self.blocks[None, None] - res["uav"][:, :, None, :2]) ** 2).sum(-1)  # [B, N, K]
+        shortage = ((d2 <= p["coverage_radius_m"] ** 2) & res["short"][:, None, :]).any(-1)
+        vector = np.stack([res["uav"][..., 0] / self.area[0], res["uav"][..., 1] / self.area[1],
+                           res["uav"][..., 2] / p["altitudes_m"][-1],
+                           np.broadcast_to((t / cfg.episode_slots)[:, None], (b, n)),
+                           served / n_present[:, None], shortage.astype(float)], axis=-1)
+        nxt = cell[:, :, None, :] + self.deltas[None, None]
+        mask = ((nxt >= 0) & (nxt <= self.lattice_max)).all(-1)
+        return dict(local=local, global_map=global_map, vector=vector, action_mask=mask, uav_positions_m=res["uav"])
+
     # ------------------------------------------------------------------- reward
     def _monitoring(self, penalty: np.ndarray, res: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         r, p = self.cfg.raster_size, self.p
@@ -216,7 +266,10 @@ class NumpyUAVMecEnv:
         t = np.zeros(cell.shape[0], int)
         state = dict(cell=cell, seed=seed, frame=frame, t=t, prev_total=res["metrics"]["total_mos"],
                      penalty=penalty)
-        return self.observe(res, cell, t), state
+        return self._observe(res, cell, t), state
+
+    def _observe(self, res: dict[str, Any], cell: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
+        return (self.observe_vectorised if self.vectorised_obs else self.observe)(res, cell, t)
 
     def step(self, state: dict, actions: np.ndarray) -> tuple[dict, dict, np.ndarray, np.ndarray, dict]:
         """One slot for every env: ``(obs, state, reward [B], truncated [B], metrics)`` (no auto reset)."""
@@ -232,4 +285,4 @@ class NumpyUAVMecEnv:
         else:
             penalty, reward = self._monitoring(penalty, res)
         new_state = dict(state, cell=cell, t=t, prev_total=total, penalty=penalty)
-        return self.observe(res, cell, t), new_state, reward, t >= self.cfg.episode_slots, res["metrics"]
+        return self._observe(res, cell, t), new_state, reward, t >= self.cfg.episode_slots, res["metrics"]

@@ -16,7 +16,9 @@ metadata.
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -116,7 +118,9 @@ def period_bounds(plan: HotspotPlan, warmup_s: float, duration_s: float) -> list
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-def _write_weights(path_prefix: Path, net: NetInfo, w: np.ndarray, begin: float, end: float) -> None:
+def _write_weights(
+    path_prefix: Path, net: NetInfo, w: np.ndarray, begin: float, end: float
+) -> None:
     lines = ["<edgedata>", f'    <interval id="w" begin="{begin:g}" end="{end:g}">']
     lines += [
         f'        <edge id="{e}" value="{v:.6g}"/>' for e, v in zip(net.edge_ids, w, strict=True)
@@ -147,18 +151,20 @@ def generate_trips(
     plan.validate()
     if insertion_period_s <= 0:
         raise ConfigError(f"insertion period must be > 0 s, got {insertion_period_s}")
-    vtypes: dict[str, ET.Element] = {}
-    trips: list[tuple[float, int, ET.Element]] = []
-    per_period = []
-    for p, (begin, end) in enumerate(period_bounds(plan, warmup_s, duration_s)):
+    bounds = period_bounds(plan, warmup_s, duration_s)
+    trip_files = [workdir / f"trips_s{seed}_p{p}.xml" for p in range(len(bounds))]
+    calls = []
+    for p, (begin, end) in enumerate(bounds):
         prefix = workdir / f"weights_s{seed}_p{p}"
         _write_weights(prefix, net, edge_weights(net, plan, p), begin, end)
-        trip_file = workdir / f"trips_s{seed}_p{p}.xml"
-        run_tool(
-            "randomTrips.py",
+        trip_file = trip_files[p]
+        calls.append(
             [
                 "-n", str(net.path),
                 "-o", str(trip_file),
+                # --validate routes through duarouter; give every call its own route file
+                # (the default, ./routes.rou.xml, would be shared by the concurrent calls)
+                "-r", str(trip_file.with_suffix(".rou.xml")),
                 "--weights-prefix", str(prefix),
                 "-b", f"{begin:g}",
                 "-e", f"{end:g}",
@@ -167,9 +173,15 @@ def generate_trips(
                 "--prefix", f"p{p}_",
                 "--trip-attributes", TRIP_ATTRIBUTES,
                 "--validate",
-            ],
-            cwd=workdir,
+            ]
         )
+    # the periods are independent: run them concurrently (outputs do not depend on order)
+    with ThreadPoolExecutor(max_workers=min(len(calls), os.cpu_count() or 1)) as pool:
+        list(pool.map(lambda a: run_tool("randomTrips.py", a, cwd=workdir), calls))
+    vtypes: dict[str, ET.Element] = {}
+    trips: list[tuple[float, int, ET.Element]] = []
+    per_period = []
+    for p, trip_file in enumerate(trip_files):
         try:
             root = ET.parse(trip_file).getroot()
         except (ET.ParseError, OSError) as exc:

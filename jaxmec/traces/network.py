@@ -4,7 +4,9 @@ Blocks (MODEL.md 5): a block is one non-internal junction together with every
 passenger lane of the edges incident to it (incoming and outgoing) and the
 junction's internal lanes. A normal lane touches two junctions and therefore
 counts in both blocks. ``block_lane_length`` is the summed length (m) of the
-incident normal lanes (internal lanes hold vehicles but add no length).
+incident normal lanes (internal lanes hold vehicles but add no length). The
+build drops junctions whose ``block_lane_length`` is below ``min_block_length_m``
+(default 100 m; their lanes still count in the block at their other end).
 """
 
 from __future__ import annotations
@@ -185,6 +187,10 @@ def generate_grid(
 ) -> list[str]:
     """``netgenerate --grid``: ``junctions x junctions`` nodes ``spacing_m`` apart.
 
+    Every junction gets an actuated traffic light: with priority junctions, the
+    hotspot demand gridlocks the 1-lane grid within minutes (measured), whereas
+    lights keep it flowing while queues still form at the hotspots.
+
     Returns the netgenerate arguments used (recorded in the metadata).
     """
     args = [
@@ -194,6 +200,8 @@ def generate_grid(
         "--default.speed", f"{speed_mps:g}",
         "--default.lanenumber", str(lanes),
         "--no-turnarounds", "true",
+        "--default-junction-type", "traffic_light",
+        "--tls.default-type", "actuated",
         "--seed", "0",
     ]
     run_tool("netgenerate", [*args, "--output-file", str(out)])

@@ -1,0 +1,302 @@
+"""Build a trace bank: network -> trips -> libsumo runs (one per seed) -> TraceBank.
+
+Everything is seeded (randomTrips ``--seed 1000*seed+period``, SUMO ``--seed seed``)
+and no wall-clock time is stored, so the same configuration always gives the same
+arrays; :func:`save` writes them byte-for-byte identically as well.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import jaxmec
+from jaxmec.errors import ConfigError, TraceError
+from jaxmec.traces import demand, network
+from jaxmec.traces.schema import SCHEMA_VERSION, TraceBank
+from jaxmec.traces.simulate import SeedArrays, simulate_seed, sumo_command
+from jaxmec.traces.sumo_tools import sha256_file, sha256_net_body, sumo_version
+
+#: Built-in scenarios -> their default insertion period (s between trip departures),
+#: tuned so that about 100 vehicles are present on average (docs/traces.md).
+SCENARIO_PERIODS: dict[str, float] = {"grid10": 0.95, "berlin": 2.0}
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """Everything that determines a trace bank (all times in s, lengths in m).
+
+    Exactly one network source: ``scenario`` (``grid10``/``berlin``), ``net`` (a
+    ``.net.xml``, optionally with ``routes``) or ``osm`` (imported with netconvert).
+    ``grid_size`` (junctions per side), ``grid_spacing_m`` and ``grid_speed_mps`` shape
+    ``grid*`` scenarios; ``window_m`` is the side of the Berlin crop.
+    """
+
+    scenario: str | None = "grid10"
+    net: str | None = None
+    routes: str | None = None
+    osm: str | None = None
+    seeds: tuple[int, ...] = (0,)
+    duration_s: float = 3600.0
+    dt_s: float = 10.0
+    warmup_s: float = 300.0
+    max_slots: int = 128
+    margin_m: float = 50.0
+    insertion_period_s: float | None = None
+    hotspots: str = "default"
+    min_block_length_m: float = 100.0
+    grid_size: int = 10
+    grid_spacing_m: float = 100.0
+    grid_speed_mps: float = 16.67
+    window_m: float = 1500.0
+    command: list[str] = field(default_factory=list, compare=False)
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first invalid field."""
+        sources = [s for s in (self.scenario, self.net, self.osm) if s]
+        if len(sources) != 1:
+            raise ConfigError(
+                "exactly one of --scenario, --net, --osm must be given, got "
+                f"{len(sources)}"
+            )
+        if self.scenario and self.scenario not in SCENARIO_PERIODS:
+            raise ConfigError(
+                f"scenario: unknown '{self.scenario}', expected one of "
+                f"{', '.join(SCENARIO_PERIODS)}"
+            )
+        if self.routes and not self.net:
+            raise ConfigError("routes: --routes needs --net")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise ConfigError(f"seeds: expected distinct non-negative integers, got {self.seeds}")
+        if self.dt_s <= 0 or self.dt_s != int(self.dt_s):
+            raise ConfigError(f"dt_s: expected a positive whole number of seconds, got {self.dt_s}")
+        if self.duration_s < self.dt_s:
+            raise ConfigError(f"duration_s: expected >= dt_s ({self.dt_s}), got {self.duration_s}")
+        if self.duration_s % self.dt_s:
+            raise ConfigError(
+                f"duration_s: expected a multiple of dt_s ({self.dt_s}), got {self.duration_s}"
+            )
+        if self.warmup_s < 0 or self.warmup_s != int(self.warmup_s):
+            raise ConfigError(f"warmup_s: expected a whole number >= 0, got {self.warmup_s}")
+        if self.max_slots < 1:
+            raise ConfigError(f"max_slots: expected >= 1, got {self.max_slots}")
+        if self.margin_m < 0:
+            raise ConfigError(f"margin_m: expected >= 0, got {self.margin_m}")
+        if self.insertion_period_s is not None and self.insertion_period_s <= 0:
+            raise ConfigError(
+                f"insertion_period_s: expected > 0, got {self.insertion_period_s}"
+            )
+        if self.hotspots not in ("default", "none"):
+            raise ConfigError(f"hotspots: expected 'default' or 'none', got '{self.hotspots}'")
+        if self.grid_size < 2:
+            raise ConfigError(f"grid_size: expected >= 2, got {self.grid_size}")
+
+    @property
+    def num_frames(self) -> int:
+        return int(round(self.duration_s / self.dt_s))
+
+    @property
+    def period_s(self) -> float:
+        if self.insertion_period_s is not None:
+            return float(self.insertion_period_s)
+        return SCENARIO_PERIODS.get(self.scenario or "", 1.0)
+
+    @property
+    def plan(self) -> demand.HotspotPlan:
+        return demand.DEFAULT_PLAN if self.hotspots == "default" else demand.UNIFORM_PLAN
+
+
+def _prepare_network(cfg: BuildConfig, workdir: Path) -> tuple[Path, dict[str, Any]]:
+    """Create / crop / import the network; returns its path and provenance metadata."""
+    info: dict[str, Any] = {}
+    if cfg.scenario == "grid10":
+        out = workdir / "grid.net.xml"
+        info["netgenerate"] = network.generate_grid(
+            out, cfg.grid_size, cfg.grid_spacing_m, cfg.grid_speed_mps
+        )
+    elif cfg.scenario == "berlin":
+        src = network.berlin_source()
+        full = network.read_net(src)
+        window = network.busiest_window(full, cfg.window_m)
+        out = workdir / "berlin.net.xml"
+        info["source"] = "<SUMO_HOME>/tools/game/DRT/osm.net.xml"
+        info["source_sha256"] = sha256_file(src)
+        info["crop_window_net_coords_m"] = list(window)
+        info["crop_rule"] = (
+            f"{cfg.window_m:g} m square with the most passenger lane length (50 m search grid); "
+            "edges entirely inside; largest connected component"
+        )
+        info["netconvert"] = network.crop_net(full, out, window)
+    elif cfg.osm:
+        src = Path(cfg.osm)
+        out = workdir / "osm.net.xml"
+        info["source"] = src.name
+        info["source_sha256"] = sha256_file(src) if src.is_file() else None
+        info["netconvert"] = network.import_osm(src, out)
+    else:
+        out = Path(cfg.net or "")
+        if not out.is_file():
+            raise TraceError(f"network file {out} does not exist")
+        info["source"] = out.name
+        info["source_sha256"] = sha256_file(out)
+    info["net_sha256"] = sha256_net_body(out)
+    return out, info
+
+
+def _drop_small_blocks(net: network.NetInfo, min_len: float) -> network.NetInfo:
+    keep = np.flatnonzero(net.block_lane_length >= min_len)
+    if keep.size == 0:
+        raise TraceError(
+            f"network {net.path} has no junction with >= {min_len:g} m of incident lanes"
+        )
+    new = {int(k): i for i, k in enumerate(keep)}
+    lane_blocks = {
+        lane: tuple(new[k] for k in ks if k in new) for lane, ks in net.lane_blocks.items()
+    }
+    return replace(
+        net,
+        block_ids=[net.block_ids[k] for k in keep],
+        block_xy=net.block_xy[keep],
+        block_lane_length=net.block_lane_length[keep],
+        lane_blocks=lane_blocks,
+    )
+
+
+def build(cfg: BuildConfig, progress: bool = True, workdir: Path | None = None) -> TraceBank:
+    """Build the trace bank described by ``cfg`` (``S = len(cfg.seeds)`` SUMO runs).
+
+    ``workdir`` keeps the intermediate files (network, weights, trips) when given;
+    otherwise a temporary directory is used and removed.
+    """
+    cfg.validate()
+    tmp = None
+    if workdir is None:
+        tmp = tempfile.mkdtemp(prefix="jaxmec-traces-")
+        work = Path(tmp)
+    else:
+        work = Path(workdir)
+        work.mkdir(parents=True, exist_ok=True)
+    try:
+        return _build(cfg, work, progress)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _build(cfg: BuildConfig, work: Path, progress: bool) -> TraceBank:
+    net_file, net_meta = _prepare_network(cfg, work)
+    net = _drop_small_blocks(network.read_net(net_file), cfg.min_block_length_m)
+    x0, y0, x1, y1 = net.bbox
+    origin = np.array([x0 - cfg.margin_m, y0 - cfg.margin_m])
+    area = np.array([x1 - x0 + 2 * cfg.margin_m, y1 - y0 + 2 * cfg.margin_m])
+    T = cfg.num_frames
+    plan = cfg.plan if not cfg.routes else demand.UNIFORM_PLAN
+    per_seed: list[SeedArrays] = []
+    demand_stats = []
+    for seed in cfg.seeds:
+        if cfg.routes:
+            route_file = Path(cfg.routes)
+            if not route_file.is_file():
+                raise TraceError(f"routes file {route_file} does not exist")
+        else:
+            route_file = work / f"trips_s{seed}.rou.xml"
+            demand_stats.append(
+                demand.generate_trips(
+                    net, work, route_file, plan, seed, cfg.period_s, cfg.warmup_s,
+                    cfg.duration_s,
+                )
+            )
+        per_seed.append(
+            simulate_seed(
+                net, route_file, seed, origin, area, T, cfg.dt_s, cfg.warmup_s,
+                cfg.max_slots, progress=progress,
+            )
+        )
+    sumo_args = sumo_command(Path("NET"), Path("ROUTES"), 0, cfg.warmup_s + (T - 1) * cfg.dt_s + 1)
+    meta: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "scenario": cfg.scenario or ("osm" if cfg.osm else "net"),
+        "sumo_version": sumo_version(),
+        "jaxmec_version": jaxmec.__version__,
+        "network": net_meta,
+        "seeds": list(cfg.seeds),
+        "dt_s": float(cfg.dt_s),
+        "warmup_s": float(cfg.warmup_s),
+        "duration_s": float(cfg.duration_s),
+        "simulated_s": float(cfg.warmup_s + (T - 1) * cfg.dt_s),
+        "max_slots": int(cfg.max_slots),
+        "margin_m": float(cfg.margin_m),
+        "area_origin_net_coords_m": [round(float(v), 4) for v in origin],
+        "min_block_length_m": float(cfg.min_block_length_m),
+        "block_junction_ids": net.block_ids,
+        "insertion": (
+            {"routes_file": Path(cfg.routes).name,
+             "routes_sha256": sha256_file(Path(cfg.routes))}
+            if cfg.routes else
+            {"tool": "randomTrips.py", "period_s": cfg.period_s,
+             "seed_rule": "randomTrips --seed 1000*seed + period; sumo --seed seed",
+             "trip_attributes": demand.TRIP_ATTRIBUTES, "per_seed": demand_stats}
+        ),
+        "hotspots": demand.resolved_plan(
+            net, plan, origin, demand.period_bounds(plan, cfg.warmup_s, cfg.duration_s)
+        ),
+        "sumo_options": sumo_args[1:],
+        "teleports_per_seed": [a.teleports for a in per_seed],
+        "config": {k: v for k, v in asdict(cfg).items() if k != "command"},
+        "command": list(cfg.command),
+    }
+    stack = lambda name: np.stack([getattr(a, name) for a in per_seed])
+    return TraceBank(
+        positions=stack("positions"),
+        present=stack("present"),
+        speeds=stack("speeds"),
+        vehicle_ids=stack("vehicle_ids"),
+        block_density=stack("block_density"),
+        block_centres=(net.block_xy - origin).astype(np.float32),
+        block_lane_length=net.block_lane_length.astype(np.float32),
+        overflow=np.asarray([a.overflow for a in per_seed], np.int32),
+        area=area.astype(np.float32),
+        bs_position=(area / 2).astype(np.float32),
+        road_segments=(net.segments - origin).astype(np.float32),
+        dt_s=float(cfg.dt_s),
+        meta_json=json.dumps(meta, sort_keys=True),
+    )
+
+
+def config_from_meta(meta: dict[str, Any], seeds: tuple[int, ...] | None = None) -> BuildConfig:
+    """The :class:`BuildConfig` recorded in a bank's metadata (optionally other seeds)."""
+    try:
+        raw = dict(meta["config"])
+    except (KeyError, TypeError) as exc:
+        raise TraceError("trace metadata has no 'config' entry to rebuild from") from exc
+    raw["seeds"] = tuple(seeds if seeds is not None else raw["seeds"])
+    raw["command"] = list(meta.get("command", []))
+    return BuildConfig(**raw)
+
+
+def calibrate_period(
+    cfg: BuildConfig, target_vehicles: float, progress: bool = True
+) -> BuildConfig:
+    """Set the insertion period so that about ``target_vehicles`` are present on average.
+
+    One pilot build of the first seed at the current period ``p0`` measures the mean
+    number of vehicles in the network ``n0`` (stored plus overflow); by Little's law
+    (vehicles = insertion rate x mean trip time) the period becomes ``p0 * n0 / target``
+    (rounded to 3 decimals). Not exact when the network congests.
+    """
+    if target_vehicles <= 0:
+        raise ConfigError(f"vehicles: expected a target > 0, got {target_vehicles}")
+    if cfg.routes:
+        raise ConfigError("vehicles: cannot calibrate the insertion period of a --routes file")
+    pilot = build(replace(cfg, seeds=cfg.seeds[:1]), progress=progress)
+    n0 = (float(pilot.present.sum()) + float(pilot.overflow.sum())) / pilot.num_frames
+    if n0 <= 0:
+        raise TraceError("vehicles: the pilot run had no vehicles; give --period instead")
+    period = round(cfg.period_s * n0 / target_vehicles, 3)
+    return replace(cfg, insertion_period_s=max(period, 0.001))
