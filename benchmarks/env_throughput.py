@@ -31,7 +31,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -82,7 +81,7 @@ def bench_jax(env, params, batches, repeats) -> list[dict]:
         compiled = fn.lower(jax.random.PRNGKey(0)).compile()
         compile_s = time.perf_counter() - t0
         jax.block_until_ready(compiled(jax.random.PRNGKey(1)))  # warm-up
-        med, _ = timed(lambda: jax.block_until_ready(compiled(jax.random.PRNGKey(2))), repeats if b < 16384 else 2)
+        med, _ = timed(lambda c=compiled: jax.block_until_ready(c(jax.random.PRNGKey(2))), repeats if b < 16384 else 2)
         rows.append({"pipeline": "jax", "B": b, "env_steps_per_s": round(b * SLOTS / med),
                      "seconds_per_call": round(med, 4), "compile_s": round(compile_s, 2),
                      "peak_rss_mib": round(peak_rss_mib())})

@@ -6,7 +6,7 @@ Per agent ``i`` (MODEL.md section 7, the paper's Fig. 4):
    low-resolution global map ``global_map [G, G, 4]``; the flattened features
    are concatenated with the vector features ``vector [6]`` and projected to
    ``hc_i [E]`` (``E = embed_dim``);
-2. a multi-head GATv2 layer (Brody et al., ICLR 2022) over the *agent axis*
+2. a multi-head graph-attention layer (GAT, or GATv2) over the *agent axis*
    aggregates the neighbours' ``hc_j`` into ``h_i [H * F]`` (``H`` heads of
    width ``F``); the adjacency is fully connected without self-loops (the
    paper) or "within communication range" from ``uav_positions_m``;
@@ -48,18 +48,29 @@ MASK_LOGIT: float = -1e9
 class NetworkConfig:
     """Sizes of the actor-critic (static, hashable).
 
-    Defaults are sized for 2 CPU cores (see docs/training.md: ~15k parameters,
-    ~0.05 MFLOP per agent forward).
+    Defaults are sized for 2 CPU cores (see docs/training.md for the parameter
+    count, FLOPs per agent forward and the ablation against a larger CNN).
     """
 
-    #: Output channels of the local-window CNN layers (3x3 kernels).
+    #: ``"dense"``: each map is encoded by one linear layer over the whole window
+    #: (a convolution whose kernel covers the map, i.e. a patch embedding; ~8x
+    #: cheaper to train on XLA:CPU, see docs/training.md); ``"conv"``: stacks of
+    #: 3x3 convolutions (the paper's CNN) followed by the same projection.
+    encoder: Literal["dense", "conv"] = "dense"
+    #: Units of the local-window encoder output (``encoder="dense"``).
+    local_features: int = 32
+    #: Units of the global-map encoder output (``encoder="dense"``).
+    global_features: int = 16
+    #: Output channels of the local-window CNN layers (``encoder="conv"``, 3x3 kernels).
     local_channels: tuple[int, ...] = (8,)
     #: Stride of every local-window conv layer (VALID padding).
     local_stride: int = 2
-    #: Output channels of the global-map CNN layers (3x3, stride 1, VALID).
+    #: Output channels of the global-map CNN layers (``encoder="conv"``, 3x3, stride 1).
     global_channels: tuple[int, ...] = (4,)
     #: Width of ``hc_i`` (CNN features + vector, projected).
     embed_dim: int = 32
+    #: ``"v1"`` (GAT) or ``"v2"`` (GATv2) attention scores.
+    gat_version: Literal["v1", "v2"] = "v1"
     #: Attention heads of the GAT layer.
     gat_heads: int = 2
     #: Width of each head's output; ``h_i`` has ``gat_heads * gat_head_dim`` units.
@@ -100,35 +111,56 @@ def adjacency_matrix(
     raise ValueError(f"adjacency mode must be 'full' or 'range', got {mode!r}")
 
 
-class GATv2Layer(nn.Module):
-    """Masked multi-head GATv2 over the agent axis.
+class GATLayer(nn.Module):
+    """Masked multi-head graph attention over the agent axis.
 
-    ``e_ij^k = a_k . LeakyReLU(W_r^k x_i + W_l^k x_j)``, ``alpha_ij = softmax_j(e_ij)``
-    over neighbours, ``h_i = ELU(concat_k sum_j alpha_ij^k W_l^k x_j)``. An agent
-    with no neighbour gets ``h_i = 0`` (no NaN).
+    ``version="v1"`` (Velickovic et al., ICLR 2018):
+    ``e_ij^k = LeakyReLU(a_r^k . W^k x_i + a_l^k . W^k x_j)``;
+    ``version="v2"`` (GATv2, Brody et al., ICLR 2022):
+    ``e_ij^k = a^k . LeakyReLU(W_r^k x_i + W_l^k x_j)``.
+    Then ``alpha_ij = softmax_j(e_ij)`` over the neighbours ``adj[i, j]`` and
+    ``h_i = ELU(concat_k sum_j alpha_ij^k W_l^k x_j)``. An agent with no
+    neighbour gets ``h_i = 0`` (no NaN). Written with broadcasts and sums
+    rather than tiny batched matmuls, which XLA:CPU runs slowly.
     """
 
     heads: int
     head_dim: int
+    version: Literal["v1", "v2"] = "v1"
 
     @nn.compact
     def __call__(self, x: Array, adj: Array) -> Array:
         """``x [..., N, D]``, ``adj [..., N, N]`` bool -> ``h [..., N, heads * head_dim]``."""
         h, f = self.heads, self.head_dim
-        xl = nn.Dense(h * f, name="W_l")(x).reshape(x.shape[:-1] + (h, f))  # [..., N, H, F]
-        xr = nn.Dense(h * f, name="W_r")(x).reshape(x.shape[:-1] + (h, f))
-        a = self.param("attn", nn.initializers.lecun_normal(), (h, f))
-        s = nn.leaky_relu(xr[..., :, None, :, :] + xl[..., None, :, :, :], 0.2)  # [..., i, j, H, F]
-        e = jnp.einsum("...ijhf,hf->...ijh", s, a)
-        mask = adj[..., None]  # [..., i, j, 1]
+        n = x.shape[-2]
+        # Heads-first layout [..., H, N, F]: the softmax and the weighted sum then
+        # run over the minor axis (~3x faster on XLA:CPU than [..., N, N, H]).
+        heads_first = lambda y: jnp.swapaxes(y.reshape(y.shape[:-1] + (h, f)), -2, -3)  # noqa: E731
+        xl = heads_first(nn.Dense(h * f, name="W_l")(x))  # [..., H, N, F]
+        if self.version == "v2":
+            xr = heads_first(nn.Dense(h * f, name="W_r")(x))
+            a = self.param("attn", nn.initializers.lecun_normal(), (h, 1, 1, f))
+            s = nn.leaky_relu(xr[..., :, :, None, :] + xl[..., :, None, :, :], 0.2)
+            e = jnp.sum(s * a, axis=-1)  # [..., H, i, j]
+        else:
+            a_l = self.param("attn_l", nn.initializers.lecun_normal(), (h, 1, f))
+            a_r = self.param("attn_r", nn.initializers.lecun_normal(), (h, 1, f))
+            sl = jnp.sum(xl * a_l, axis=-1)  # [..., H, N]
+            sr = jnp.sum(xl * a_r, axis=-1)
+            e = nn.leaky_relu(sr[..., :, :, None] + sl[..., :, None, :], 0.2)  # [..., H, i, j]
+        mask = adj[..., None, :, :]  # [..., 1, i, j]
         e = jnp.where(mask, e, MASK_LOGIT)
-        e = e - jax.lax.stop_gradient(jnp.max(e, axis=-2, keepdims=True))
+        e = e - jax.lax.stop_gradient(jnp.max(e, axis=-1, keepdims=True))
         w = jnp.where(mask, jnp.exp(e), 0.0)
-        denom = jnp.sum(w, axis=-2, keepdims=True)
+        denom = jnp.sum(w, axis=-1, keepdims=True)
         alpha = w / jnp.maximum(denom, 1e-30)  # rows without neighbours: all 0
-        out = jnp.einsum("...ijh,...jhf->...ihf", alpha, xl)
-        out = out.reshape(out.shape[:-2] + (h * f,))
+        out = jnp.einsum("...hij,...hjf->...hif", alpha, xl)  # [..., H, N, F]
+        out = jnp.swapaxes(out, -2, -3).reshape(x.shape[:-2] + (n, h * f))
         return nn.elu(out)
+
+
+#: Backwards-compatible name.
+GATv2Layer = GATLayer
 
 
 def _conv_stack(x: Array, channels: Sequence[int], stride: int, prefix: str) -> Array:
@@ -171,12 +203,17 @@ class ActorCritic(nn.Module):
           uav_positions_m: ``[..., N, 3]`` (m), for range adjacency.
         """
         cfg = self.config
-        fl = _conv_stack(local, cfg.local_channels, cfg.local_stride, "local_conv")
-        fg = _conv_stack(global_map, cfg.global_channels, 1, "global_conv")
+        if cfg.encoder == "conv":
+            fl = _conv_stack(local, cfg.local_channels, cfg.local_stride, "local_conv")
+            fg = _conv_stack(global_map, cfg.global_channels, 1, "global_conv")
+        else:
+            flat = lambda x: x.reshape(x.shape[:-3] + (-1,))  # noqa: E731
+            fl = nn.relu(nn.Dense(cfg.local_features, name="local_enc")(flat(local)))
+            fg = nn.relu(nn.Dense(cfg.global_features, name="global_enc")(flat(global_map)))
         hc = nn.relu(nn.Dense(cfg.embed_dim, name="embed")(jnp.concatenate([fl, fg, vector], -1)))
         if cfg.use_gat:
             adj = adjacency_matrix(uav_positions_m, cfg.adjacency, cfg.comm_range_m)
-            h = GATv2Layer(cfg.gat_heads, cfg.gat_head_dim, name="gat")(hc, adj)
+            h = GATLayer(cfg.gat_heads, cfg.gat_head_dim, cfg.gat_version, name="gat")(hc, adj)
             z = jnp.concatenate([hc, h], -1)
         else:
             z = hc
@@ -234,14 +271,23 @@ def forward_flops_per_agent(
             c = co
         return fl, h * w * c
 
-    f1, d1 = conv(local_shape, cfg.local_channels, cfg.local_stride)
-    f2, d2 = conv(global_shape, cfg.global_channels, 1)
+    if cfg.encoder == "conv":
+        f1, d1 = conv(local_shape, cfg.local_channels, cfg.local_stride)
+        f2, d2 = conv(global_shape, cfg.global_channels, 1)
+    else:
+        d1, d2 = cfg.local_features, cfg.global_features
+        f1 = 2 * int(np.prod(local_shape)) * d1
+        f2 = 2 * int(np.prod(global_shape)) * d2
     flops = f1 + f2 + 2 * (d1 + d2 + vector_dim) * cfg.embed_dim
     z = cfg.embed_dim
     if cfg.use_gat:
         hf = cfg.gat_heads * cfg.gat_head_dim
-        flops += 2 * 2 * cfg.embed_dim * hf  # W_l, W_r
-        flops += num_agents * (3 * hf + 2 * hf)  # leaky-relu sum, score, weighted sum
+        if cfg.gat_version == "v2":
+            flops += 2 * 2 * cfg.embed_dim * hf  # W_l, W_r
+            flops += num_agents * (3 * hf + 2 * hf)  # pair sums + score, weighted sum
+        else:
+            flops += 2 * cfg.embed_dim * hf + 4 * hf  # W, the two score projections
+            flops += num_agents * (2 * cfg.gat_heads + 2 * hf)  # pair scores, weighted sum
         z += hf
     critic_in = z + (cfg.embed_dim if cfg.critic == "central" else 0)
     for d, out in ((z, num_actions), (critic_in, 1)):

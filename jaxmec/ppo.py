@@ -158,11 +158,6 @@ def compute_gae(
     return adv, adv + values
 
 
-def _expand(x: Array, ndim: int) -> Array:
-    """Append trailing unit axes to ``x`` until it has ``ndim`` axes."""
-    return x.reshape(x.shape + (1,) * (ndim - x.ndim))
-
-
 def num_updates_for(total_steps: int, cfg: PPOConfig) -> int:
     """Updates needed for ``total_steps`` env-slots per seed (at least 1)."""
     return max(1, total_steps // (cfg.num_envs * cfg.num_steps))
@@ -213,13 +208,24 @@ def make_init(
 
 
 def make_update_step(
-    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int
+    env: Any,
+    net: ActorCritic,
+    cfg: PPOConfig,
+    num_updates: int,
+    seed_axis: str | None = None,
 ) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
-    """One PPO update ``(state, env_params) -> (state, metrics)`` (scalars), for one seed."""
+    """One PPO update ``(state, env_params) -> (state, metrics)`` (scalars), for one seed.
+
+    ``seed_axis``: the ``axis_name`` of an enclosing ``jax.vmap`` over seeds, if
+    any. It lets the "any env truncated?" test be reduced over seeds, so that
+    ``V(final_obs)`` stays behind a real ``lax.cond`` (computed on truncation
+    slots only) instead of becoming a ``select`` that runs it every slot.
+    """
+    if cfg.num_envs % cfg.num_minibatches:
+        raise ValueError("num_envs must be a multiple of num_minibatches")
     tx = make_optimizer(cfg, num_updates)
     step_env = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    batch = cfg.num_envs * cfg.num_steps
-    mb_size = batch // cfg.num_minibatches
+    mb_envs = cfg.num_envs // cfg.num_minibatches
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
         params = state.params
@@ -240,8 +246,11 @@ def make_update_step(
             done = term | jnp.asarray(trunc, bool)
             boot = jnp.asarray(trunc, bool) & ~term
             # V(final_obs) only matters on truncated slots; skip the forward otherwise.
+            any_boot = jnp.any(boot)
+            if seed_axis is not None:
+                any_boot = jax.lax.pmax(any_boot.astype(jnp.int32), seed_axis) > 0
             next_final = jax.lax.cond(
-                jnp.any(boot),
+                any_boot,
                 lambda: jnp.where(boot[:, None], net.apply_obs(params, info["final_obs"])[1], 0.0),
                 lambda: jnp.zeros_like(value),
             )
@@ -294,28 +303,28 @@ def make_update_step(
             total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
             return total, (pg, vl, ent, kl)
 
+        # Leaves [T, B, ...]. A minibatch is a block of mb_envs whole env
+        # trajectories (envs are i.i.d., so blocks in a random order per epoch
+        # replace a full shuffle; this avoids a gather of the whole rollout).
         data = (traj.obs, traj.action, traj.log_prob, traj.value, adv, targets)
-        data = jax.tree.map(lambda x: x.reshape((batch,) + x.shape[2:]), data)
 
         def epoch(carry: tuple, _: None) -> tuple[tuple, tuple]:
             p, o, rng = carry
             rng, k = jax.random.split(rng)
-            perm = jax.random.permutation(k, batch)
-            shuffled = jax.tree.map(
-                lambda x: jnp.take(x, perm, axis=0).reshape(
-                    (cfg.num_minibatches, mb_size) + x.shape[1:]
-                ),
-                data,
-            )
+            order = jax.random.permutation(k, cfg.num_minibatches)
 
-            def minibatch(c: tuple, mb: tuple) -> tuple[tuple, tuple]:
+            def minibatch(c: tuple, idx: Array) -> tuple[tuple, tuple]:
                 p, o = c
+                mb = jax.tree.map(
+                    lambda x: jax.lax.dynamic_slice_in_dim(x, idx * mb_envs, mb_envs, axis=1),
+                    data,
+                )
                 (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, mb)
                 updates, o = tx.update(grads, o, p)
                 p = optax.apply_updates(p, updates)
                 return (p, o), aux
 
-            (p, o), aux = jax.lax.scan(minibatch, (p, o), shuffled)
+            (p, o), aux = jax.lax.scan(minibatch, (p, o), order)
             return (p, o, rng), aux
 
         (params, opt_state, rng), (pg, vl, ent, kl) = jax.lax.scan(
@@ -346,13 +355,19 @@ def make_update_step(
 
 
 def make_update_chunk(
-    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int, chunk: int
+    env: Any,
+    net: ActorCritic,
+    cfg: PPOConfig,
+    num_updates: int,
+    chunk: int,
+    seed_axis: str | None = None,
 ) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
     """``chunk`` updates in one ``lax.scan``: ``(state, env_params) -> (state, metrics [chunk])``.
 
-    Not jitted here: the runner wraps it in ``jax.jit(jax.vmap(...))`` over seeds.
+    Not jitted here: the runner wraps it in
+    ``jax.jit(jax.vmap(..., in_axes=(0, None), axis_name=seed_axis))`` over seeds.
     """
-    update = make_update_step(env, net, cfg, num_updates)
+    update = make_update_step(env, net, cfg, num_updates, seed_axis)
 
     def run_chunk(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
         return jax.lax.scan(lambda s, _: update(s, env_params), state, None, length=chunk)
