@@ -389,16 +389,17 @@ def slot_metrics(mos: ArrayLike, present: ArrayLike, association: ArrayLike) -> 
         ``1..N`` the UAVs.
     """
     present_f = jnp.asarray(present).astype(jnp.float32)
-    assoc = jnp.asarray(association, jnp.float32) * present_f[..., None, :]
+    # One reduction over vehicles gives the per-AP load; everything else derives from it.
+    load = (jnp.asarray(association, jnp.float32) * present_f[..., None, :]).sum(-1)  # [..., A]
     n_present = present_f.sum(-1)
     denom = jnp.maximum(n_present, 1.0)
     total = (jnp.asarray(mos) * present_f).sum(-1)
-    served_uav = assoc[..., 1:, :].sum((-2, -1))
-    served_any = assoc.sum((-2, -1))
+    served_uav = load[..., 1:].sum(-1)
+    served_any = served_uav + load[..., 0]
     return SlotMetrics(
         mean_mos=jnp.where(n_present > 0, total / denom, 1.0),
         total_mos=total,
         offloading_rate=served_uav / denom,
-        uavs_offloading=(assoc[..., 1:, :].sum(-1) > 0).astype(jnp.float32).sum(-1),
+        uavs_offloading=(load[..., 1:] > 0).astype(jnp.float32).sum(-1),
         outage_share=(n_present - served_any) / denom,
     )

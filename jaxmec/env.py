@@ -99,6 +99,7 @@ class SlotResult(struct.PyTreeNode):
     vehicle_xy: Any  # [M, 2] m
     mos: Any  # [M]
     association: Any  # [N + 1, M] one-hot, AP 0 = BS
+    load: Any  # [N + 1] vehicles served per AP
     short: Any  # [K] bool
     metrics: Any  # dict of scalars
 
@@ -205,12 +206,13 @@ class UAVMecEnv:
         cand_xy = self._lattice_xyz(jnp.concatenate([cand, jnp.zeros((cand.shape[0], 1), jnp.int32)], -1), params)[
             :, :2
         ]
-        d_bs = jnp.linalg.norm(cand_xy - params.bs_position_m, axis=-1)
+        dist = lambda a, b: jnp.sqrt((a[..., 0] - b[..., 0]) ** 2 + (a[..., 1] - b[..., 1]) ** 2)  # noqa: E731
+        d_bs = dist(cand_xy, params.bs_position_m)
         # Points are spread: each next point maximises its distance to the BS and to those chosen.
         # Ties (symmetric layouts) go to the lowest index, so the choice is deterministic.
         def pick(min_d, _):
             i = jnp.argmax(min_d)
-            d_new = jnp.linalg.norm(cand_xy - cand_xy[i], axis=-1)
+            d_new = dist(cand_xy, cand_xy[i])
             return jnp.minimum(min_d, d_new), i
 
         _, idx = jax.lax.scan(pick, d_bs, None, length=n)
@@ -231,7 +233,7 @@ class UAVMecEnv:
         fallback = jax.random.uniform(k_fallback, (n, 2)) * params.trace.area
 
         def lloyd(c, _):
-            d2 = ((pos[None, :, :] - c[:, None, :]) ** 2).sum(-1)  # [n, M]
+            d2 = (pos[None, :, 0] - c[:, None, 0]) ** 2 + (pos[None, :, 1] - c[:, None, 1]) ** 2  # [n, M]
             near = d2 == d2.min(0, keepdims=True)
             w = (near & present[None, :]).astype(jnp.float32)
             cnt = w.sum(-1, keepdims=True)
@@ -285,21 +287,30 @@ class UAVMecEnv:
         snr = jnp.concatenate([bs_snr[None, :], uav_snr], axis=0)  # [N+1, M]
         eligible = jnp.concatenate([jnp.ones((1, pos.shape[0]), bool), in_cov], axis=0) & present[None, :]
         assoc = channel.associate_max_snr(snr, eligible, params.snr_threshold)
-        load = assoc.sum(-1)  # [N+1]
+        load = assoc.sum(-1)  # [N+1] vehicles per AP (absent vehicles are never associated)
+        # Rates only for the serving link of each vehicle: select SNR, bandwidth and load first,
+        # then one log per vehicle (instead of one per AP-vehicle pair).
+        on_bs = assoc[0]
+        on_uav = 1.0 - on_bs
+        sel_snr = (assoc * snr).sum(0)
+        sel_load = (assoc * load[:, None]).sum(0)
         if cfg.bs_model == "psd":
-            bs_rate = channel.shared_rate(params.bs_bandwidth_hz, bs_snr, load[0])
+            bandwidth = on_bs * params.bs_bandwidth_hz + on_uav * params.uav_bandwidth_hz
+            rate = channel.shared_rate(bandwidth, sel_snr, sel_load)
         else:
             bs_rate = channel.bs_rate_paper(bs_gain, params.bs_power_w, params.bs_bandwidth_hz,
                                             params.bs_noise_psd_w_hz, load[0], params.bs_subchannels)
-        uav_rate = channel.shared_rate(params.uav_bandwidth_hz, uav_snr, load[1:, None])
-        rate = (assoc * jnp.concatenate([bs_rate[None, :], uav_rate], axis=0)).sum(0)
+            uav_rate = channel.shared_rate(params.uav_bandwidth_hz, sel_snr, sel_load)
+            rate = on_bs * bs_rate + on_uav * uav_rate
+        served = assoc.sum(0)  # [M] 1 if any AP serves the vehicle
+        rate = rate * served
         mos = channel.mos_from_rate(rate, params.mos_rtt_s, params.mos_file_size_bit, params.mos_mss_bit,
                                     params.mos_c1, params.mos_c2)
         m = channel.slot_metrics(mos, present, assoc)
         metrics = dict(m._asdict())
         metrics["short_blocks"] = n_short.astype(jnp.float32)
         return SlotResult(uav_xyz=uav, active=active, present=present, vehicle_xy=pos, mos=mos,
-                          association=assoc, short=short, metrics=metrics)
+                          association=assoc, load=load, short=short, metrics=metrics)
 
     # --------------------------------------------------------------- observation
     def _raster_cells(self, xy: Array, params: EnvParams) -> Array:
@@ -319,20 +330,19 @@ class UAVMecEnv:
         uc = self._raster_cells(res.uav_xyz[:, :2], params)  # [N, 2]
         scale = (r * r) / m_slots
         veh = jnp.stack([present_f, poor_f], axis=-1) * scale  # [M, 2]
-        raster = jnp.zeros((r * r, 3), jnp.float32)
+        # Channel 3 (own UAV) stays 0 in the shared raster; it is added as a constant below.
+        raster = jnp.zeros((r * r, 4), jnp.float32)
         raster = raster.at[vc[:, 0] * r + vc[:, 1], :2].add(veh)
         raster = raster.at[uc[:, 0] * r + uc[:, 1], 2].add(1.0)
-        shared = raster.reshape(r, r, 3)  # vehicles, poor QoE, all UAVs
 
-        # Local window (gather from the zero-padded raster); the own UAV is always at the centre.
+        # Local window: one gather from the zero-padded raster, then the own UAV (always at the
+        # centre) moves from the "other UAVs" channel to the "own UAV" channel.
         p = w // 2
-        padded = jnp.pad(shared, ((p, p), (p, p), (0, 0)))
-        win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1], 0), (w, w, 3)))(uc)  # [N,w,w,3]
-        centre = jnp.zeros((w, w), jnp.float32).at[p, p].set(1.0)
-        own_local = jnp.broadcast_to(centre, (n, w, w))
-        local = jnp.concatenate(
-            [win[..., :2], (win[..., 2] - own_local)[..., None], own_local[..., None]], axis=-1
-        )
+        padded = jnp.pad(raster.reshape(r, r, 4), ((p, p), (p, p), (0, 0)))
+        win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1], 0), (w, w, 4)))(uc)  # [N,w,w,4]
+        own_adjust = np.zeros((w, w, 4), np.float32)
+        own_adjust[p, p, 2], own_adjust[p, p, 3] = -1.0, 1.0
+        local = win + own_adjust
 
         # Global map = the raster average-pooled to G x G, computed directly by scatter-adding into
         # pooled cells (cheaper than pooling the raster); the own UAV is a one-hot of its pooled cell.
@@ -353,10 +363,11 @@ class UAVMecEnv:
         ).reshape(n, g, g, 4)
 
         # Vector features.
-        served = (res.association[1:] * present_f[None, :]).sum(-1)  # [N]
+        served = res.load[1:]  # [N]
         n_present = jnp.maximum(present_f.sum(), 1.0)
         blocks = params.trace.block_centres  # [K, 2]
-        dk2 = ((blocks[None, :, :] - res.uav_xyz[:, None, :2]) ** 2).sum(-1)  # [N, K] m^2
+        # Explicit components: a reduction over a size-2 axis is very slow on XLA:CPU.
+        dk2 = (blocks[None, :, 0] - res.uav_xyz[:, None, 0]) ** 2 + (blocks[None, :, 1] - res.uav_xyz[:, None, 1]) ** 2
         shortage = ((dk2 <= params.coverage_radius_m**2) & res.short[None, :]).any(-1)
         vector = jnp.stack(
             [
