@@ -17,6 +17,7 @@ from jaxmec.errors import JaxmecError
 #: Modules that contribute subcommands, in ``--help`` order.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "jaxmec.traces.cli",
+    "jaxmec.train_cli",
 )
 
 

@@ -86,6 +86,12 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     #: Normalise advantages per minibatch.
     norm_adv: bool = True
+    #: PPO2-style value clipping (``clip_eps`` around the old value). Off by
+    #: default: with returns of tens (reward ``mos``) it caps the critic's
+    #: progress at ``clip_eps`` per update.
+    clip_value: bool = False
+    #: Rewards are multiplied by this before GAE (metrics are unscaled).
+    reward_scale: float = 1.0
 
 
 @struct.dataclass
@@ -158,6 +164,25 @@ def compute_gae(
     return adv, adv + values
 
 
+def bootstrap_values(
+    values: Array, last_value: Array, final_values: Array, truncated: Array
+) -> Array:
+    """Next-state values for GAE under auto-reset.
+
+    Args:
+      values: ``[T, B, ...]`` ``V(obs_t)`` of the rollout.
+      last_value: ``[B, ...]`` ``V`` of the observation after the last slot.
+      final_values: ``[T, B, ...]`` ``V(final_obs_t)`` (used where truncated).
+      truncated: ``[T, B]`` bool, truncated and not terminated.
+
+    Returns:
+      ``[T, B, ...]``: ``V(final_obs_t)`` on truncated slots, else ``V(obs_{t+1})``.
+    """
+    nxt = jnp.concatenate([values[1:], last_value[None]], axis=0)
+    mask = truncated.reshape(truncated.shape + (1,) * (values.ndim - truncated.ndim))
+    return jnp.where(mask, final_values, nxt)
+
+
 def num_updates_for(total_steps: int, cfg: PPOConfig) -> int:
     """Updates needed for ``total_steps`` env-slots per seed (at least 1)."""
     return max(1, total_steps // (cfg.num_envs * cfg.num_steps))
@@ -224,7 +249,8 @@ def make_update_step(
     if cfg.num_envs % cfg.num_minibatches:
         raise ValueError("num_envs must be a multiple of num_minibatches")
     tx = make_optimizer(cfg, num_updates)
-    step_env = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    # The env's batched step (resets behind a lax.cond) when it has one.
+    step_env = getattr(env, "step_batch", None) or jax.vmap(env.step, in_axes=(0, 0, 0, None))
     mb_envs = cfg.num_envs // cfg.num_minibatches
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
@@ -270,11 +296,11 @@ def make_update_step(
 
         # ---------------- GAE ----------------
         _, last_val = net.apply_obs(params, last_obs)  # [B, N]
-        next_vals = jnp.concatenate([traj.value[1:], last_val[None]], axis=0)
-        boot = traj.done & ~traj.terminated
-        next_vals = jnp.where(boot[..., None], traj.next_value_final, next_vals)
+        next_vals = bootstrap_values(
+            traj.value, last_val, traj.next_value_final, traj.done & ~traj.terminated
+        )
         adv, targets = compute_gae(
-            traj.reward[..., None],
+            traj.reward[..., None] * cfg.reward_scale,
             traj.value,
             next_vals,
             traj.terminated[..., None],
@@ -296,8 +322,11 @@ def make_update_step(
             pg = -jnp.mean(
                 jnp.minimum(ratio * a, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * a)
             )
-            v_clip = old_v + jnp.clip(v - old_v, -cfg.clip_eps, cfg.clip_eps)
-            vl = 0.5 * jnp.mean(jnp.maximum((v - tgt) ** 2, (v_clip - tgt) ** 2))
+            if cfg.clip_value:
+                v_clip = old_v + jnp.clip(v - old_v, -cfg.clip_eps, cfg.clip_eps)
+                vl = 0.5 * jnp.mean(jnp.maximum((v - tgt) ** 2, (v_clip - tgt) ** 2))
+            else:
+                vl = 0.5 * jnp.mean((v - tgt) ** 2)
             ent = jnp.mean(_entropy(logits))
             kl = jnp.mean((ratio - 1.0) - log_ratio)
             total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
@@ -406,3 +435,50 @@ def make_act(net: ActorCritic) -> Callable[[Any, Any, Array, bool], Array]:
 def build_network(num_actions: int, net_cfg: NetworkConfig, use_gat: bool) -> ActorCritic:
     """The actor-critic for ``magcdrl`` (``use_gat=True``) or ``ac`` (``False``)."""
     return ActorCritic(num_actions, dataclasses.replace(net_cfg, use_gat=use_gat))
+
+
+# ----------------------------------------------------------------------------
+# Registry factories (jaxmec.algorithms): magcdrl and ac
+# ----------------------------------------------------------------------------
+def _make_ppo_algorithm(cfg: Any, env: Any, env_params: Any, use_gat: bool, name: str) -> Any:
+    from jaxmec.algorithms import SEED_AXIS, Algorithm
+    from jaxmec.gat import forward_flops_per_agent, param_count
+
+    net = build_network(env.num_actions, cfg.network, use_gat)
+    n_up = cfg.num_updates
+    init = make_init(env, net, cfg.ppo, n_up)
+    act = make_act(net)
+    obs0, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), env_params)
+    shapes = jax.eval_shape(lambda k, o: init_params(net, k, o), jax.random.PRNGKey(0), obs0)
+    describe = {
+        "parameters": param_count(shapes),
+        "flops_per_agent_forward": forward_flops_per_agent(
+            net.config,
+            env.num_actions,
+            env.num_agents,
+            tuple(obs0.local.shape[-3:]),
+            tuple(obs0.global_map.shape[-3:]),
+            int(obs0.vector.shape[-1]),
+        ),
+    }
+    return Algorithm(
+        name=name,
+        init=init,
+        make_chunk=lambda k: make_update_chunk(env, net, cfg.ppo, n_up, k, SEED_AXIS),
+        act=lambda params, obs, key: act(params, obs, key, True),
+        act_stochastic=lambda params, obs, key: act(params, obs, key, False),
+        policy_params=lambda state: state.params,
+        num_updates=n_up,
+        steps_per_update=cfg.steps_per_update,
+        describe=describe,
+    )
+
+
+def make_magcdrl(cfg: Any, env: Any, env_params: Any) -> Any:
+    """Registry factory: M-AGCDRL (CNN + GAT actor-critic) trained with PPO."""
+    return _make_ppo_algorithm(cfg, env, env_params, True, "magcdrl")
+
+
+def make_ac(cfg: Any, env: Any, env_params: Any) -> Any:
+    """Registry factory: the ordinary actor-critic (no GAT) trained with PPO."""
+    return _make_ppo_algorithm(cfg, env, env_params, False, "ac")

@@ -1,0 +1,125 @@
+"""PPO pieces: GAE (with truncation bootstrapping) against NumPy, tracing, a tiny train."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmec.env import EnvConfig, UAVMecEnv
+from jaxmec.gat import ActorCritic, NetworkConfig
+from jaxmec.ppo import (
+    METRIC_NAMES,
+    PPOConfig,
+    bootstrap_values,
+    compute_gae,
+    make_init,
+    make_train,
+    make_update_chunk,
+)
+from jaxmec.traces.synthetic import make_synthetic_trace
+
+
+def numpy_gae(r, v, v_next, term, done, gamma, lam):
+    t_len = len(r)
+    adv = np.zeros(t_len)
+    nxt = 0.0
+    for t in reversed(range(t_len)):
+        delta = r[t] + gamma * (1.0 - term[t]) * v_next[t] - v[t]
+        nxt = delta + gamma * lam * (1.0 - done[t]) * nxt
+        adv[t] = nxt
+    return adv, adv + v
+
+
+def test_gae_hand_computed_with_truncation() -> None:
+    gamma, lam = 0.9, 0.8
+    # 5 slots; the episode is truncated after slot 2 (auto-reset), obs_3 is a reset obs.
+    r = np.array([1.0, 0.5, 2.0, -1.0, 0.25])
+    v = np.array([3.0, 2.5, 2.0, 10.0, 9.0])  # V(obs_t); V(obs_3) = value of the reset obs
+    v_last = 8.0  # V(obs_5)
+    v_final = 4.0  # V(final_obs_2), the last obs of the finished episode
+    trunc = np.array([False, False, True, False, False])
+    # By hand: next values are [2.5, 2.0, v_final (not 10.0, not 0), 9.0, v_last].
+    nv = np.asarray(
+        bootstrap_values(
+            jnp.asarray(v)[:, None],
+            jnp.asarray([v_last]),
+            jnp.full((5, 1), v_final),
+            jnp.asarray(trunc)[:, None],
+        )
+    )[:, 0]
+    np.testing.assert_allclose(nv, [2.5, 2.0, 4.0, 9.0, 8.0])
+    adv, tgt = compute_gae(
+        jnp.asarray(r), jnp.asarray(v), jnp.asarray(nv), jnp.zeros(5, bool),
+        jnp.asarray(trunc), gamma, lam,
+    )
+    ref_adv, ref_tgt = numpy_gae(r, v, nv, np.zeros(5), trunc.astype(float), gamma, lam)
+    np.testing.assert_allclose(np.asarray(adv), ref_adv, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(tgt), ref_tgt, rtol=1e-6)
+    # Spot-check slot 2 by hand: delta = 2 + 0.9 * 4 - 2 = 3.6, and no carry across the reset.
+    assert abs(float(adv[2]) - 3.6) < 1e-6
+    # Terminated (not truncated) slots bootstrap with 0.
+    adv_t, _ = compute_gae(
+        jnp.asarray(r), jnp.asarray(v), jnp.asarray(nv), jnp.asarray(trunc),
+        jnp.asarray(trunc), gamma, lam,
+    )
+    assert abs(float(adv_t[2]) - (2.0 - 2.0)) < 1e-6
+
+
+def test_gae_broadcasts_over_agents() -> None:
+    key = jax.random.PRNGKey(0)
+    r = jax.random.normal(key, (6, 3))
+    v = jax.random.normal(jax.random.PRNGKey(1), (6, 3, 4))
+    nv = jax.random.normal(jax.random.PRNGKey(2), (6, 3, 4))
+    done = jax.random.uniform(jax.random.PRNGKey(3), (6, 3)) < 0.3
+    adv, _ = compute_gae(r[..., None], v, nv, jnp.zeros_like(done)[..., None], done[..., None],
+                         0.9, 0.95)
+    for b in range(3):
+        for i in range(4):
+            ref, _ = numpy_gae(np.asarray(r[:, b]), np.asarray(v[:, b, i]), np.asarray(nv[:, b, i]),
+                               np.zeros(6), np.asarray(done[:, b], float), 0.9, 0.95)
+            np.testing.assert_allclose(np.asarray(adv[:, b, i]), ref, rtol=1e-5, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    trace = make_synthetic_trace(0, num_seeds=2, num_frames=40, num_slots=20)
+    env = UAVMecEnv(EnvConfig(num_uavs=3, episode_slots=6), trace)
+    cfg = PPOConfig(num_envs=4, num_steps=5, update_epochs=2, num_minibatches=2)
+    net = ActorCritic(env.num_actions, NetworkConfig(embed_dim=8, local_features=8,
+                                                     global_features=4, gat_head_dim=4,
+                                                     head_hidden=(8,)))
+    return env, env.default_params(), cfg, net
+
+
+def test_update_chunk_traces_once(tiny) -> None:
+    env, params, cfg, net = tiny
+    chunk = make_update_chunk(env, net, cfg, 10, 2, "seed")
+    chunk = jax.jit(jax.vmap(chex.assert_max_traces(chunk, n=1), in_axes=(0, None),
+                             axis_name="seed"))
+    init = jax.jit(jax.vmap(make_init(env, net, cfg, 10), in_axes=(0, None)))
+    state = init(jax.random.split(jax.random.PRNGKey(0), 2), params)
+    for _ in range(3):
+        state, metrics = chunk(state, params)
+    assert int(state.update[0]) == 6
+    assert set(METRIC_NAMES) <= set(metrics)
+    for name in ("mean_mos", "policy_loss", "value_loss", "entropy", "approx_kl"):
+        assert np.all(np.isfinite(np.asarray(metrics[name]))), name
+    # 5 slots per update, episodes of 6 slots: some updates finish episodes, some do not.
+    fin = np.asarray(metrics["episodes_finished"])
+    ret = np.asarray(metrics["episode_return"])
+    assert np.all(np.isnan(ret[fin == 0])) and np.all(np.isfinite(ret[fin > 0]))
+    assert fin.sum() > 0
+
+
+def test_make_train_vmapped_over_seeds(tiny) -> None:
+    env, params, cfg, net = tiny
+    train = jax.jit(jax.vmap(make_train(env, net, cfg, 3), in_axes=(0, None)))
+    state, metrics = train(jax.random.split(jax.random.PRNGKey(1), 2), params)
+    assert metrics["mean_mos"].shape == (2, 3)
+    assert np.all(np.asarray(state.update) == 3)
+    # Different seeds give different parameters.
+    leaf = jax.tree.leaves(state.params)[0]
+    assert not np.allclose(np.asarray(leaf[0]), np.asarray(leaf[1]))

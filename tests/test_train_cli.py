@@ -1,0 +1,173 @@
+"""The train/eval CLI: config errors, no clobbering, a tiny run, resume equivalence."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxmec.cli import main
+from jaxmec.errors import ConfigError
+from jaxmec.train_config import TrainConfig, from_dict, parse_set, to_dict
+
+# Identical programs (the straight and the resumed run) compile once.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+TINY = [
+    "--scenario", "synthetic", "--uavs", "3", "--envs", "4", "--seeds", "2",
+    "--total-steps", "80",  # 4 updates of 4 envs x 5 slots
+    "--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2",
+    "--set", "updates_per_chunk=2", "--set", "checkpoint_every=2",
+    "--set", "env.episode_slots=6",
+    "--set", "network.embed_dim=8", "--set", "network.local_features=8",
+    "--set", "network.gat_head_dim=4", "--set", "network.head_hidden=[8]",
+    "--no-progress",
+]
+LEARNING_COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl")
+
+
+# ----------------------------------------------------------------------------- config
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ({"bogus": 1}, "bogus"),
+        ({"ppo": {"lr_typo": 1e-3}}, "ppo.lr_typo"),
+        ({"num_uavs": "five"}, "num_uavs"),
+        ({"num_uavs": 0}, "num_uavs"),
+        ({"ppo": {"gamma": 1.5}}, "ppo.gamma"),
+        ({"ppo": {"num_envs": 6, "num_minibatches": 4}}, "ppo.num_minibatches"),
+        ({"network": {"adjacency": "ring"}}, "network.adjacency"),
+        ({"network": {"head_hidden": [8, 0]}}, "network.head_hidden"),
+        ({"ppo": {"anneal_lr": 1}}, "ppo.anneal_lr"),
+        ({"checkpoint_every": 5, "updates_per_chunk": 2}, "checkpoint_every"),
+    ],
+)
+def test_config_errors_name_the_field(data: dict, field: str) -> None:
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        from_dict(data)
+
+
+def test_config_roundtrip_and_set() -> None:
+    over = parse_set(["ppo.lr=1e-3", "env.reward=mos", "network.head_hidden=[16, 16]"])
+    cfg = from_dict(over)
+    assert cfg.ppo.lr == 1e-3 and cfg.env == {"reward": "mos"}
+    assert cfg.network.head_hidden == (16, 16)
+    assert from_dict(json.loads(json.dumps(to_dict(cfg)))) == cfg
+    assert TrainConfig().num_updates >= 1
+
+
+def test_cli_config_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    toml = tmp_path / "c.toml"
+    toml.write_text("[ppo]\nnum_envs = -3\n")
+    assert main(["train", "--out", str(tmp_path / "r"), "--config", str(toml)]) == 2
+    assert "ppo.num_envs" in capsys.readouterr().err
+    toml.write_text("not = [valid toml\n")
+    assert main(["train", "--out", str(tmp_path / "r"), "--config", str(toml)]) == 2
+    assert "invalid TOML" in capsys.readouterr().err
+    assert main(["train", "--out", str(tmp_path / "r"), "--algo", "nope"]) == 2
+    assert "algo" in capsys.readouterr().err
+
+
+def test_no_clobber(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    assert main(["train", "--out", str(out), *TINY]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "precious"
+
+
+# ----------------------------------------------------------------------------- runs
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    base = tmp_path_factory.mktemp("runs")
+    jax.config.update("jax_compilation_cache_dir", str(base / "xla_cache"))
+    straight, split = base / "straight", base / "split"
+    assert main(["train", "--out", str(straight), *TINY]) == 0
+    assert main(["train", "--out", str(split), "--stop-after-updates", "2", *TINY]) == 0
+    assert main(["train", "--out", str(split), "--resume", *TINY]) == 0
+    return {"straight": straight, "split": split}
+
+
+def _rows(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_tiny_run_outputs(runs: dict[str, Path]) -> None:
+    run = runs["straight"]
+    for name in ("config.json", "run.json", "metrics.jsonl", "metrics.csv"):
+        assert (run / name).is_file(), name
+    rows = _rows(run)
+    assert [(r["update"], r["seed"]) for r in rows] == [(u, s) for u in (1, 2, 3, 4) for s in (0, 1)]
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    for col in ("episode_return", "mean_mos", "offloading_rate", "uavs_offloading",
+                "outage_share", "policy_loss", "value_loss", "entropy", "approx_kl",
+                "sps", "wall_time_s", "update", "env_steps"):
+        assert col in header, col
+    info = json.loads((run / "run.json").read_text())
+    assert info["status"] == "finished" and info["describe"]["parameters"] > 0
+    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
+
+
+def test_resume_equals_straight_run(runs: dict[str, Path]) -> None:
+    a, b = _rows(runs["straight"]), _rows(runs["split"])
+    assert [(r["update"], r["seed"]) for r in a] == [(r["update"], r["seed"]) for r in b]
+    for ra, rb in zip(a, b, strict=True):
+        for col in LEARNING_COLS:
+            if ra[col] is None:
+                assert rb[col] is None
+            else:
+                np.testing.assert_allclose(rb[col], ra[col], rtol=1e-5, atol=1e-6, err_msg=col)
+    # And the final parameters agree.
+    from jaxmec.evaluate import load_run
+
+    pa = load_run(runs["straight"])[4].params
+    pb = load_run(runs["split"])[4].params
+    for la, lb in zip(jax.tree.leaves(pa), jax.tree.leaves(pb), strict=True):
+        np.testing.assert_allclose(np.asarray(lb), np.asarray(la), rtol=1e-5, atol=1e-6)
+
+
+def test_resume_rejects_changed_config(runs: dict[str, Path], capsys) -> None:
+    args = [a if a != "2" else "3" for a in TINY]  # --seeds 2 -> 3 (and chunk sizes)
+    assert main(["train", "--out", str(runs["split"]), "--resume", *args]) == 2
+    assert "differs" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_eval_json(runs: dict[str, Path], capsys) -> None:
+    out = runs["straight"] / "eval_test.json"
+    assert main(["eval", "--run", str(runs["straight"]), "--episodes", "2",
+                 "--replicates", "2", "-o", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert set(res["policies"]) == {"trained", "trained_sampled", "random", "static"}
+    for pol in res["policies"].values():
+        for m in ("mean_mos", "offloading_rate", "uavs_offloading"):
+            assert np.isfinite(pol[m]["mean"]) and pol[m]["n"] == 2
+    assert "trained" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_learning_bar(tmp_path: Path) -> None:
+    """grid10, N = 5, 3 seeds, <= 5 min on 2 cores: trained beats random and static.
+
+    The margin must exceed the 95% CIs (across the 3 seeds / replicates). The
+    sampled policy is the one that clears the bar at this budget (see docs/training.md).
+    """
+    out = tmp_path / "bar"
+    assert main([
+        "train", "--scenario", "grid10", "--uavs", "5", "--seeds", "3",
+        "--total-steps", "400000", "--out", str(out), "--no-progress",
+        "--set", "env.reward='mos'", "--set", "ppo.num_envs=64", "--set", "ppo.num_steps=25",
+        "--set", "ppo.update_epochs=3", "--set", "ppo.reward_scale=0.1",
+        "--set", "checkpoint_every=50",
+    ]) == 0
+    from jaxmec.evaluate import evaluate_run
+
+    res = evaluate_run(out, episodes=32)["policies"]
+    best = res["trained_sampled"]["mean_mos"]
+    for ref in ("random", "static"):
+        r = res[ref]["mean_mos"]
+        assert best["mean"] - r["mean"] > best["ci95"] + r["ci95"], (ref, best, r)
