@@ -13,8 +13,9 @@ To add an algorithm (``qlearning``, ``random``, ...)::
     from jaxmec.algorithms import Algorithm, register
     register("qlearning", make_qlearning)   # make_qlearning(cfg, env, env_params) -> Algorithm
 
-Built-ins: ``magcdrl`` (CNN + GAT actor-critic, PPO) and ``ac`` (the same
-without the GAT).
+Built-ins: ``magcdrl`` (CNN + GAT actor-critic, PPO), ``ac`` (the same
+without the GAT), and the baselines of :mod:`jaxmec.baselines`: ``qlearning``,
+``om-qlearning``, ``random``, ``static``, ``greedy``.
 """
 
 from __future__ import annotations
@@ -64,6 +65,11 @@ AlgoFactory = Callable[[Any, Any, Any], Algorithm]
 ALGORITHMS: dict[str, AlgoFactory | str] = {
     "magcdrl": "jaxmec.ppo:make_magcdrl",
     "ac": "jaxmec.ppo:make_ac",
+    "qlearning": "jaxmec.baselines.registry:make_qlearning",
+    "om-qlearning": "jaxmec.baselines.registry:make_om_qlearning",
+    "random": "jaxmec.baselines.registry:make_random",
+    "static": "jaxmec.baselines.registry:make_static",
+    "greedy": "jaxmec.baselines.registry:make_greedy",
 }
 
 

@@ -481,7 +481,7 @@ class UAVMecEnv:
         return obs, state, reward, terminated, truncated, info
 
     def step_batch(
-        self, keys: Array, state: EnvState, actions: Array, params: EnvParams
+        self, keys: Array, state: EnvState, actions: Array, params: EnvParams, axis_name: str | None = None
     ) -> tuple[Observation, EnvState, Array, Array, Array, dict[str, Any]]:
         """:meth:`step` for a batch of ``B`` envs, computing resets only in slots where one ends.
 
@@ -490,7 +490,10 @@ class UAVMecEnv:
         "any env done", so synchronised episodes (the trainer's case) pay for
         a reset once per episode instead of every slot.
 
-        Args: ``keys [B, 2]``, ``state`` batched ``[B, ...]``, ``actions [B, N]``.
+        Args: ``keys [B, 2]``, ``state`` batched ``[B, ...]``, ``actions [B, N]``;
+        ``axis_name``: the name of an enclosing ``vmap`` (e.g. over training
+        seeds). The "any env done" predicate is then reduced over it too, so the
+        ``cond`` stays a real branch instead of becoming a ``select``.
         """
         split = jax.vmap(jax.random.split)(keys)  # [B, 2, 2]
         k_step, k_reset = split[:, 0], split[:, 1]
@@ -504,7 +507,10 @@ class UAVMecEnv:
             pick = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
             return jax.tree_util.tree_map(pick, obs_re, obs_st), jax.tree_util.tree_map(pick, state_re, state_st)
 
-        obs, state = jax.lax.cond(done.any(), with_reset, lambda _: (obs_st, state_st), None)
+        any_done = done.any()
+        if axis_name is not None:
+            any_done = jax.lax.pmax(any_done.astype(jnp.int32), axis_name) > 0
+        obs, state = jax.lax.cond(any_done, with_reset, lambda _: (obs_st, state_st), None)
         info["final_obs"] = obs_st
         return obs, state, reward, terminated, truncated, info
 

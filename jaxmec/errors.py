@@ -21,3 +21,7 @@ class TraceError(JaxmecError, ValueError):
 
 class SumoError(JaxmecError, RuntimeError):
     """A SUMO tool (netgenerate, netconvert, randomTrips, libsumo) failed."""
+
+
+class TrainingError(JaxmecError, RuntimeError):
+    """Training went wrong at run time (e.g. a non-finite loss); names the update."""

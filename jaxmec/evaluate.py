@@ -10,7 +10,12 @@ same episodes:
 - ``trained``: training seed ``r``'s policy, greedy (argmax over legal moves);
 - ``trained_sampled``: the same policy, actions sampled (as it was trained);
 - ``random``: uniform over the legal moves;
-- ``static``: action 0 ("stay") every slot: the initial deployment.
+- ``static``: action 0 ("stay") every slot: the initial deployment;
+- ``greedy``: each UAV moves toward the densest lattice cell not yet covered
+  (``jaxmec.baselines.policies``; reads the env state);
+- ``oracle`` / ``bs_only``: the greedy-sequential oracle placement of every slot
+  (ignores the movement limit) and no UAV serving, on the same episodes; every
+  row then carries ``share_of_oracle_gain`` = (MOS - BS only) / (oracle - BS only).
 
 Per replicate the slot metrics are averaged over slots and episodes; the
 report gives the mean over replicates with a 95% Student-t confidence
@@ -76,6 +81,19 @@ def static_policy(params: Any, obs: Any, key: Any) -> Any:
     return jnp.zeros(obs.action_mask.shape[:-1], jnp.int32)
 
 
+def make_greedy_policy(env: Any, env_params: Any) -> Callable[..., Any]:
+    """The ``greedy`` reference (toward the densest uncovered cells); reads the env state."""
+    from jaxmec.baselines import policies as bp
+
+    act5 = bp.make_act(env, bp.PolicyConfig(policy="greedy"), env_params)
+
+    def greedy(params: Any, obs: Any, key: Any, env_state: Any) -> Any:
+        return act5(None, obs, env_state, key, True)
+
+    greedy.needs_env_state = True  # type: ignore[attr-defined]
+    return greedy
+
+
 def make_episode_runner(
     env: Any, policy: Callable[[Any, Any, Any], Any], episodes: int
 ) -> Callable[[Any, Any, Any], dict[str, Any]]:
@@ -95,9 +113,11 @@ def make_episode_runner(
         def slot(carry: tuple, k: Any) -> tuple[tuple, dict[str, Any]]:
             obs, state = carry
             k_act, k_env = jax.random.split(k)
-            actions = jax.vmap(policy, in_axes=(None, 0, 0))(
-                policy_params, obs, jax.random.split(k_act, episodes)
-            )
+            keys = jax.random.split(k_act, episodes)
+            if getattr(policy, "needs_env_state", False):
+                actions = jax.vmap(policy, in_axes=(None, 0, 0, 0))(policy_params, obs, keys, state)
+            else:
+                actions = jax.vmap(policy, in_axes=(None, 0, 0))(policy_params, obs, keys)
             obs, state, reward, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
                 jax.random.split(k_env, episodes), state, actions, env_params
             )
@@ -168,8 +188,13 @@ def evaluate_run(
     replicates: int | None = None,
     seed: int = 12345,
     references: bool = True,
+    oracle: bool = True,
 ) -> dict[str, Any]:
-    """Evaluate a run (see the module docstring); returns a JSON-ready dict."""
+    """Evaluate a run (see the module docstring); returns a JSON-ready dict.
+
+    ``oracle``: also play the greedy-sequential oracle and "BS only" on the same
+    episodes and report every policy's ``share_of_oracle_gain``.
+    """
     import jax
 
     from jaxmec.errors import ConfigError
@@ -188,7 +213,10 @@ def evaluate_run(
     if references:
         policies["random"] = (random_policy, [None] * n_ref)
         policies["static"] = (static_policy, [None] * n_ref)
+        policies["greedy"] = (make_greedy_policy(env, env_params), [None] * n_ref)
     res = evaluate_policies(env, env_params, policies, episodes, seed)
+    if oracle:
+        add_oracle_references(env, env_params, res, episodes, seed, max(len(v) for _, v in policies.values()))
     n_bank = load_trace_seeds(cfg)
     held_out = cfg.eval_trace_seeds if n_bank > cfg.eval_trace_seeds > 0 else 0
     return {
@@ -204,6 +232,35 @@ def evaluate_run(
     }
 
 
+def add_oracle_references(
+    env: Any, env_params: Any, res: dict[str, Any], episodes: int, seed: int, replicates: int
+) -> None:
+    """Add ``oracle`` and ``bs_only`` rows (same episode draws) and ``share_of_oracle_gain`` to ``res``.
+
+    The share of a policy is ``(MOS - MOS_bs_only) / (MOS_oracle - MOS_bs_only)``
+    per replicate (replicate ``r`` of every policy plays the same episodes), then
+    mean +- 95% CI across replicates.
+    """
+    import jax
+
+    from jaxmec.baselines.oracle import reference_rollouts
+
+    base = jax.random.PRNGKey(seed)
+    run = jax.jit(lambda k: reference_rollouts(env, env_params, k, episodes))
+    rows: dict[str, list[dict[str, float]]] = {"oracle": [], "bs_only": []}
+    for r in range(replicates):
+        orc, bso = jax.device_get(run(jax.random.fold_in(base, r)))
+        for name, per_slot in (("oracle", orc), ("bs_only", bso)):
+            rows[name].append({m: float(np.mean(per_slot[m])) for m in EVAL_METRICS if m in per_slot})
+    for name, reps in rows.items():
+        res[name] = {"replicates": reps, **{m: mean_ci([rep[m] for rep in reps]) for m in reps[0]}}
+    o = [rep["mean_mos"] for rep in rows["oracle"]]
+    b = [rep["mean_mos"] for rep in rows["bs_only"]]
+    for row in res.values():
+        shares = [(rep["mean_mos"] - b[i]) / (o[i] - b[i]) for i, rep in enumerate(row["replicates"])]
+        row["share_of_oracle_gain"] = mean_ci(shares)
+
+
 def load_trace_seeds(cfg: Any) -> int:
     """Seeds in the run's full trace bank."""
     from jaxmec.runner import load_trace
@@ -213,13 +270,13 @@ def load_trace_seeds(cfg: Any) -> int:
 
 def format_table(result: dict[str, Any]) -> str:
     """A plain-text table of mean +- 95% CI per policy and metric."""
-    cols = ("mean_mos", "offloading_rate", "uavs_offloading", "outage_share")
+    cols = ("mean_mos", "offloading_rate", "uavs_offloading", "share_of_oracle_gain")
     lines = [
         f"{result['algo']} on {result['scenario']} (N={result['num_uavs']}), "
         f"{result['episodes_per_replicate']} episodes x replicates, 95% CI across replicates",
         f"{'policy':<16}" + "".join(f"{c:>24}" for c in cols),
     ]
     for name, r in result["policies"].items():
-        cells = "".join(f"{r[c]['mean']:>15.4f} +- {r[c]['ci95']:<6.4f}" for c in cols)
+        cells = "".join(f"{r[c]['mean']:>15.4f} +- {r[c]['ci95']:<6.4f}" if c in r else f"{'-':>24}" for c in cols)
         lines.append(f"{name:<16}{cells}  (n={r['mean_mos']['n']})")
     return "\n".join(lines)

@@ -85,6 +85,11 @@ class NetworkConfig:
     head_hidden: tuple[int, ...] = (32,)
     #: ``"local"`` (V_i from ``[hc_i, h_i]``) or ``"central"`` (adds ``mean_j hc_j``).
     critic: Literal["local", "central"] = "local"
+    #: Append the agent index in binary (this many bits, 0 = off; 6 bits cover N <= 64) to
+    #: the vector features. Weights stay shared and any N runs the same network, but agents
+    #: can break symmetry: a deterministic (greedy) shared policy otherwise sends co-located
+    #: UAVs, whose observations are identical, the same way forever.
+    agent_id_bits: int = 6
 
 
 def adjacency_matrix(
@@ -210,6 +215,11 @@ class ActorCritic(nn.Module):
             flat = lambda x: x.reshape(x.shape[:-3] + (-1,))  # noqa: E731
             fl = nn.relu(nn.Dense(cfg.local_features, name="local_enc")(flat(local)))
             fg = nn.relu(nn.Dense(cfg.global_features, name="global_enc")(flat(global_map)))
+        if cfg.agent_id_bits:
+            n = vector.shape[-2]
+            bits = (jnp.arange(n)[:, None] >> jnp.arange(cfg.agent_id_bits)[None, :]) & 1  # [N, bits]
+            vector = jnp.concatenate([vector, jnp.broadcast_to(bits.astype(vector.dtype),
+                                                               vector.shape[:-1] + (cfg.agent_id_bits,))], -1)
         hc = nn.relu(nn.Dense(cfg.embed_dim, name="embed")(jnp.concatenate([fl, fg, vector], -1)))
         if cfg.use_gat:
             adj = adjacency_matrix(uav_positions_m, cfg.adjacency, cfg.comm_range_m)
@@ -278,7 +288,7 @@ def forward_flops_per_agent(
         d1, d2 = cfg.local_features, cfg.global_features
         f1 = 2 * int(np.prod(local_shape)) * d1
         f2 = 2 * int(np.prod(global_shape)) * d2
-    flops = f1 + f2 + 2 * (d1 + d2 + vector_dim) * cfg.embed_dim
+    flops = f1 + f2 + 2 * (d1 + d2 + vector_dim + cfg.agent_id_bits) * cfg.embed_dim
     z = cfg.embed_dim
     if cfg.use_gat:
         hf = cfg.gat_heads * cfg.gat_head_dim

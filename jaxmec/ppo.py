@@ -26,6 +26,7 @@ All functions here are written for *one* seed; the runner ``vmap``s them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -61,15 +62,15 @@ class PPOConfig:
     """PPO hyper-parameters (static, hashable)."""
 
     #: Parallel environments per seed.
-    num_envs: int = 256
+    num_envs: int = 64
     #: Rollout length per update (slots).
-    num_steps: int = 50
+    num_steps: int = 25
     #: Adam learning rate.
     lr: float = 2.5e-3
     #: Linearly anneal the learning rate to 0 over the run.
     anneal_lr: bool = True
     #: Epochs over each rollout.
-    update_epochs: int = 2
+    update_epochs: int = 3
     #: Minibatches per epoch (the ``num_envs * num_steps`` env-slots are split).
     num_minibatches: int = 2
     #: Discount (the paper: 0.9).
@@ -91,7 +92,7 @@ class PPOConfig:
     #: progress at ``clip_eps`` per update.
     clip_value: bool = False
     #: Rewards are multiplied by this before GAE (metrics are unscaled).
-    reward_scale: float = 1.0
+    reward_scale: float = 0.1
 
 
 @struct.dataclass
@@ -250,7 +251,10 @@ def make_update_step(
         raise ValueError("num_envs must be a multiple of num_minibatches")
     tx = make_optimizer(cfg, num_updates)
     # The env's batched step (resets behind a lax.cond) when it has one.
-    step_env = getattr(env, "step_batch", None) or jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    if hasattr(env, "step_batch"):
+        step_env = functools.partial(env.step_batch, axis_name=seed_axis)
+    else:
+        step_env = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     mb_envs = cfg.num_envs // cfg.num_minibatches
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:

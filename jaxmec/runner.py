@@ -7,7 +7,8 @@ chunks: updates the tqdm bar (env-steps/s, mean MOS, episode return), writes
 orbax checkpoints of the *whole* state (parameters, optimiser state, env
 states, observations, PRNG keys, update counters) every ``checkpoint_every``
 updates. ``resume=True`` restores the latest checkpoint and continues; the
-result equals an uninterrupted run (tests/test_train_cli.py checks it).
+result equals an uninterrupted run (tests/test_train_cli.py and
+tests/test_faults.py check it, the latter with SIGKILLs at random points).
 
 Run directory layout::
 
@@ -16,26 +17,46 @@ Run directory layout::
     OUT/metrics.jsonl     one JSON object per (update, seed)
     OUT/metrics.csv       the same as CSV
     OUT/checkpoints/<update>/   orbax checkpoints (latest ``keep_checkpoints``)
+    OUT/.jaxmec.lock      advisory lock held by the training process
+
+Fault handling (docs/reliability.md): every file is written atomically (temp
+file + fsync + rename; orbax commits each checkpoint directory by renaming a
+temporary one). Metrics are written *before* the checkpoint of the same
+update, so a checkpoint always has its rows; on resume, rows after the
+restored checkpoint are dropped and the files rewritten, unfinished orbax
+temporaries and stale temp files are removed, and a checkpoint that fails to
+restore is moved to ``OUT/checkpoints.corrupt/`` in favour of the previous
+one. SIGINT/SIGTERM stop after the current chunk with a checkpoint (the
+summary's ``interrupted`` names the signal; the CLI exits with 130/143). A
+non-finite loss or parameter raises :class:`jaxmec.errors.TrainingError`
+naming the update; the last good checkpoint is kept. Before anything is
+compiled or written, :func:`estimate_memory` is compared with
+:func:`memory_limit` and an over-large run is refused.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import math
 import os
 import platform
+import re
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from jaxmec.errors import ConfigError, JaxmecError
+from jaxmec.errors import ConfigError, JaxmecError, TrainingError
 from jaxmec.train_config import TrainConfig, load_json, save_json, to_dict
 
 #: CSV columns (in order); every row also has them in metrics.jsonl.
@@ -60,21 +81,56 @@ CSV_COLUMNS: tuple[str, ...] = (
 #: Seconds between rewrites of the metrics files (and always at checkpoints / the end).
 METRICS_FLUSH_S: float = 5.0
 
+#: Loss-like metrics watched by the NaN guard. A key that has never been finite in a
+#: run (``nan`` by design, e.g. a baseline's ``policy_loss``) is not watched.
+LOSS_KEYS: tuple[str, ...] = ("policy_loss", "value_loss", "entropy", "approx_kl")
+
+#: Environment variable overriding the memory limit (bytes, ``512M``, ``8G``... or ``none``).
+MEMORY_LIMIT_ENV: str = "JAXMEC_MEMORY_LIMIT"
+
+#: Test-only fault injection: the policy parameters are set to NaN just before this
+#: update (1-based) runs, so the NaN guard must stop the run there.
+FAULT_NAN_ENV: str = "JAXMEC_FAULT_NAN_AT_UPDATE"
+
+#: Files of a run directory written with :func:`atomic_write_text` (stale temps are removed).
+RUN_FILES: tuple[str, ...] = ("config.json", "run.json", "metrics.jsonl", "metrics.csv")
+
+LOCK_NAME: str = ".jaxmec.lock"
+
 
 # ----------------------------------------------------------------------------- files
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder + rename."""
+    """Write ``text`` to ``path`` via a temporary file in the same folder + fsync + rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    with contextlib.suppress(OSError):  # make the rename durable (best effort)
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+
+def remove_stale_temps(out_dir: Path) -> list[Path]:
+    """Delete temp files left by an :func:`atomic_write_text` that was killed; returns them."""
+    removed = []
+    for name in RUN_FILES:
+        for p in Path(out_dir).glob(f".{name}.*.tmp"):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                removed.append(p)
+    return removed
 
 
 def _json_value(x: Any) -> Any:
@@ -96,11 +152,29 @@ def write_metrics(out_dir: Path, rows: list[dict[str, Any]]) -> None:
 
 
 def read_metrics(out_dir: Path) -> list[dict[str, Any]]:
-    """Rows of ``metrics.jsonl`` (``None`` for missing/NaN values); [] if absent."""
+    """Rows of ``metrics.jsonl`` (``None`` for missing/NaN values); [] if absent.
+
+    Raises JaxmecError naming the file and line if a row is not a JSON object
+    with integer ``update`` and ``seed``.
+    """
     p = Path(out_dir) / "metrics.jsonl"
     if not p.is_file():
         return []
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+    rows = []
+    for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise JaxmecError(f"{p}: line {i}: not valid JSON ({exc})") from exc
+        if not (
+            isinstance(row, dict)
+            and all(isinstance(row.get(k), int) and not isinstance(row.get(k), bool) for k in ("update", "seed"))
+        ):
+            raise JaxmecError(f"{p}: line {i}: expected an object with integer 'update' and 'seed'")
+        rows.append(row)
+    return rows
 
 
 # ----------------------------------------------------------------------------- env
@@ -160,6 +234,7 @@ def build_env(cfg: TrainConfig, split: str = "train", trace: Any = None) -> tupl
     return env, jax.device_put(params)
 
 
+
 # ----------------------------------------------------------------------------- run
 def versions() -> dict[str, str]:
     """Versions of the stack (for run.json and benchmarks)."""
@@ -179,15 +254,17 @@ def versions() -> dict[str, str]:
     }
 
 
-def prepare_run_dir(out_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> TrainConfig:
-    """Create/validate the run directory; returns the config to use.
+def check_run_dir(out_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> TrainConfig:
+    """Validate the run directory without writing anything; returns the config to use.
 
-    New run: refuses a non-empty directory unless ``overwrite``. Resume: the
-    saved config is used; ``cfg`` must equal it (ConfigError listing the
-    differing fields otherwise).
+    New run: refuses a non-empty directory unless ``overwrite`` (and a path that
+    is a file). Resume: the saved config is used; ``cfg`` must equal it
+    (ConfigError listing the differing fields otherwise).
     """
     out_dir = Path(out_dir)
     if resume:
+        if not out_dir.is_dir():
+            raise ConfigError(f"--resume: {out_dir} is not a run directory (it does not exist)")
         saved = load_json(out_dir / "config.json")
         a, b = to_dict(saved), to_dict(cfg)
         diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
@@ -197,43 +274,292 @@ def prepare_run_dir(out_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bo
                 f"{', '.join(diff)}; resume continues the saved configuration unchanged"
             )
         return saved
-    if out_dir.exists() and any(out_dir.iterdir()):
-        if not overwrite:
-            raise JaxmecError(
-                f"{out_dir}: run directory exists and is not empty; pass --overwrite to replace "
-                f"it or --resume to continue it"
-            )
-        shutil.rmtree(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    save_json(cfg, out_dir / "config.json")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise JaxmecError(f"{out_dir}: exists and is not a directory")
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise JaxmecError(
+            f"{out_dir}: run directory exists and is not empty; pass --overwrite to replace "
+            f"it or --resume to continue it"
+        )
     return cfg
 
 
-def _checkpoint_manager(out_dir: Path, keep: int) -> Any:
+def prepare_run_dir(out_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> TrainConfig:
+    """:func:`check_run_dir`, then (new run) create the directory and write ``config.json``."""
+    out_dir = Path(out_dir)
+    cfg = check_run_dir(out_dir, cfg, resume, overwrite)
+    if not resume:
+        create_run_dir(out_dir, cfg, overwrite)
+    return cfg
+
+
+def create_run_dir(out_dir: Path, cfg: TrainConfig, overwrite: bool) -> None:
+    """(Re)create a new run's directory and write its ``config.json``."""
+    if out_dir.exists() and any(out_dir.iterdir()):
+        if not overwrite:  # pragma: no cover - check_run_dir refused it already
+            raise JaxmecError(f"{out_dir}: run directory exists and is not empty")
+        shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_json(cfg, out_dir / "config.json")
+
+
+@contextlib.contextmanager
+def run_lock(out_dir: Path) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``OUT/.jaxmec.lock`` (one trainer per run directory)."""
+    import fcntl
+
+    path = Path(out_dir) / LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            other = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise JaxmecError(
+                f"{out_dir}: another jaxmec process (pid {other}) is training in this run "
+                f"directory; wait for it or stop it first"
+            ) from exc
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+# ----------------------------------------------------------------------------- memory
+_SIZE_RE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:e[+-]?[0-9]+)?)\s*([kmgtp]?)(i?b)?\s*$", re.IGNORECASE)
+
+
+def parse_bytes(text: str, what: str = "--memory-limit") -> int | None:
+    """``"123"``, ``"512M"``, ``"8G"``, ``"1.5TiB"`` (powers of 1024) -> bytes; ``none``/``off`` -> None."""
+    t = str(text).strip()
+    if t.lower() in ("none", "off", "unlimited"):
+        return None
+    m = _SIZE_RE.match(t)
+    if not m:
+        raise ConfigError(
+            f"{what}: expected a size in bytes with an optional K/M/G/T suffix (e.g. 8G) or 'none', got {text!r}"
+        )
+    value = float(m.group(1)) * 1024 ** "_KMGTP".index((m.group(2) or "_").upper())
+    if not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{what}: expected a positive size, got {text!r}")
+    return int(value)
+
+
+def _mem_available() -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def memory_limit(limit: str | int | None = None) -> tuple[int | None, str]:
+    """``(bytes or None, where it came from)``: the memory a run may use.
+
+    Precedence: ``limit`` (the ``--memory-limit`` flag) > ``$JAXMEC_MEMORY_LIMIT`` >
+    the accelerator's free memory (non-CPU JAX backend) > ``MemAvailable`` of
+    ``/proc/meminfo``. ``None`` bytes: no check (``none``, or nothing known).
+    """
+    if limit is not None:
+        return (limit if isinstance(limit, int) else parse_bytes(limit)), "--memory-limit"
+    env = os.environ.get(MEMORY_LIMIT_ENV)
+    if env:
+        return parse_bytes(env, f"${MEMORY_LIMIT_ENV}"), f"${MEMORY_LIMIT_ENV}"
+    import jax
+
+    if jax.default_backend() != "cpu":
+        try:
+            st = jax.devices()[0].memory_stats() or {}
+            if "bytes_limit" in st:
+                free = int(st["bytes_limit"]) - int(st.get("bytes_in_use", 0))
+                return free, f"free memory of {jax.devices()[0].device_kind}"
+        except Exception:  # noqa: BLE001 - no stats on this backend: fall back to host memory
+            pass
+    return _mem_available(), "MemAvailable in /proc/meminfo"
+
+
+def _nbytes(tree: Any) -> int:
+    import jax
+
+    return int(sum(math.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
+
+
+def _network_floats_per_agent(cfg: TrainConfig, n_agents: int, n_actions: int, obs1: Any) -> int:
+    """Activations of one agent's forward pass (floats), from the NetworkConfig."""
+    net = cfg.network
+    floats = net.local_features + net.global_features + net.embed_dim
+    floats += 2 * net.gat_heads * net.gat_head_dim + net.gat_heads * n_agents  # GAT values + scores
+    floats += 2 * sum(net.head_hidden) + n_actions + 1 + net.embed_dim  # heads (+ central critic)
+    if net.encoder == "conv":
+        for shape, chans, stride in (
+            (getattr(obs1, "local", None), net.local_channels, net.local_stride),
+            (getattr(obs1, "global_map", None), net.global_channels, 1),
+        ):
+            if shape is None:
+                continue
+            h, w = int(shape.shape[-3]), int(shape.shape[-2])
+            for c in chans:
+                h, w = max(1, (h - 3) // stride + 1), max(1, (w - 3) // stride + 1)
+                floats += c * h * w
+    return int(floats)
+
+
+def estimate_memory(cfg: TrainConfig, env: Any, env_params: Any, algo: Any, abstract_state: Any) -> dict[str, int]:
+    """Bytes a run needs at its peak, by part (``total`` = their sum); see docs/reliability.md.
+
+    * ``state``: the training state of all seeds, exact (``jax.eval_shape`` of the init:
+      parameters, Adam moments, env states, observations, keys).
+    * ``rollout``: ``seeds x num_steps x num_envs x (2 x obs_bytes + N x 8 x 4)``: the
+      observations of every slot (and the final observations kept for truncation
+      bootstrapping) plus 8 float32 per agent (action, log-prob, value, reward, done,
+      advantage, target, mask).
+    * ``activations``: ``seeds x (num_envs x num_steps / num_minibatches) x N x 3 x 4 x
+      (obs_floats_per_agent + hidden_floats_per_agent)``: one minibatch's forward
+      activations, their gradients and the input, float32.
+    * ``gradients``: ``seeds x parameters x 4`` bytes.
+    * ``env_params``: the trace bank and constants on the device (once).
+    """
+    import jax
+
+    seeds, envs, steps = cfg.num_seeds, cfg.ppo.num_envs, cfg.ppo.num_steps
+    obs1, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), env_params)
+    obs_bytes = _nbytes(obs1)
+    n = int(env.num_agents)
+    obs_floats_agent = -(-obs_bytes // (4 * n))
+    hidden = _network_floats_per_agent(cfg, n, int(env.num_actions), obs1)
+    mb = max(1, envs * steps // max(1, cfg.ppo.num_minibatches))
+    params = int(algo.describe.get("parameters", 0) or 0)
+    parts = {
+        "state": _nbytes(abstract_state),
+        "rollout": seeds * steps * envs * (2 * obs_bytes + n * 8 * 4),
+        "activations": seeds * mb * n * 3 * 4 * (obs_floats_agent + hidden),
+        "gradients": seeds * params * 4,
+        "env_params": _nbytes(env_params),
+    }
+    parts["total"] = sum(parts.values())
+    return parts
+
+
+def _fmt_bytes(b: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(b) < 1024 or unit == "PiB":
+            return f"{b:.0f} {unit}" if unit == "B" else f"{b:.1f} {unit}"
+        b /= 1024
+    return f"{b:.1f} PiB"  # pragma: no cover
+
+
+def check_memory(estimate: dict[str, int], limit: str | int | None = None) -> None:
+    """Raise ConfigError naming the estimate and the limit if the run does not fit."""
+    lim, source = memory_limit(limit)
+    if lim is None or estimate["total"] <= lim:
+        return
+    parts = ", ".join(f"{k} {_fmt_bytes(v)}" for k, v in estimate.items() if k != "total")
+    raise ConfigError(
+        f"memory: this run needs an estimated {_fmt_bytes(estimate['total'])} "
+        f"({estimate['total']} bytes: {parts}) but the limit is {_fmt_bytes(lim)} ({lim} bytes, "
+        f"{source}); reduce --envs, --seeds, ppo.num_steps or the network, raise "
+        f"ppo.num_minibatches, or set --memory-limit / ${MEMORY_LIMIT_ENV} (see docs/reliability.md)"
+    )
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def _checkpoint_manager(out_dir: Path, keep: int, read_only: bool = False) -> Any:
     import orbax.checkpoint as ocp
 
-    opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
+    if read_only:
+        opts = ocp.CheckpointManagerOptions(read_only=True, create=False)
+    else:  # the training process (under run_lock) also removes unfinished saves
+        opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
     return ocp.CheckpointManager((Path(out_dir) / "checkpoints").absolute(), options=opts)
 
 
+def _first_line(exc: BaseException, n: int = 300) -> str:
+    text = str(exc).strip().splitlines()
+    msg = f"{type(exc).__name__}: {text[0] if text else ''}"
+    return msg if len(msg) <= n else msg[: n - 3] + "..."
+
+
+def checkpoint_steps(out_dir: Path) -> list[int]:
+    """Finished checkpoint steps (ascending); orbax temporaries are ignored."""
+    d = Path(out_dir) / "checkpoints"
+    if not d.is_dir():
+        return []
+    return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
+
+
 def restore_state(out_dir: Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
-    """Restore the latest (or ``step``) checkpoint into the structure of ``abstract_state``."""
+    """Restore the latest (or ``step``) checkpoint into the structure of ``abstract_state``.
+
+    Raises JaxmecError if there is none, or naming the checkpoint and the cause if
+    it cannot be restored (corrupt, or written by a different configuration).
+    """
     import orbax.checkpoint as ocp
 
-    mngr = _checkpoint_manager(out_dir, 1000)
-    step = mngr.latest_step() if step is None else step
+    steps = checkpoint_steps(out_dir)
+    step = (steps[-1] if steps else None) if step is None else step
     if step is None:
         raise JaxmecError(f"{out_dir}: no checkpoint to restore")
-    state = mngr.restore(step, args=ocp.args.StandardRestore(abstract_state))
-    mngr.close()
+    if step not in steps:
+        raise JaxmecError(f"{out_dir}: no checkpoint {step} (found: {steps or 'none'})")
+    mngr = _checkpoint_manager(out_dir, 1000, read_only=True)
+    try:
+        state = mngr.restore(step, args=ocp.args.StandardRestore(abstract_state))
+    except Exception as exc:  # noqa: BLE001 - orbax/tensorstore raise many kinds
+        raise JaxmecError(
+            f"{Path(out_dir) / 'checkpoints' / str(step)}: cannot restore this checkpoint into the "
+            f"training state of the run's configuration (corrupt, or written by a different "
+            f"config or jaxmec version): {_first_line(exc)}"
+        ) from exc
+    finally:
+        mngr.close()
     return state, int(step)
 
 
+def restore_latest_good(out_dir: Path, abstract_state: Any) -> tuple[Any, int] | None:
+    """Restore the newest checkpoint that restores; newer broken ones move to ``checkpoints.corrupt/``.
+
+    Returns None when there is no checkpoint. If none restores, raises the newest
+    one's error and moves nothing (e.g. a run dir from an incompatible config).
+    """
+    steps = checkpoint_steps(out_dir)
+    errors: list[tuple[int, JaxmecError]] = []
+    for step in reversed(steps):
+        try:
+            result = restore_state(out_dir, abstract_state, step)
+        except JaxmecError as exc:
+            errors.append((step, exc))
+            continue
+        if errors:
+            aside = Path(out_dir) / "checkpoints.corrupt"
+            aside.mkdir(exist_ok=True)
+            for bad, exc in errors:
+                dst = aside / f"{bad}-{int(time.time())}"
+                os.replace(Path(out_dir) / "checkpoints" / str(bad), dst)
+                print(f"jaxmec: warning: {exc}; moved it to {dst}, resuming from checkpoint {step}",
+                      file=sys.stderr)
+        return result
+    if errors:
+        raise errors[0][1]
+    return None
+
+
 def make_algorithm(cfg: TrainConfig, env: Any, env_params: Any) -> Any:
-    """The registered algorithm of ``cfg.algo``."""
+    """The registered algorithm of ``cfg.algo`` (model-building errors become ConfigError)."""
     from jaxmec import algorithms
 
-    return algorithms.get(cfg.algo)(cfg, env, env_params)
+    factory = algorithms.get(cfg.algo)
+    try:
+        return factory(cfg, env, env_params)
+    except JaxmecError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - e.g. a network that does not fit the obs shapes
+        raise ConfigError(
+            f"algo {cfg.algo!r}: cannot build the model for this configuration (check network.* "
+            f"and env.*): {_first_line(exc)}"
+        ) from exc
 
 
 def init_states(cfg: TrainConfig, algo: Any, env_params: Any) -> Any:
@@ -244,6 +570,77 @@ def init_states(cfg: TrainConfig, algo: Any, env_params: Any) -> Any:
     return jax.jit(jax.vmap(algo.init, in_axes=(0, None)))(keys, env_params)
 
 
+def abstract_states(cfg: TrainConfig, algo: Any, env_params: Any) -> Any:
+    """Shapes/dtypes of :func:`init_states` (traced, not compiled)."""
+    import jax
+    import orbax.checkpoint as ocp
+
+    try:
+        shapes = jax.eval_shape(lambda p: init_states(cfg, algo, p), env_params)
+    except JaxmecError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError(
+            f"algo {cfg.algo!r}: cannot build the training state for this configuration (check "
+            f"network.*, ppo.* and env.*): {_first_line(exc)}"
+        ) from exc
+    return jax.tree.map(ocp.utils.to_shape_dtype_struct, shapes)
+
+
+# ----------------------------------------------------------------------------- guards
+class _StopOnSignal:
+    """SIGINT/SIGTERM set ``signum`` (the loop then checkpoints and stops); a second one aborts."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        print(
+            f"\njaxmec: {signal.Signals(signum).name} received: stopping after the current chunk and "
+            f"writing a checkpoint (send it again to abort without one)",
+            file=sys.stderr,
+        )
+
+    def __enter__(self) -> _StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def _nonfinite_params(params: Any) -> bool:
+    import jax
+
+    for x in jax.tree.leaves(params):
+        a = np.asarray(x)
+        if a.dtype.kind in "fc" and not np.isfinite(a).all():
+            return True
+    return False
+
+
+def _poison_params(state: Any) -> Any:
+    """Test hook (:data:`FAULT_NAN_ENV`): NaN parameters."""
+    import jax
+    import jax.numpy as jnp
+
+    if not hasattr(state, "params") or not hasattr(state, "replace"):
+        raise JaxmecError(f"${FAULT_NAN_ENV}: this algorithm's state has no 'params'")
+    nan = jax.tree.map(lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                       state.params)
+    return state.replace(params=nan)
+
+
+# ----------------------------------------------------------------------------- run
 def run(
     cfg: TrainConfig,
     out_dir: str | Path,
@@ -251,36 +648,71 @@ def run(
     overwrite: bool = False,
     progress: bool = True,
     stop_after: int | None = None,
+    memory_limit: str | int | None = None,
 ) -> dict[str, Any]:
     """Train (or continue) a run in ``out_dir``; returns a summary dict.
 
     ``stop_after``: stop after this many updates *in this call* (a checkpoint is
     written there), e.g. to split a run across sessions; ``--resume`` continues.
+    ``memory_limit``: bytes (or ``"8G"``, ``"none"``), see :func:`memory_limit`.
+    The summary has ``interrupted`` = the signal's name when SIGINT/SIGTERM
+    stopped the run (after a checkpoint). Raises TrainingError on a non-finite
+    loss or parameter (nothing of that chunk is saved).
     """
+    out_dir = Path(out_dir)
+    if stop_after is not None and stop_after < 1:
+        raise ConfigError(f"--stop-after-updates: expected a positive integer, got {stop_after}")
+    # Everything that can fail on bad input happens before anything is written.
+    cfg = check_run_dir(out_dir, cfg, resume, overwrite)
+    env, env_params = build_env(cfg, "train")
+    algo = make_algorithm(cfg, env, env_params)
+    abstract = abstract_states(cfg, algo, env_params)
+    check_memory(estimate_memory(cfg, env, env_params, algo, abstract), memory_limit)
+    if not resume:
+        create_run_dir(out_dir, cfg, overwrite)
+    with run_lock(out_dir):
+        return _run_locked(cfg, out_dir, env, env_params, algo, abstract, resume, progress, stop_after)
+
+
+def _run_locked(
+    cfg: TrainConfig,
+    out_dir: Path,
+    env: Any,
+    env_params: Any,
+    algo: Any,
+    abstract: Any,
+    resume: bool,
+    progress: bool,
+    stop_after: int | None,
+) -> dict[str, Any]:
     import jax
     import orbax.checkpoint as ocp
     from tqdm import tqdm
 
     from jaxmec.algorithms import SEED_AXIS
 
-    out_dir = Path(out_dir)
-    cfg = prepare_run_dir(out_dir, cfg, resume, overwrite)
-    env, env_params = build_env(cfg, "train")
-    algo = make_algorithm(cfg, env, env_params)
     total = algo.num_updates
-    state = init_states(cfg, algo, env_params)
     rows: list[dict[str, Any]] = []
     done_updates = 0
     wall_offset = 0.0
+    state = None
     if resume:
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
-        try:
-            state, done_updates = restore_state(out_dir, abstract)
-        except JaxmecError:
-            done_updates = 0  # crashed before the first checkpoint: start over
-        rows = [r for r in read_metrics(out_dir) if int(r["update"]) <= done_updates]
+        remove_stale_temps(out_dir)
+        restored = restore_latest_good(out_dir, abstract)
+        if restored is not None:
+            state, done_updates = restored
+        # Rows after the restored checkpoint are recomputed: drop them, keep one row per (update, seed).
+        by_key = {(r["update"], r["seed"]): r for r in read_metrics(out_dir) if r["update"] <= done_updates}
+        rows = [by_key[k] for k in sorted(by_key)]
+        missing = done_updates * cfg.num_seeds - len(rows)
+        if missing > 0:
+            print(f"jaxmec: warning: {out_dir / 'metrics.jsonl'} lacks {missing} row(s) up to update "
+                  f"{done_updates}; they are not recomputed", file=sys.stderr)
         if rows:
             wall_offset = float(rows[-1].get("wall_time_s") or 0.0)
+        write_metrics(out_dir, rows)
+    if state is None:  # new run, or crashed before the first checkpoint: start over
+        state = init_states(cfg, algo, env_params)
     run_info = {
         "algo": algo.name,
         "describe": algo.describe,
@@ -291,7 +723,12 @@ def run(
         "versions": versions(),
         "status": "running",
     }
-    atomic_write_text(out_dir / "run.json", json.dumps(run_info, indent=2) + "\n")
+
+    def write_info(**extra: Any) -> None:
+        run_info.update(extra)
+        atomic_write_text(out_dir / "run.json", json.dumps(run_info, indent=2) + "\n")
+
+    write_info()
 
     mngr = _checkpoint_manager(out_dir, cfg.keep_checkpoints)
     chunks: dict[int, Any] = {}
@@ -302,10 +739,22 @@ def run(
             chunks[k] = jax.jit(fn, donate_argnums=(0,))
         return chunks[k]
 
+    last_saved = done_updates if (resume and done_updates) else -1
+
     def save(step: int) -> None:
+        nonlocal last_saved
+        write_metrics(out_dir, rows)  # first: a checkpoint always has its metrics rows
+        if step in mngr.all_steps():  # pragma: no cover - e.g. a restored run stopped at once
+            last_saved = step
+            return
         mngr.save(step, args=ocp.args.StandardSave(state))
         mngr.wait_until_finished()
-        write_metrics(out_dir, rows)
+        last_saved = step
+
+    fault_nan = os.environ.get(FAULT_NAN_ENV)
+    fault_nan_at = int(fault_nan) if fault_nan and fault_nan.strip().isdigit() else None
+    watched = {k for k in LOSS_KEYS if any(r.get(k) is not None for r in rows)}
+    check_params = algo.policy_params(state) is not state
 
     target = total if stop_after is None else min(total, done_updates + stop_after)
     bar = tqdm(
@@ -314,58 +763,115 @@ def run(
     t_start = time.perf_counter()
     last_flush = t_start
     u = done_updates
+    stopper = _StopOnSignal()
     try:
-        while u < target:
-            k = cfg.updates_per_chunk
-            if cfg.checkpoint_every:
-                k = min(k, cfg.checkpoint_every - u % cfg.checkpoint_every)
-            k = min(k, target - u)
-            t0 = time.perf_counter()
-            state, metrics = get_chunk(k)(state, env_params)
-            metrics = jax.device_get(metrics)
-            dt = time.perf_counter() - t0
-            sps = k * algo.steps_per_update * cfg.num_seeds / dt
-            wall = wall_offset + time.perf_counter() - t_start
-            for i in range(k):
-                for s in range(cfg.num_seeds):
-                    row: dict[str, Any] = {
-                        "update": u + i + 1,
-                        "seed": s,
-                        "env_steps": (u + i + 1) * algo.steps_per_update,
-                    }
-                    for name, v in metrics.items():
-                        row[name] = float(np.asarray(v)[s, i])
-                    row["sps"] = sps
-                    row["wall_time_s"] = wall
-                    rows.append(row)
-            u += k
-            last = rows[-cfg.num_seeds :]
-            mos = np.nanmean([r["mean_mos"] for r in last])
-            rets = [r["episode_return"] for r in last if math.isfinite(r["episode_return"])]
-            bar.set_postfix(
-                sps=f"{sps:,.0f}",
-                mos=f"{mos:.3f}",
-                ret=f"{np.mean(rets):.2f}" if rets else "-",
-                refresh=False,
-            )
-            bar.update(k)
-            if (cfg.checkpoint_every and u % cfg.checkpoint_every == 0) or u == target:
+        with stopper:
+            while u < target and stopper.signum is None:
+                k = cfg.updates_per_chunk
+                if cfg.checkpoint_every:
+                    k = min(k, cfg.checkpoint_every - u % cfg.checkpoint_every)
+                k = min(k, target - u)
+                if fault_nan_at is not None and u < fault_nan_at <= u + k:
+                    state = _poison_params(state)
+                t0 = time.perf_counter()
+                state, metrics = get_chunk(k)(state, env_params)
+                metrics = jax.device_get(metrics)
+                dt = time.perf_counter() - t0
+                bad = _first_bad_update(metrics, watched, k)
+                if bad is None and check_params and _nonfinite_params(algo.policy_params(state)):
+                    bad = (0, "parameters")
+                if bad is not None:
+                    _diverged(out_dir, rows, write_info, u, k, bad, last_saved)
+                sps = k * algo.steps_per_update * cfg.num_seeds / dt
+                wall = wall_offset + time.perf_counter() - t_start
+                for i in range(k):
+                    for s in range(cfg.num_seeds):
+                        row: dict[str, Any] = {
+                            "update": u + i + 1,
+                            "seed": s,
+                            "env_steps": (u + i + 1) * algo.steps_per_update,
+                        }
+                        for name, v in metrics.items():
+                            row[name] = float(np.asarray(v)[s, i])
+                        row["sps"] = sps
+                        row["wall_time_s"] = wall
+                        rows.append(row)
+                watched |= {k_ for k_ in LOSS_KEYS if k_ in metrics and np.isfinite(metrics[k_]).any()}
+                u += k
+                last = rows[-cfg.num_seeds :]
+                mos = np.nanmean([r["mean_mos"] for r in last])
+                rets = [r["episode_return"] for r in last if math.isfinite(r["episode_return"])]
+                bar.set_postfix(
+                    sps=f"{sps:,.0f}",
+                    mos=f"{mos:.3f}",
+                    ret=f"{np.mean(rets):.2f}" if rets else "-",
+                    refresh=False,
+                )
+                bar.update(k)
+                if (cfg.checkpoint_every and u % cfg.checkpoint_every == 0) or u == target:
+                    save(u)
+                    last_flush = time.perf_counter()
+                elif time.perf_counter() - last_flush > METRICS_FLUSH_S:
+                    write_metrics(out_dir, rows)
+                    last_flush = time.perf_counter()
+            if stopper.signum is not None and u != last_saved:
                 save(u)
-                last_flush = time.perf_counter()
-            elif time.perf_counter() - last_flush > METRICS_FLUSH_S:
-                write_metrics(out_dir, rows)
-                last_flush = time.perf_counter()
     finally:
         bar.close()
         mngr.close()
-    run_info["status"] = "finished" if u >= total else "stopped"
-    run_info["updates_done"] = u
-    atomic_write_text(out_dir / "run.json", json.dumps(run_info, indent=2) + "\n")
+    interrupted = signal.Signals(stopper.signum).name if stopper.signum is not None else None
+    status = "finished" if u >= total else ("interrupted" if interrupted else "stopped")
+    write_info(status=status, updates_done=u)
     last = rows[-cfg.num_seeds :] if rows else []
-    return {
+    summary = {
         "out_dir": str(out_dir),
         "updates": u,
         "num_updates": total,
         "mean_mos": float(np.nanmean([r["mean_mos"] for r in last])) if last else float("nan"),
         "wall_time_s": rows[-1]["wall_time_s"] if rows else 0.0,
     }
+    if interrupted:
+        summary["interrupted"] = interrupted
+        summary["signal"] = int(stopper.signum)
+    return summary
+
+
+def _first_bad_update(metrics: dict[str, Any], watched: set[str], k: int) -> tuple[int, str] | None:
+    """``(index in chunk, names)`` of the first update with a non-finite watched loss, else None.
+
+    A loss key counts once it has been finite in this run (before or in this chunk).
+    """
+    bad_at: dict[int, list[str]] = {}
+    for key in LOSS_KEYS:
+        if key not in metrics:
+            continue
+        a = np.asarray(metrics[key], np.float64).reshape(-1, k)  # [seeds, K]
+        fin = np.isfinite(a)
+        if key not in watched and not fin.any():
+            continue  # nan by design for this algorithm
+        first_fin = int(np.argmax(fin.any(0))) if key not in watched else 0
+        for i in range(first_fin, k):
+            if not fin[:, i].all():
+                bad_at.setdefault(i, []).append(key)
+                break
+    if not bad_at:
+        return None
+    i = min(bad_at)
+    return i, ", ".join(bad_at[i])
+
+
+def _diverged(
+    out_dir: Path, rows: list[dict[str, Any]], write_info: Any, u: int, k: int,
+    bad: tuple[int, str], last_saved: int,
+) -> None:
+    """Record the failure and raise TrainingError (the chunk's state is discarded)."""
+    i, what = bad
+    where = f"update {u + i + 1}" if what != "parameters" else f"updates {u + 1}-{u + k}"
+    ckpt = (f"the last good checkpoint, checkpoints/{last_saved} (update {last_saved}), is kept"
+            if last_saved > 0 else "no checkpoint had been written yet")
+    msg = (f"training diverged: non-finite {what} at {where}; {ckpt}; nothing of that chunk was "
+           f"saved. Lower ppo.lr, ppo.reward_scale or ppo.max_grad_norm (a new run), or resume with "
+           f"--resume after fixing the cause")
+    write_metrics(out_dir, rows)
+    write_info(status="failed", error=msg, updates_done=u)
+    raise TrainingError(msg)

@@ -52,8 +52,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.no_progress,
         stop_after=args.stop_after_updates,
+        memory_limit=args.memory_limit,
     )
     print(json.dumps(summary))
+    if summary.get("interrupted"):
+        print(
+            f"jaxmec: interrupted by {summary['interrupted']} at update {summary['updates']} of "
+            f"{summary['num_updates']}; checkpoint written; continue with: jaxmec train --out "
+            f"{args.out} --resume",
+            file=sys.stderr,
+        )
+        return 128 + int(summary["signal"])
     return 0
 
 
@@ -66,6 +75,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         replicates=args.replicates,
         seed=args.seed,
         references=not args.no_references,
+        oracle=not args.no_oracle,
     )
     text = json.dumps(result, indent=2)
     out = args.output or f"{args.run}/eval.json"
@@ -125,6 +135,11 @@ def register(subparsers: Any) -> None:
         "--stop-after-updates", type=int, default=None,
         help="stop (with a checkpoint) after this many updates; continue with --resume",
     )
+    p.add_argument(
+        "--memory-limit", default=None, metavar="BYTES",
+        help="refuse runs whose estimated memory exceeds this (e.g. 8G, 512M, none); default "
+        "$JAXMEC_MEMORY_LIMIT, else the accelerator's free memory or MemAvailable",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
 
@@ -145,7 +160,9 @@ def register(subparsers: Any) -> None:
         help="replicates for the reference policies (default: the run's seeds, at least 3)",
     )
     e.add_argument("--seed", type=int, default=12345, help="PRNG seed of the episode draws")
-    e.add_argument("--no-references", action="store_true", help="skip random/static")
+    e.add_argument("--no-references", action="store_true", help="skip the random/static/greedy references")
+    e.add_argument("--no-oracle", action="store_true",
+                   help="skip the oracle and BS-only rows (and the share of oracle gain)")
     e.add_argument("-o", "--output", help="JSON output (default RUN/eval.json)")
     e.add_argument("--json", action="store_true", help="also print the JSON")
     e.set_defaults(func=_cmd_eval)

@@ -14,9 +14,9 @@ TOML layout (every key optional)::
     scenario = "grid10"       # shipped trace name, a .npz path, or "synthetic"
     num_uavs = 5
     num_seeds = 3
-    total_steps = 2_000_000   # env slots per seed
+    total_steps = 400_000     # env slots per seed
     [ppo]                     # jaxmec.ppo.PPOConfig
-    num_envs = 256
+    num_envs = 64
     [network]                 # jaxmec.gat.NetworkConfig
     embed_dim = 32
     [env]                     # jaxmec.env_params.EnvConfig overrides (num_uavs excluded)
@@ -41,6 +41,12 @@ from jaxmec.gat import NetworkConfig
 from jaxmec.ppo import PPOConfig
 
 
+#: Env options that training uses unless the config says otherwise: the dense mean-MOS reward
+#: learns faster than the paper's sign-of-change reward (docs/training.md); ``env.reward="paper"``
+#: restores the paper's Eq. (10).
+TRAIN_ENV_DEFAULTS: dict[str, Any] = {"reward": "mos"}
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Everything that defines a training run (static, hashable except the dicts)."""
@@ -54,7 +60,7 @@ class TrainConfig:
     #: Independent training seeds, trained in parallel (vmapped).
     num_seeds: int = 3
     #: Training budget in env slots per seed (``num_updates = total_steps // (envs * steps)``).
-    total_steps: int = 2_000_000
+    total_steps: int = 400_000
     #: Master PRNG seed.
     seed: int = 0
     #: Updates per jitted call (the Python loop's granularity).
@@ -70,7 +76,8 @@ class TrainConfig:
     #: PPO hyper-parameters.
     ppo: PPOConfig = PPOConfig()
     #: EnvConfig overrides (static env options; ``num_uavs`` comes from the field above).
-    env: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: Training defaults to the dense ``mos`` reward (:data:`TRAIN_ENV_DEFAULTS`, docs/training.md).
+    env: dict[str, Any] = dataclasses.field(default_factory=lambda: dict(TRAIN_ENV_DEFAULTS))
     #: ``make_params`` keyword overrides (physical constants, SI units).
     env_params: dict[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -113,6 +120,7 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "network.gat_heads": (1, 64),
     "network.gat_head_dim": (1, 4096),
     "network.comm_range_m": (0.0, None),
+    "network.agent_id_bits": (0, 16),
 }
 
 
@@ -228,6 +236,7 @@ def _check_cross(cfg: TrainConfig) -> None:
 
 def from_dict(data: dict[str, Any]) -> TrainConfig:
     """Validated :class:`TrainConfig` from a (partial) nested dict."""
+    data = merge({"env": dict(TRAIN_ENV_DEFAULTS)}, data)
     cfg = _build(TrainConfig, data)
     _check_cross(cfg)
     return cfg
@@ -256,6 +265,10 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: config file not found") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: invalid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read the config file: {exc.strerror or exc}") from exc
 
 
 def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -310,6 +323,13 @@ def load_json(path: str | Path) -> TrainConfig:
         data = json.loads(p.read_text())
     except FileNotFoundError as exc:
         raise ConfigError(f"{p}: not found (is this a jaxmec run directory?)") from exc
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: invalid JSON: {exc}") from exc
-    return from_dict(data)
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a JSON object (a jaxmec run's config), got {type(data).__name__}")
+    try:
+        return from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from exc

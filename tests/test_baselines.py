@@ -358,9 +358,23 @@ def test_qlearning_deployment_finds_the_best_cell(scene1, brute1):
     assert np.array_equal(np.asarray(st.uav_cell), np.asarray(cells))
 
 
+def test_registry_adapter(scene2):
+    from jaxmec.baselines import registry
+
+    env, params = scene2
+    obs, _ = jax.jit(env.reset)(jax.random.PRNGKey(0), params)
+    for name in BASELINES:
+        algo = registry.make_algorithm(name, env, params, total_steps=10 * 8 * 12, num_envs=8)
+        assert algo.name == name and algo.num_updates == 10 and algo.steps_per_update == 8 * 12
+    algo = registry.make_algorithm("qlearning", env, params, total_steps=1, num_envs=8)
+    state = algo.init(jax.random.PRNGKey(0), params)
+    a = jax.jit(algo.act)(algo.policy_params(state), obs, jax.random.PRNGKey(1))
+    assert a.shape == (2,) and a.dtype == jnp.int32 and algo.num_updates == 1
+
+
 @pytest.mark.slow
 def test_qlearning_learns_on_synthetic_traffic():
-    """Moving traffic, N = 3, default lattice: Q-learning ends above random (slow: ~1 min)."""
+    """Moving traffic, N = 3, default lattice: Q-learning ends above random (slow: ~15 s)."""
     tr = make_synthetic_trace(seed=2, num_seeds=2, num_frames=130, num_slots=60)
     env = UAVMecEnv(EnvConfig(num_uavs=3, reward="mos"), tr)
     params = env.default_params()

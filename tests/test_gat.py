@@ -77,7 +77,8 @@ def test_shapes_and_any_n(name: str) -> None:
 
 @pytest.mark.parametrize("name", ["default", "v2-range-central"])
 def test_permutation_equivariance(name: str) -> None:
-    net = ActorCritic(A, CONFIGS[name])
+    # Without agent-ID features the network is permutation-equivariant over agents.
+    net = ActorCritic(A, dataclasses.replace(CONFIGS[name], agent_id_bits=0))
     obs = fake_obs(jax.random.PRNGKey(3), (3,), 6, mask_p=0.3)
     params = init_params(net, jax.random.PRNGKey(0), obs)
     perm = np.array([3, 0, 5, 1, 4, 2])
@@ -147,3 +148,15 @@ def test_ac_is_smaller_and_flops_counted() -> None:
         dataclasses.replace(NetworkConfig(), use_gat=False), A, 5, (11, 11, 4), (5, 5, 4), 6
     )
     assert 0 < f_ac < f_gat < 200_000
+
+
+def test_agent_id_bits_break_symmetry() -> None:
+    """Identical observations give identical logits unless agent-ID bits are appended."""
+    one = fake_obs(jax.random.PRNGKey(3), (2,), 1)
+    same = jax.tree.map(lambda x: jnp.repeat(x, 4, axis=1), one)  # 4 agents, identical inputs
+    for bits, expect_equal in ((0, True), (6, False)):
+        net = ActorCritic(A, NetworkConfig(agent_id_bits=bits, use_gat=False))
+        params = init_params(net, jax.random.PRNGKey(0), same)
+        logits, _ = jax.jit(net.apply_obs)(params, same)
+        equal = bool(jnp.allclose(logits[:, 0], logits[:, 1]))
+        assert equal == expect_equal

@@ -31,6 +31,7 @@ from flax import struct
 
 from jaxmec.baselines import common
 from jaxmec.baselines.common import Array
+from jaxmec.errors import ConfigError
 
 #: Metrics of one iteration (the shared ones first).
 METRIC_NAMES: tuple[str, ...] = common.BASE_METRICS + common.ROLLOUT_EXTRA + ("td_error", "epsilon")
@@ -70,8 +71,6 @@ class QLearningConfig:
         common.check_float("lr", self.lr, 0.0, 1.0, lo_open=True)
         common.check_float("gamma", self.gamma, 0.0, 1.0)
         if self.gamma >= 1.0:
-            from jaxmec.errors import ConfigError
-
             raise ConfigError(f"gamma: expected a discount in [0, 1), got {self.gamma}")
         common.check_float("epsilon", self.epsilon, 0.0, 1.0)
         if self.epsilon_final is not None:

@@ -112,9 +112,10 @@ def load(path: str | os.PathLike[str]) -> TraceBank:
             dt = float(z["dt_s"]) if "dt_s" in names else None
     except TraceError:
         raise
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as exc:
+    except Exception as exc:  # noqa: BLE001 - zipfile/zlib/numpy raise many kinds on corrupt files
         raise TraceError(
-            f"{p}: not a readable .npz trace bank (corrupt or truncated?): {exc}"
+            f"{p}: not a readable .npz trace bank (corrupt or truncated?): "
+            f"{type(exc).__name__}: {exc}"
         ) from exc
     meta_arr = data.pop("meta_json")
     if meta_arr.dtype.kind != "U" or meta_arr.shape != ():
