@@ -47,6 +47,8 @@ def machine_info() -> dict[str, Any]:
         "jax_backend": jax.default_backend(),
         "jax_devices": [str(d) for d in jax.devices()],
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        # Other processes compete for the 2 cores on shared machines: say how busy it was.
+        "load_average_1_5_15min": [round(x, 2) for x in os.getloadavg()],
         "versions": versions,
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }

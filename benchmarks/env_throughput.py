@@ -109,7 +109,10 @@ def bench_numpy(env, params, b, slots) -> dict:
     t0 = time.perf_counter()
     for _ in range(slots):
         acts = rng.integers(0, env.num_actions, (b, env.num_agents))
-        _, state, _, _, _ = ref.step(state, acts)
+        _, state, _, truncated, _ = ref.step(state, acts)
+        if truncated.all():  # episodes are synchronised: start new ones (reset cost included)
+            frames = rng.integers(0, env.num_frames - SLOTS, b)
+            _, state = ref.reset_to(cells, seeds, frames)
     el = time.perf_counter() - t0
     print(f"  numpy B={b}: {b * slots / el:,.0f} env-steps/s", flush=True)
     return {"pipeline": "numpy", "B": b, "env_steps_per_s": round(b * slots / el), "slots_timed": slots}

@@ -164,9 +164,11 @@ def evaluate_policies(
 
 def load_run(run_dir: str | Path) -> tuple[Any, Any, Any, Any, Any]:
     """``(cfg, algo, eval_env, eval_params, state)`` of a run's latest checkpoint."""
+    import absl.logging
     import jax
     import orbax.checkpoint as ocp
 
+    absl.logging.set_verbosity(absl.logging.ERROR)  # orbax's read-only manager warnings are noise here
     from jaxmec.runner import build_env, init_states, load_trace, make_algorithm, restore_state
     from jaxmec.train_config import load_json
 

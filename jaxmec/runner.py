@@ -298,6 +298,9 @@ def create_run_dir(out_dir: Path, cfg: TrainConfig, overwrite: bool) -> None:
     if out_dir.exists() and any(out_dir.iterdir()):
         if not overwrite:  # pragma: no cover - check_run_dir refused it already
             raise JaxmecError(f"{out_dir}: run directory exists and is not empty")
+        if (out_dir / LOCK_NAME).exists():
+            with run_lock(out_dir):  # refuses if another process is training there
+                pass
         shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     save_json(cfg, out_dir / "config.json")
@@ -469,8 +472,8 @@ def check_memory(estimate: dict[str, int], limit: str | int | None = None) -> No
 def _checkpoint_manager(out_dir: Path, keep: int, read_only: bool = False) -> Any:
     import orbax.checkpoint as ocp
 
-    if read_only:
-        opts = ocp.CheckpointManagerOptions(read_only=True, create=False)
+    if read_only:  # (not orbax's read_only=True, which logs a warning on every use)
+        opts = ocp.CheckpointManagerOptions(create=False)
     else:  # the training process (under run_lock) also removes unfinished saves
         opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
     return ocp.CheckpointManager((Path(out_dir) / "checkpoints").absolute(), options=opts)

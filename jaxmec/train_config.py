@@ -40,7 +40,6 @@ from jaxmec.errors import ConfigError
 from jaxmec.gat import NetworkConfig
 from jaxmec.ppo import PPOConfig
 
-
 #: Env options that training uses unless the config says otherwise: the dense mean-MOS reward
 #: learns faster than the paper's sign-of-change reward (docs/training.md); ``env.reward="paper"``
 #: restores the paper's Eq. (10).

@@ -39,6 +39,8 @@ FAULT = [
 ]
 LEARNING_COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl")
 KILLS = 3
+#: Seed of the kill times (override to stress-test: JAXMEC_TEST_KILL_SEED=1 pytest tests/test_faults.py).
+KILL_SEED = int(os.environ.get("JAXMEC_TEST_KILL_SEED", "7"))
 TIMEOUT_S = 120.0
 
 
@@ -198,7 +200,7 @@ def test_sigint_then_sigkills_resume_equals_uninterrupted(
     unfinished orbax temporary directory are planted: the resume must skip both.
     The final metrics and parameters equal the uninterrupted run's.
     """
-    rng = random.Random(7)
+    rng = random.Random(KILL_SEED)
     out = sigint_run["out"]
     resumed_from = sigint_run["steps"][-1]
     matched = 0

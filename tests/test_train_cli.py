@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import jax
@@ -142,32 +143,36 @@ def test_eval_json(runs: dict[str, Path], capsys) -> None:
     assert main(["eval", "--run", str(runs["straight"]), "--episodes", "2",
                  "--replicates", "2", "-o", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert set(res["policies"]) == {"trained", "trained_sampled", "random", "static"}
-    for pol in res["policies"].values():
-        for m in ("mean_mos", "offloading_rate", "uavs_offloading"):
+    pols = res["policies"]
+    assert set(pols) == {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "bs_only"}
+    for pol in pols.values():
+        for m in ("mean_mos", "offloading_rate", "uavs_offloading", "share_of_oracle_gain"):
             assert np.isfinite(pol[m]["mean"]) and pol[m]["n"] == 2
+    # The oracle bounds every policy from above and "BS only" from below, replicate by replicate.
+    assert np.isclose(pols["oracle"]["share_of_oracle_gain"]["mean"], 1.0)
+    assert np.isclose(pols["bs_only"]["share_of_oracle_gain"]["mean"], 0.0)
+    for name, pol in pols.items():
+        assert pol["mean_mos"]["mean"] <= pols["oracle"]["mean_mos"]["mean"] + 1e-6, name
+        assert pol["mean_mos"]["mean"] >= pols["bs_only"]["mean_mos"]["mean"] - 1e-6, name
     assert "trained" in capsys.readouterr().out
 
 
 @pytest.mark.slow
 def test_learning_bar(tmp_path: Path) -> None:
-    """grid10, N = 5, 3 seeds, <= 5 min on 2 cores: trained beats random and static.
+    """grid10, N = 5, 3 seeds, the default budget (<= 5 min on 2 cores): trained beats random and static.
 
-    The margin must exceed the 95% CIs (across the 3 seeds / replicates). The
-    sampled policy is the one that clears the bar at this budget (see docs/training.md).
+    The margin must exceed the 95% CIs (across the 3 seeds / replicates), for the
+    greedy (argmax) policy and for the sampled policy (see docs/training.md).
     """
     out = tmp_path / "bar"
-    assert main([
-        "train", "--scenario", "grid10", "--uavs", "5", "--seeds", "3",
-        "--total-steps", "400000", "--out", str(out), "--no-progress",
-        "--set", "env.reward='mos'", "--set", "ppo.num_envs=64", "--set", "ppo.num_steps=25",
-        "--set", "ppo.update_epochs=3", "--set", "ppo.reward_scale=0.1",
-        "--set", "checkpoint_every=50",
-    ]) == 0
+    t0 = time.perf_counter()
+    assert main(["train", "--scenario", "grid10", "--out", str(out), "--no-progress"]) == 0
+    assert time.perf_counter() - t0 < 300.0
     from jaxmec.evaluate import evaluate_run
 
-    res = evaluate_run(out, episodes=32)["policies"]
-    best = res["trained_sampled"]["mean_mos"]
-    for ref in ("random", "static"):
-        r = res[ref]["mean_mos"]
-        assert best["mean"] - r["mean"] > best["ci95"] + r["ci95"], (ref, best, r)
+    res = evaluate_run(out, episodes=32, oracle=False)["policies"]
+    for policy in ("trained", "trained_sampled"):
+        best = res[policy]["mean_mos"]
+        for ref in ("random", "static"):
+            r = res[ref]["mean_mos"]
+            assert best["mean"] - r["mean"] > best["ci95"] + r["ci95"], (policy, ref, best, r)
