@@ -95,7 +95,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--loop-slots", type=int, default=300)
-    ap.add_argument("--out", default="benchmarks/train_throughput.json")
+    ap.add_argument("--out", default="benchmarks/results/train_throughput.json")
     ap.add_argument("--set", action="append", default=[], help="config overrides (KEY=VALUE)")
     args = ap.parse_args()
     from jaxmec.train_config import merge, parse_set
