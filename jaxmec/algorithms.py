@@ -28,6 +28,17 @@ from typing import Any
 #: ``axis_name`` of the vmap over seeds.
 SEED_AXIS: str = "seed"
 
+#: Metrics every algorithm reports per update: the mean return of the episodes finished in
+#: the update, their count, and rollout means of the env's info metrics.
+SHARED_METRICS: tuple[str, ...] = (
+    "episode_return",
+    "episodes_finished",
+    "mean_mos",
+    "offloading_rate",
+    "uavs_offloading",
+    "outage_share",
+)
+
 
 @dataclasses.dataclass(frozen=True)
 class Algorithm:

@@ -35,23 +35,13 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from jaxmec.algorithms import SHARED_METRICS
 from jaxmec.gat import ActorCritic, NetworkConfig, init_params
 
 Array = jax.Array
 
 #: Metrics every update reports (the runner's CSV columns, besides bookkeeping).
-METRIC_NAMES: tuple[str, ...] = (
-    "episode_return",
-    "episodes_finished",
-    "mean_mos",
-    "offloading_rate",
-    "uavs_offloading",
-    "outage_share",
-    "policy_loss",
-    "value_loss",
-    "entropy",
-    "approx_kl",
-)
+METRIC_NAMES: tuple[str, ...] = SHARED_METRICS + ("policy_loss", "value_loss", "entropy", "approx_kl")
 
 #: ``info`` scalars averaged over the rollout into the update's metrics.
 INFO_METRICS: tuple[str, ...] = ("mean_mos", "offloading_rate", "uavs_offloading", "outage_share")

@@ -57,26 +57,11 @@ from typing import Any
 import numpy as np
 
 from jaxmec.errors import ConfigError, JaxmecError, TrainingError
+from jaxmec.ppo import METRIC_NAMES
 from jaxmec.train_config import TrainConfig, load_json, save_json, to_dict
 
 #: CSV columns (in order); every row also has them in metrics.jsonl.
-CSV_COLUMNS: tuple[str, ...] = (
-    "update",
-    "seed",
-    "env_steps",
-    "episode_return",
-    "episodes_finished",
-    "mean_mos",
-    "offloading_rate",
-    "uavs_offloading",
-    "outage_share",
-    "policy_loss",
-    "value_loss",
-    "entropy",
-    "approx_kl",
-    "sps",
-    "wall_time_s",
-)
+CSV_COLUMNS: tuple[str, ...] = ("update", "seed", "env_steps", *METRIC_NAMES, "sps", "wall_time_s")
 
 #: Seconds between rewrites of the metrics files (and always at checkpoints / the end).
 METRICS_FLUSH_S: float = 5.0

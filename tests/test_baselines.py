@@ -385,3 +385,28 @@ def test_qlearning_learns_on_synthetic_traffic():
     _, mr = jax.jit(policies.make_update_chunk(env, r, 2))(policies.make_init(env, r)(jax.random.PRNGKey(1), params),
                                                            params)
     assert float(m["mean_mos"][-3:].mean()) > float(mr["mean_mos"].mean())
+
+
+def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path):
+    """`jaxmec train --algo X` and `jaxmec eval` work for every registered algorithm, same metrics schema."""
+    import csv
+
+    from jaxmec.algorithms import names
+    from jaxmec.cli import main
+
+    headers = {}
+    for algo in ("qlearning", "om-qlearning", "random", "static", "greedy", "ac"):
+        assert algo in names()
+        out = tmp_path / algo
+        argv = ["train", "--algo", algo, "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "2",
+                "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
+                "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1"]
+        if algo == "ac":
+            argv += ["--set", "ppo.num_steps=5"]
+        assert main(argv) == 0, algo
+        with (out / "metrics.csv").open() as f:
+            headers[algo] = next(csv.reader(f))
+        assert main(["eval", "--run", str(out), "--episodes", "2", "--replicates", "2", "--no-oracle"]) == 0, algo
+        res = json.loads((out / "eval.json").read_text())
+        assert np.isfinite(res["policies"]["trained"]["mean_mos"]["mean"]), algo
+    assert len({tuple(h) for h in headers.values()}) == 1, headers

@@ -20,19 +20,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxmec.algorithms import SHARED_METRICS
 from jaxmec.errors import ConfigError
 
 Array = jax.Array
 
 #: Metrics every baseline reports per iteration (the meaning of ``jaxmec.ppo.METRIC_NAMES``' first six).
-BASE_METRICS: tuple[str, ...] = (
-    "episode_return",
-    "episodes_finished",
-    "mean_mos",
-    "offloading_rate",
-    "uavs_offloading",
-    "outage_share",
-)
+BASE_METRICS: tuple[str, ...] = SHARED_METRICS
 
 #: Extra metric of every baseline rollout: share of UAV-slots whose lattice cell changed.
 ROLLOUT_EXTRA: tuple[str, ...] = ("move_rate",)
