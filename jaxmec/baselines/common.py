@@ -273,3 +273,21 @@ def episode_rollout(
 def iterations_for(total_episodes: int, num_envs: int) -> int:
     """Iterations (one synchronised episode in each of ``B`` envs) for ``total_episodes`` of experience."""
     return max(1, -(-int(total_episodes) // int(num_envs)))
+
+
+class EpsilonGreedySchedule:
+    """Mixin of the tabular learners' configs: run length and the epsilon schedule.
+
+    Expects the fields ``total_episodes``, ``num_envs``, ``epsilon``,
+    ``epsilon_final`` (or ``None``) and ``epsilon_decay_iters``.
+    """
+
+    def num_iterations(self) -> int:
+        """Iterations giving ``total_episodes`` episodes of experience: ``ceil(total_episodes / num_envs)``."""
+        return iterations_for(self.total_episodes, self.num_envs)  # type: ignore[attr-defined]
+
+    def epsilon_at(self, it: Array) -> Array:
+        """Epsilon at iteration ``it``: linear from ``epsilon`` to ``epsilon_final``."""
+        eps0 = self.epsilon  # type: ignore[attr-defined]
+        eps1 = eps0 if self.epsilon_final is None else self.epsilon_final  # type: ignore[attr-defined]
+        return linear_epsilon(it, eps0, eps1, self.epsilon_decay_iters)  # type: ignore[attr-defined]

@@ -45,7 +45,7 @@ METRIC_NAMES: tuple[str, ...] = common.BASE_METRICS + common.ROLLOUT_EXTRA + ("t
 
 
 @dataclasses.dataclass(frozen=True)
-class OMQLearningConfig:
+class OMQLearningConfig(common.EpsilonGreedySchedule):
     """Opponent-modelling Q-learning hyper-parameters (static, hashable, validated).
 
     Attributes: as :class:`~jaxmec.baselines.qlearning.QLearningConfig` (``num_envs``, ``lr``,
@@ -80,13 +80,6 @@ class OMQLearningConfig:
         common.check_float("freq_prior", self.freq_prior, 0.0, lo_open=True)
         common.check_int("total_episodes", self.total_episodes, 1)
 
-    def num_iterations(self) -> int:
-        """``ceil(total_episodes / num_envs)``."""
-        return common.iterations_for(self.total_episodes, self.num_envs)
-
-    def epsilon_at(self, it: Array) -> Array:
-        eps1 = self.epsilon if self.epsilon_final is None else self.epsilon_final
-        return common.linear_epsilon(it, self.epsilon, eps1, self.epsilon_decay_iters)
 
 
 @struct.dataclass

@@ -38,7 +38,7 @@ METRIC_NAMES: tuple[str, ...] = common.BASE_METRICS + common.ROLLOUT_EXTRA + ("t
 
 
 @dataclasses.dataclass(frozen=True)
-class QLearningConfig:
+class QLearningConfig(common.EpsilonGreedySchedule):
     """Tabular Q-learning hyper-parameters (static, hashable, validated).
 
     Attributes:
@@ -81,13 +81,6 @@ class QLearningConfig:
         common.check_float("q_init", self.q_init)
         common.check_int("total_episodes", self.total_episodes, 1)
 
-    def num_iterations(self) -> int:
-        """Iterations giving ``total_episodes`` episodes of experience: ``ceil(total_episodes / num_envs)``."""
-        return common.iterations_for(self.total_episodes, self.num_envs)
-
-    def epsilon_at(self, it: Array) -> Array:
-        eps1 = self.epsilon if self.epsilon_final is None else self.epsilon_final
-        return common.linear_epsilon(it, self.epsilon, eps1, self.epsilon_decay_iters)
 
 
 @struct.dataclass
