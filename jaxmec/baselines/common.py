@@ -282,6 +282,18 @@ class EpsilonGreedySchedule:
     ``epsilon_final`` (or ``None``) and ``epsilon_decay_iters``.
     """
 
+    def check_tabular_fields(self) -> None:
+        """Validate the fields every tabular learner has (ConfigError naming the field)."""
+        check_int("num_envs", self.num_envs, 1, 1 << 20)
+        check_float("lr", self.lr, 0.0, 1.0, lo_open=True)
+        check_float("gamma", self.gamma, 0.0, 1.0)
+        if self.gamma >= 1.0:
+            raise ConfigError(f"gamma: expected a discount in [0, 1), got {self.gamma}")
+        check_float("epsilon", self.epsilon, 0.0, 1.0)
+        if self.epsilon_final is not None:
+            check_float("epsilon_final", self.epsilon_final, 0.0, 1.0)
+        check_int("epsilon_decay_iters", self.epsilon_decay_iters, 0)
+
     def num_iterations(self) -> int:
         """Iterations giving ``total_episodes`` episodes of experience: ``ceil(total_episodes / num_envs)``."""
         return iterations_for(self.total_episodes, self.num_envs)  # type: ignore[attr-defined]

@@ -31,7 +31,6 @@ from flax import struct
 
 from jaxmec.baselines import common
 from jaxmec.baselines.common import Array
-from jaxmec.errors import ConfigError
 
 #: Metrics of one iteration (the shared ones first).
 METRIC_NAMES: tuple[str, ...] = common.BASE_METRICS + common.ROLLOUT_EXTRA + ("td_error", "epsilon")
@@ -67,15 +66,7 @@ class QLearningConfig(common.EpsilonGreedySchedule):
     total_episodes: int = 5000
 
     def __post_init__(self) -> None:
-        common.check_int("num_envs", self.num_envs, 1, 1 << 20)
-        common.check_float("lr", self.lr, 0.0, 1.0, lo_open=True)
-        common.check_float("gamma", self.gamma, 0.0, 1.0)
-        if self.gamma >= 1.0:
-            raise ConfigError(f"gamma: expected a discount in [0, 1), got {self.gamma}")
-        common.check_float("epsilon", self.epsilon, 0.0, 1.0)
-        if self.epsilon_final is not None:
-            common.check_float("epsilon_final", self.epsilon_final, 0.0, 1.0)
-        common.check_int("epsilon_decay_iters", self.epsilon_decay_iters, 0)
+        self.check_tabular_fields()
         common.check_bool("shared_table", self.shared_table)
         common.check_choice("batch_rule", self.batch_rule, common.BATCH_RULES)
         common.check_float("q_init", self.q_init)
