@@ -30,7 +30,7 @@ import numpy as np
 from flax import struct
 
 from jaxmec import channel
-from jaxmec.env_params import ACTION_SETS, EnvConfig, EnvParams, make_params
+from jaxmec.env_params import ACTION_SETS, CELL_DEPLOYMENTS, EnvConfig, EnvParams, make_params
 from jaxmec.errors import ConfigError
 from jaxmec.traces.schema import TraceBank
 
@@ -145,6 +145,18 @@ class UAVMecEnv:
             raise ConfigError(
                 f"params.trace: shape (S, T, M, K) = {shape} differs from the env's {self._trace_shape}"
             )
+        if self.config.deployment in CELL_DEPLOYMENTS:
+            cells = np.asarray(params.deployment_cells)
+            if cells.shape[-2:] != (self.config.num_uavs, 3):
+                raise ConfigError(
+                    f"params.deployment_cells: deployment={self.config.deployment!r} needs shape "
+                    f"[{self.config.num_uavs}, 3], got {list(cells.shape)}"
+                )
+            hi = np.array([*self.config.lattice_xy, self.config.num_altitudes]) - 1
+            if cells.size and ((cells < 0) | (cells > hi)).any():
+                raise ConfigError(
+                    f"params.deployment_cells: cells {cells.tolist()} leave the lattice [0, {hi.tolist()}]"
+                )
         if tuple(np.shape(params.altitudes_m))[-1:] != (self.config.num_altitudes,):
             raise ConfigError(
                 f"params.altitudes_m: expected {self.config.num_altitudes} levels, got shape "
@@ -187,6 +199,8 @@ class UAVMecEnv:
         level = self._initial_level(params)
         grid = np.stack(np.meshgrid(np.arange(gx), np.arange(gy), indexing="ij"), -1).reshape(-1, 2)
         grid_j = jnp.asarray(grid, jnp.int32)
+        if cfg.deployment in CELL_DEPLOYMENTS:
+            return self._given_cells(params)
         if cfg.deployment == "random":
             idx = jax.random.randint(key, (n,), 0, gx * gy)
             xy = grid_j[idx]
@@ -195,6 +209,27 @@ class UAVMecEnv:
         else:  # kmeans
             xy = self._kmeans_cells(key, seed, frame, params)
         return jnp.concatenate([xy, jnp.full((n, 1), level, jnp.int32)], axis=-1)
+
+    def margin_deployment(self, params: EnvParams) -> Array:
+        """``[N, 3]`` int32 the ``margin`` deployment (whatever ``config.deployment`` says)."""
+        xy = self._margin_cells(params)
+        level = jnp.full((self.config.num_uavs, 1), self._initial_level(params), jnp.int32)
+        return jnp.concatenate([xy, level], axis=-1)
+
+    def _given_cells(self, params: EnvParams) -> Array:
+        """``params.deployment_cells`` (``[N, 3]``), clipped to the lattice; shape errors are static."""
+        cells = params.deployment_cells
+        shape = tuple(np.shape(cells)) if cells is not None else None
+        if shape is None or shape[-2:] != (self.config.num_uavs, 3):
+            hint = ""
+            if self.config.deployment == "qlearning":
+                hint = (" (deployment='qlearning' cells are filled in by the trainer's build_env; call "
+                        "jaxmec.baselines.deployment.fill_deployment_cells)")
+            raise ConfigError(
+                f"env_params.deployment_cells: deployment={self.config.deployment!r} needs [N, 3] = "
+                f"[{self.config.num_uavs}, 3] lattice cells, got shape {list(shape) if shape else None}{hint}"
+            )
+        return jnp.clip(jnp.asarray(cells, jnp.int32), 0, self._lattice_max())
 
     def _margin_cells(self, params: EnvParams) -> Array:
         """Farthest-point sampling over boundary lattice points, starting farthest from the BS."""

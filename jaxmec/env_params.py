@@ -50,7 +50,11 @@ ACTION_SETS: dict[str, np.ndarray] = {
     "full27": np.array([(0, 0, 0)] + _NEIGHBOURS, np.int32),
 }
 
-DEPLOYMENTS = ("margin", "random", "kmeans")
+#: ``fixed``: the cells in ``EnvParams.deployment_cells``; ``qlearning``: the same field, filled by the
+#: Q-learning deployment search (``jaxmec.baselines.deployment``) when the runner builds the env.
+DEPLOYMENTS = ("margin", "random", "kmeans", "fixed", "qlearning")
+#: Deployments that read ``EnvParams.deployment_cells``.
+CELL_DEPLOYMENTS = ("fixed", "qlearning")
 REWARDS = ("paper", "mos", "monitoring")
 ACTIVATIONS = ("always", "shortage")
 LOS_MODELS = ("liu", "al-hourani")
@@ -68,7 +72,8 @@ class EnvConfig:
       num_altitudes: G_h, altitude levels (their heights are ``EnvParams.altitudes_m``).
       initial_altitude_m: deployments start at the level nearest this height (m).
       action_set: one of ``planar9`` (default), ``cube9``, ``axis7``, ``full27``.
-      deployment: initial UAV placement, ``margin`` | ``random`` | ``kmeans``.
+      deployment: initial UAV placement, ``margin`` | ``random`` | ``kmeans`` | ``fixed`` |
+        ``qlearning`` (the last two start from ``EnvParams.deployment_cells``).
       raster_size: R, the fine observation raster is R x R cells over the area.
       window_size: L (odd), the local observation window is L x L raster cells.
       global_size: G, the low-resolution global map is G x G (R % G == 0).
@@ -219,6 +224,9 @@ class EnvParams:
     reward_down: Any  # ... fell
     monitoring_beta: Any  # penalty growth per uncovered slot
     monitoring_r_max: Any  # penalty cap
+    #: ``[N, 3]`` int32 lattice cells (x, y, altitude level) of the ``fixed`` / ``qlearning``
+    #: deployments; ``[0, 3]`` when not given (the other deployments ignore it).
+    deployment_cells: Any = None
 
 
 #: User-facing defaults, in the units of their names (dB/dBm converted by make_params).
@@ -274,6 +282,7 @@ def make_params(
     altitudes_m: tuple[float, ...] | None = None,
     bs_position_m: tuple[float, float] | None = None,
     los_preset: str | None = None,
+    deployment_cells: Any = None,
     **overrides: float,
 ) -> EnvParams:
     """Build validated :class:`EnvParams` from MODEL.md defaults plus ``overrides``.
@@ -282,6 +291,8 @@ def make_params(
     ``*_db``/``*_dbm_hz`` keys in dB). ``los_preset`` (``suburban``, ``urban``,
     ``dense-urban``, ``high-rise``) sets the Al-Hourani S-curve and its excess
     losses together. ``altitudes_m`` defaults to 50, 100, 150, ... m.
+    ``deployment_cells``: ``[N, 3]`` lattice cells ``(x, y, level)`` of the ``fixed`` deployment
+    (checked against the lattice by the env).
     """
     unknown = sorted(set(overrides) - set(PHYSICAL_DEFAULTS))
     if unknown:
@@ -361,4 +372,25 @@ def make_params(
         reward_down=f32(p["reward_down"]),
         monitoring_beta=f32(p["monitoring_beta"]),
         monitoring_r_max=f32(p["monitoring_r_max"]),
+        deployment_cells=_deployment_cells(deployment_cells),
     )
+
+
+def _deployment_cells(cells: Any) -> Any:
+    """``[N, 3]`` int32 (``[0, 3]`` for None), or ConfigError naming what is wrong."""
+    if cells is None:
+        return jnp.zeros((0, 3), jnp.int32)
+    try:
+        arr = np.asarray(cells)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"deployment_cells: expected [N, 3] integer lattice cells, got {cells!r}") from exc
+    if arr.ndim != 2 or arr.shape[-1] != 3 or arr.dtype.kind not in "iu" and not (
+        arr.dtype.kind == "f" and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr))
+    ):
+        raise ConfigError(
+            f"deployment_cells: expected [N, 3] integer lattice cells (x, y, altitude level), got an array of "
+            f"shape {list(arr.shape)} and dtype {arr.dtype}"
+        )
+    if arr.size and arr.min() < 0:
+        raise ConfigError(f"deployment_cells: lattice indices must be >= 0, got {arr.tolist()}")
+    return jnp.asarray(arr, jnp.int32)

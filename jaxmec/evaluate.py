@@ -191,11 +191,13 @@ def evaluate_run(
     seed: int = 12345,
     references: bool = True,
     oracle: bool = True,
+    sampled: bool = True,
 ) -> dict[str, Any]:
     """Evaluate a run (see the module docstring); returns a JSON-ready dict.
 
     ``oracle``: also play the greedy-sequential oracle and "BS only" on the same
-    episodes and report every policy's ``share_of_oracle_gain``.
+    episodes and report every policy's ``share_of_oracle_gain``. ``sampled``: also
+    play the trained policy with sampled actions (``trained_sampled``).
     """
     import jax
 
@@ -210,7 +212,7 @@ def evaluate_run(
     if n_ref < 1:
         raise ConfigError(f"--replicates: expected a positive integer, got {n_ref}")
     policies: dict[str, Any] = {"trained": (algo.act, trained)}
-    if algo.act_stochastic is not None:
+    if sampled and algo.act_stochastic is not None:
         policies["trained_sampled"] = (algo.act_stochastic, trained)
     if references:
         policies["random"] = (random_policy, [None] * n_ref)

@@ -23,6 +23,14 @@ TOML layout (every key optional)::
     reward = "mos"
     [env_params]              # jaxmec.env_params.make_params keyword overrides
     coverage_radius_m = 300.0
+    [baselines.qlearning]     # per-baseline config fields (jaxmec.baselines: QLearningConfig...)
+    epsilon = 0.1
+    [baselines.deployment]    # the Q-learning deployment search of env.deployment = "qlearning"
+    num_iterations = 40       # (DeploymentConfig fields, plus num_frames)
+
+Every table of ``baselines`` is validated against its config class when the config is
+loaded (``--set baselines.qlearning.lr=0.05`` works too). ``ppo.num_envs`` (``--envs``)
+sets the baselines' parallel envs unless their table gives ``num_envs``.
 """
 
 from __future__ import annotations
@@ -79,6 +87,10 @@ class TrainConfig:
     env: dict[str, Any] = dataclasses.field(default_factory=lambda: dict(TRAIN_ENV_DEFAULTS))
     #: ``make_params`` keyword overrides (physical constants, SI units).
     env_params: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: Per-baseline config fields: ``{"qlearning": {"epsilon": 0.05}, "deployment": {...}}``; keys are
+    #: baseline names (:data:`jaxmec.baselines.BASELINES`) or ``deployment`` (the Q-learning deployment
+    #: search used by ``env.deployment = "qlearning"``).
+    baselines: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def num_updates(self) -> int:
@@ -231,6 +243,47 @@ def _check_cross(cfg: TrainConfig) -> None:
         raise ConfigError("env.num_uavs: set the top-level num_uavs (--uavs) instead")
     if not cfg.algo or not cfg.scenario:
         raise ConfigError("algo/scenario: must not be empty")
+    _check_baselines(cfg.baselines)
+
+
+def _check_baselines(table: dict[str, Any]) -> None:
+    """Validate ``baselines.<name>`` tables against their config classes (errors name the field)."""
+    from jaxmec import baselines as bl
+
+    known = sorted([*bl.BASELINES, "deployment"])
+    for name, fields in table.items():
+        if name not in known:
+            raise ConfigError(f"baselines.{name}: unknown baseline (expected some of {', '.join(known)})")
+        if not isinstance(fields, dict):
+            raise ConfigError(f"baselines.{name}: expected a table of config fields, got {fields!r}")
+        fields = dict(fields)
+        if name == "deployment":
+            from jaxmec.baselines.deployment import DeploymentConfig as cls
+
+            n = fields.pop("num_frames", 8)
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise ConfigError(f"baselines.deployment.num_frames: expected a positive integer, got {n!r}")
+        else:
+            mod_name, cls_name, fixed = bl.BASELINES[name]
+            clash = sorted(set(fields) & set(fixed))
+            if clash:
+                raise ConfigError(f"baselines.{name}.{clash[0]}: fixed for this baseline ({fixed[clash[0]]!r})")
+            import importlib
+
+            cls = getattr(importlib.import_module(mod_name), cls_name)
+            fields = {**fields, **fixed}
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(fields) - names)
+        if unknown:
+            raise ConfigError(
+                f"baselines.{name}.{unknown[0]}: unknown key (known keys: {', '.join(sorted(names))})"
+            )
+        try:
+            cls(**fields)
+        except ConfigError as exc:
+            raise ConfigError(f"baselines.{name}.{exc}") from exc
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"baselines.{name}: {exc}") from exc
 
 
 def from_dict(data: dict[str, Any]) -> TrainConfig:

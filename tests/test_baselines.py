@@ -358,6 +358,66 @@ def test_qlearning_deployment_finds_the_best_cell(scene1, brute1):
     assert np.array_equal(np.asarray(st.uav_cell), np.asarray(cells))
 
 
+def test_fixed_deployment_starts_every_episode_at_the_given_cells(scene2):
+    from jaxmec.errors import ConfigError
+
+    _, tr_params = scene2
+    env, _ = static_env(2, deployment="fixed")
+    cells = [[0, 3, 0], [2, 1, 0]]
+    params = make_params(env._default_trace, num_altitudes=1, altitudes_m=(100.0,), bs_position_m=(10.0, 10.0),
+                         deployment_cells=cells)
+    env.check_params(params)
+    for k in range(3):
+        _, st = jax.jit(env.reset)(jax.random.PRNGKey(k), params)
+        assert np.asarray(st.uav_cell).tolist() == cells
+    with pytest.raises(ConfigError, match=r"deployment_cells.*\[2, 3\]"):
+        env.reset(jax.random.PRNGKey(0), tr_params)  # no cells given
+    with pytest.raises(ConfigError, match="leave the lattice"):
+        env.check_params(tr_params.replace(deployment_cells=jnp.asarray([[0, 4, 0], [0, 0, 0]], jnp.int32)))
+    with pytest.raises(ConfigError, match="deployment_cells: expected"):
+        make_params(env._default_trace, num_altitudes=1, deployment_cells=[[0.5, 1, 0]])
+
+
+def test_qlearning_deployment_averaged_over_frames(scene2):
+    env, params = scene2
+    cfg = deployment.DeploymentConfig(num_envs=8, num_iterations=6, episode_slots=6, action_set="planar9")
+    qenv, _ = static_env(2, deployment="qlearning")
+    filled, res = deployment.fill_deployment_cells(qenv, params, jax.random.PRNGKey(0), cfg, num_frames=3)
+    # The search starts from `margin` (the deployment being searched has no cells yet) ...
+    assert np.array_equal(np.asarray(res.initial_cells), np.asarray(qenv.margin_deployment(params)))
+    # ... and keeps the best configuration it saw: at least the start, recomputed independently here.
+    totals = [_all_totals(env, params, np.asarray(c)[None]) for c in (res.cells, res.initial_cells)]
+    assert float(res.total_mos) == pytest.approx(float(totals[0][0]), rel=1e-5)  # static scene: all frames alike
+    assert float(res.total_mos) >= float(res.initial_total_mos) - 1e-5
+    _, st = jax.jit(qenv.reset)(jax.random.PRNGKey(3), filled)
+    assert np.array_equal(np.asarray(st.uav_cell), np.asarray(res.cells))
+
+
+def test_qlearning_deployment_through_the_cli(tmp_path):
+    """`--set env.deployment=qlearning`: the searched cells are saved in config.json and used by eval/resume."""
+    from jaxmec.cli import main
+    from jaxmec.train_config import load_json
+
+    out = tmp_path / "qdep"
+    argv = ["train", "--algo", "qlearning", "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "1",
+            "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
+            "--set", "env.deployment=qlearning", "--set", "baselines.deployment.num_iterations=2",
+            "--set", "baselines.deployment.num_envs=4", "--set", "baselines.deployment.num_frames=2",
+            "--set", "baselines.qlearning.epsilon=0.2", "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1",
+            "--stop-after-updates", "1"]
+    assert main(argv) == 0
+    cfg = load_json(out / "config.json")
+    cells = cfg.env_params["deployment_cells"]
+    assert np.asarray(cells).shape == (2, 3)
+    assert cfg.baselines["qlearning"] == {"epsilon": 0.2}
+    run = json.loads((out / "run.json").read_text())
+    assert run["describe"]["config"]["epsilon"] == 0.2
+    resume = argv[:-2] + ["--resume"]  # drop --stop-after-updates 1
+    assert main(resume) == 0  # the saved cells do not count as a changed config
+    assert main(["eval", "--run", str(out), "--episodes", "2", "--replicates", "1", "--no-oracle"]) == 0
+    assert load_json(out / "config.json").env_params["deployment_cells"] == cells
+
+
 def test_registry_adapter(scene2):
     from jaxmec.baselines import registry
 

@@ -23,6 +23,15 @@ Use it as an initial deployment through ``reset_to``::
 
     cells = qlearning_deployment(env, params, key, seed=0, frame=0)      # [N, 3] int32
     obs, state = env.reset_to(key, cells, 0, 0, params)                 # an episode starting there
+
+or, for every episode of a training run, with ``EnvConfig.deployment = "qlearning"``
+(``jaxmec train --set env.deployment=qlearning``): the runner calls
+:func:`fill_deployment_cells`, which searches over ``num_frames`` episode-start frames of the
+*training* trace seeds at once (the objective is the total MOS averaged over those frames, so
+the cells suit episodes that start anywhere) and stores the cells in
+``EnvParams.deployment_cells``; ``reset`` then starts every episode there (training,
+``jaxmec eval`` and every reference policy alike). ``seed`` and ``frame`` may be ``[F]``
+arrays for that averaged objective.
 """
 
 from __future__ import annotations
@@ -33,11 +42,12 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxmec.baselines import common
 from jaxmec.baselines.common import Array
-from jaxmec.env_params import ACTION_SETS
+from jaxmec.env_params import ACTION_SETS, CELL_DEPLOYMENTS
 from jaxmec.errors import ConfigError
 
 
@@ -109,7 +119,11 @@ def deployment_search(
 ) -> DeploymentResult:
     """Run the Q-learning deployment search (jitted internally); see the module docstring."""
     cfg = cfg or DeploymentConfig()
-    return _search_fn(env, cfg)(key, jnp.asarray(seed, jnp.int32), jnp.asarray(frame, jnp.int32), env_params)
+    seeds, frames = jnp.broadcast_arrays(jnp.atleast_1d(jnp.asarray(seed, jnp.int32)),
+                                         jnp.atleast_1d(jnp.asarray(frame, jnp.int32)))
+    if seeds.ndim != 1:
+        raise ConfigError(f"seed/frame: expected scalars or [F] arrays, got shape {list(seeds.shape)}")
+    return _search_fn(env, cfg)(key, seeds, frames, env_params)
 
 
 def qlearning_deployment(
@@ -121,6 +135,32 @@ def qlearning_deployment(
     Pass them to ``env.reset_to(key, cells, seed, frame, params)``.
     """
     return deployment_search(env, env_params, key, seed, frame, cfg).cells
+
+
+def fill_deployment_cells(
+    env: Any, env_params: Any, key: Array, cfg: DeploymentConfig | None = None, num_frames: int = 8,
+) -> tuple[Any, DeploymentResult]:
+    """``(env_params with deployment_cells set, search result)`` for ``deployment="qlearning"``.
+
+    The search starts from the ``margin`` deployment and averages the total MOS over
+    ``num_frames`` episode-start frames spread evenly over the trace seeds of ``env_params``
+    and over the frames an episode may start at (``[0, T - episode_slots)``).
+    """
+    if not isinstance(num_frames, int) or num_frames < 1:
+        raise ConfigError(f"num_frames: expected a positive integer, got {num_frames!r}")
+    s_dim, t_dim = env.num_trace_seeds, env.num_frames
+    last = max(t_dim - env.config.episode_slots - 1, 0)
+    seeds = jnp.arange(num_frames, dtype=jnp.int32) % s_dim
+    frames = jnp.round(jnp.linspace(0.0, float(last), num_frames)).astype(jnp.int32)
+    result = deployment_search(env, env_params, key, seeds, frames, cfg)
+    return env_params.replace(deployment_cells=result.cells), result
+
+
+def _start_cells(env: Any, key: Array, seed: Array, frame: Array, params: Any) -> Array:
+    """The env's initial deployment, or ``margin`` when it is the one being searched for."""
+    if env.config.deployment in CELL_DEPLOYMENTS and tuple(np.shape(params.deployment_cells)) != (env.num_agents, 3):
+        return env.margin_deployment(params)
+    return env.initial_cells(key, seed, frame, params)
 
 
 _CACHE: weakref.WeakKeyDictionary[Any, dict[DeploymentConfig, Any]] = weakref.WeakKeyDictionary()
@@ -147,12 +187,19 @@ def _make_search(env: Any, cfg: DeploymentConfig) -> Any:
         nxt = cell[..., None, :] + deltas
         return ((nxt >= 0) & (nxt <= lmax)).all(-1)
 
-    def search(key: Array, seed: Array, frame: Array, params: Any) -> DeploymentResult:
+    def search(key: Array, seeds: Array, frames: Array, params: Any) -> DeploymentResult:
+        # seeds, frames: [F]; the objective is the total MOS averaged over the F frames.
         k_eval = jax.random.PRNGKey(0)
-        total = jax.vmap(lambda c: env.evaluate(k_eval, c, seed, frame, params).metrics["total_mos"])
-        n_present = jnp.maximum(params.trace.present[seed, frame].sum().astype(jnp.float32), 1.0)
+
+        def total_one(c: Array) -> Array:
+            per_frame = jax.vmap(lambda s, f: env.evaluate(k_eval, c, s, f, params).metrics["total_mos"])
+            return per_frame(seeds, frames).mean()
+
+        total = jax.vmap(total_one)
+        present = params.trace.present[seeds, frames].sum(-1).astype(jnp.float32)  # [F]
+        n_present = jnp.maximum(present.mean(), 1.0)
         k_init, k_loop = jax.random.split(key)
-        cells0 = env.initial_cells(k_init, seed, frame, params)  # [N, 3]
+        cells0 = _start_cells(env, k_init, seeds[0], frames[0], params)  # [N, 3]
         tot0 = total(cells0[None])[0]
 
         def iteration(carry: tuple, k: Array) -> tuple[tuple, Array]:

@@ -80,7 +80,7 @@ def factory(name: str) -> Callable[[Any, Any, Any], Any]:
     """Registry factory ``(train_cfg, env, env_params) -> Algorithm`` for baseline ``name``."""
 
     def make(train_cfg: Any, env: Any, env_params: Any) -> Any:
-        extra = dict(getattr(train_cfg, "baselines", {}) or {}).get(name, {})
+        extra = dict(dict(getattr(train_cfg, "baselines", {}) or {}).get(name, {}))
         # ``--envs`` (ppo.num_envs) sets the parallel envs of every algorithm.
         extra.setdefault("num_envs", train_cfg.ppo.num_envs)
         return make_algorithm(name, env, env_params, train_cfg.total_steps, **extra)
