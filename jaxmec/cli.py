@@ -18,6 +18,8 @@ from jaxmec.errors import JaxmecError
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "jaxmec.traces.cli",
     "jaxmec.train_cli",
+    "jaxmec.sweep",
+    "jaxmec.reproduce.cli",
 )
 
 

@@ -1,0 +1,200 @@
+"""Run a reproduction's job list, resumably.
+
+Layout of ``OUT``::
+
+    OUT/profile.json          the profile (a resume must find the same one)
+    OUT/jobs.json             one entry per job: status (pending | trained | done), timings
+    OUT/runs/<job>/           a normal jaxmec run folder (config.json, metrics, checkpoints, eval.json)
+
+A job is *done* once its ``eval.json`` is written; done jobs are never recomputed. A job
+whose training stopped part-way (SIGKILL, SIGINT, power loss) continues from its last
+checkpoint through ``jaxmec.runner.run(resume=True)``, which loses at most one checkpoint
+interval and gives the same numbers as an uninterrupted run (docs/reliability.md).
+Every file here is written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from jaxmec.errors import ConfigError
+from jaxmec.reproduce.profiles import Job, Profile, make_jobs
+
+STATUSES = ("pending", "trained", "done")
+
+
+def _write_json(path: Path, data: Any) -> None:
+    from jaxmec.runner import atomic_write_text
+
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: unreadable ({exc}); delete it or rerun with --overwrite") from exc
+
+
+def prepare_out(out: Path, profile: Profile, overwrite: bool) -> dict[str, Any]:
+    """Check/create ``out`` and return the job table (``{name: entry}``); nothing is clobbered.
+
+    A directory that holds a reproduction of the same profile is resumed; one with another
+    profile, or any other non-empty directory, is refused unless ``overwrite``.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    prof_file = out / "profile.json"
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        if not prof_file.exists():
+            raise ConfigError(
+                f"--out {out}: exists, is not empty and holds no reproduction (no profile.json); "
+                f"choose another directory or pass --overwrite"
+            )
+        saved = _read_json(prof_file)
+        if saved != profile.to_json():
+            diff = sorted(k for k in set(saved) | set(profile.to_json()) if saved.get(k) != profile.to_json().get(k))
+            raise ConfigError(
+                f"--out {out}: holds a reproduction with other settings (profile {saved.get('name')!r}; "
+                f"differs in {', '.join(diff)}); choose another directory or pass --overwrite"
+            )
+    elif out.is_dir() and overwrite:
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json(prof_file, profile.to_json())
+    table_file = out / "jobs.json"
+    table = _read_json(table_file)["jobs"] if table_file.exists() else {}
+    for job in make_jobs(profile):
+        entry = table.get(job.name)
+        if entry is None or entry.get("status") not in STATUSES:
+            table[job.name] = {"status": "pending", "kind": job.kind, "train_s": None, "eval_s": None}
+    save_table(out, table)
+    return table
+
+
+def save_table(out: Path, table: dict[str, Any]) -> None:
+    """Write ``OUT/jobs.json`` atomically."""
+    _write_json(Path(out) / "jobs.json", {"jobs": table})
+
+
+def run_dir(out: Path, job: Job) -> Path:
+    """The job's run folder."""
+    return Path(out) / "runs" / job.name
+
+
+def _train(job: Job, rdir: Path, progress: bool) -> dict[str, Any]:
+    from jaxmec import runner
+    from jaxmec.train_config import from_dict
+
+    cfg = from_dict(job.config)
+    info = rdir / "run.json"
+    if info.exists():
+        status = _read_json(info).get("status")
+        if status == "finished":
+            return {"status": "finished"}
+    resume = bool(rdir.is_dir() and runner.checkpoint_steps(rdir))
+    if resume:
+        print(f"jaxmec reproduce: {job.name}: resuming from its last checkpoint", file=sys.stderr)
+    return runner.run(cfg, rdir, resume=resume, overwrite=not resume, progress=progress)
+
+
+def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, progress: bool,
+            sampled: bool = True) -> tuple[dict[str, Any], bool]:
+    """Train (or continue) and evaluate one job; returns ``(updated entry, finished)``.
+
+    It writes only inside the job's run folder (so it can run in a worker process); the
+    caller records the entry in ``jobs.json``. ``finished`` is False when a signal stopped
+    the training (a checkpoint was written; the next call continues from it).
+    """
+    from jaxmec import evaluate
+
+    entry = dict(entry)
+    rdir = run_dir(out, job)
+    rdir.parent.mkdir(parents=True, exist_ok=True)
+    if entry["status"] == "pending":
+        t0 = time.perf_counter()
+        summary = _train(job, rdir, progress)
+        entry["train_s"] = (entry.get("train_s") or 0.0) + time.perf_counter() - t0
+        if summary.get("interrupted"):
+            return entry, False
+        entry["status"] = "trained"
+    if entry["status"] == "trained":
+        t0 = time.perf_counter()
+        res = evaluate.evaluate_run(rdir, episodes=eval_episodes, references=job.references, oracle=job.references,
+                                    sampled=sampled)
+        _write_json(rdir / "eval.json", res)
+        entry["eval_s"] = time.perf_counter() - t0
+        entry["status"] = "done"
+    return entry, True
+
+
+def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress: bool = True,
+            workers: int = 1) -> dict[str, Any]:
+    """Run every job of ``profile`` not yet done in ``out``; returns ``{"done", "total", "interrupted", "wall_s"}``.
+
+    ``workers > 1`` runs that many jobs at once in worker processes (``spawn``): XLA compiles
+    on one core, so on a 2-core machine two workers shorten a compile-bound profile such as
+    ``quick``; a training-bound one gains less (each job's XLA uses every core).
+    """
+    if not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"--workers: expected a positive integer, got {workers!r}")
+    out = Path(out)
+    table = prepare_out(out, profile, overwrite)
+    jobs = make_jobs(profile)
+    t_start = time.perf_counter()
+    todo = []
+    for i, job in enumerate(jobs, 1):
+        entry = table[job.name]
+        if entry["status"] == "done" and (run_dir(out, job) / "eval.json").exists():
+            continue
+        if entry["status"] == "done":  # eval.json lost: evaluate again
+            entry["status"] = "trained"
+        todo.append((i, job))
+
+    def announce(i: int, job: Job) -> None:
+        print(f"jaxmec reproduce [{i}/{len(jobs)}] {job.name}: {table[job.name]['status']} -> done "
+              f"({profile.num_seeds} seeds, {profile.episodes} episodes each)", file=sys.stderr)
+
+    interrupted = False
+    args = (profile.eval_episodes, progress and workers == 1, profile.eval_sampled)
+    if workers == 1:
+        for i, job in todo:
+            announce(i, job)
+            table[job.name], finished = run_job(out, job, table[job.name], *args)
+            save_table(out, table)
+            if not finished:
+                interrupted = True
+                break
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {}
+            for i, job in todo:
+                announce(i, job)
+                futures[pool.submit(run_job, out, job, table[job.name], *args)] = job
+            try:
+                for fut in as_completed(futures):
+                    table[futures[fut].name], finished = fut.result()
+                    save_table(out, table)
+                    interrupted |= not finished
+            except KeyboardInterrupt:  # the workers got the signal too: let them write their checkpoints
+                interrupted = True
+                for fut in futures:
+                    fut.cancel()
+                for fut, job in futures.items():
+                    if not fut.cancelled():
+                        try:
+                            table[job.name], _ = fut.result()
+                        except Exception:  # noqa: BLE001 - a job that failed while stopping stays pending
+                            pass
+                save_table(out, table)
+    done = sum(1 for j in jobs if table[j.name]["status"] == "done")
+    return {"done": done, "total": len(jobs), "interrupted": interrupted, "wall_s": time.perf_counter() - t_start}
