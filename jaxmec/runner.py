@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -216,7 +217,48 @@ def build_env(cfg: TrainConfig, split: str = "train", trace: Any = None) -> tupl
         raise ConfigError(f"env_params: {exc}") from exc
     except ConfigError as exc:
         raise ConfigError(f"env_params.{exc}") from exc
+    if env_cfg.deployment == "qlearning" and cfg.env_params.get("deployment_cells") is None:
+        cells = qlearning_deployment_cells(cfg, env_cfg, train_bank)
+        params = params.replace(deployment_cells=jax.numpy.asarray(cells, jax.numpy.int32))
+    if env_cfg.deployment in ("fixed", "qlearning"):
+        env.check_params(params)
     return env, jax.device_put(params)
+
+
+_DEPLOYMENT_CACHE: dict[str, Any] = {}
+
+
+def qlearning_deployment_cells(cfg: TrainConfig, env_cfg: Any, train_bank: Any) -> Any:
+    """``[N, 3]`` cells of ``deployment="qlearning"``, searched on the *training* trace seeds.
+
+    Deterministic in ``cfg.seed``; the search's settings come from ``cfg.baselines["deployment"]``
+    (:class:`jaxmec.baselines.deployment.DeploymentConfig` fields, plus ``num_frames``). Cached per
+    process, so ``train`` and ``eval`` of one run (and its held-out split) use the same cells.
+    """
+    import jax
+
+    from jaxmec.baselines.deployment import DeploymentConfig, fill_deployment_cells
+    from jaxmec.env import UAVMecEnv
+
+    opts = dict((getattr(cfg, "baselines", None) or {}).get("deployment", {}))
+    num_frames = opts.pop("num_frames", 8)
+    key = json.dumps([cfg.scenario, cfg.num_uavs, cfg.seed, cfg.env, cfg.env_params, opts, num_frames,
+                      cfg.eval_trace_seeds], sort_keys=True, default=str)
+    if key not in _DEPLOYMENT_CACHE:
+        try:
+            dcfg = DeploymentConfig(**opts)
+        except TypeError as exc:
+            raise ConfigError(
+                f"baselines.deployment: {exc} (see jaxmec.baselines.deployment.DeploymentConfig)"
+            ) from exc
+        except ConfigError as exc:
+            raise ConfigError(f"baselines.deployment.{exc}") from exc
+        env = UAVMecEnv(env_cfg, train_bank)
+        params = env.default_params(**cfg.env_params)
+        k = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 0xDE9)
+        _, result = fill_deployment_cells(env, params, k, dcfg, num_frames)
+        _DEPLOYMENT_CACHE[key] = np.asarray(result.cells)
+    return _DEPLOYMENT_CACHE[key]
 
 
 
@@ -252,6 +294,8 @@ def check_run_dir(out_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool
             raise ConfigError(f"--resume: {out_dir} is not a run directory (it does not exist)")
         saved = load_json(out_dir / "config.json")
         a, b = to_dict(saved), to_dict(cfg)
+        if "deployment_cells" in a["env_params"] and "deployment_cells" not in b["env_params"]:
+            b["env_params"]["deployment_cells"] = a["env_params"]["deployment_cells"]  # searched at the start
         diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
         if diff:
             raise ConfigError(
@@ -478,6 +522,20 @@ def checkpoint_steps(out_dir: Path) -> list[int]:
     return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
 
 
+def _with_default_sharding(abstract_state: Any) -> Any:
+    """Leaves without a sharding restore onto the default device (whatever devices wrote them)."""
+    import jax
+
+    dev = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+
+    def fill(x: Any) -> Any:
+        if not isinstance(x, jax.ShapeDtypeStruct) or getattr(x, "sharding", None) is not None:
+            return x
+        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=dev)
+
+    return jax.tree.map(fill, abstract_state)
+
+
 def restore_state(out_dir: Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
     """Restore the latest (or ``step``) checkpoint into the structure of ``abstract_state``.
 
@@ -492,6 +550,7 @@ def restore_state(out_dir: Path, abstract_state: Any, step: int | None = None) -
         raise JaxmecError(f"{out_dir}: no checkpoint to restore")
     if step not in steps:
         raise JaxmecError(f"{out_dir}: no checkpoint {step} (found: {steps or 'none'})")
+    abstract_state = _with_default_sharding(abstract_state)
     mngr = _checkpoint_manager(out_dir, 1000, read_only=True)
     try:
         state = mngr.restore(step, args=ocp.args.StandardRestore(abstract_state))
@@ -506,11 +565,12 @@ def restore_state(out_dir: Path, abstract_state: Any, step: int | None = None) -
     return state, int(step)
 
 
-def restore_latest_good(out_dir: Path, abstract_state: Any) -> tuple[Any, int] | None:
+def restore_latest_good(out_dir: Path, abstract_state: Any, primary: bool = True) -> tuple[Any, int] | None:
     """Restore the newest checkpoint that restores; newer broken ones move to ``checkpoints.corrupt/``.
 
     Returns None when there is no checkpoint. If none restores, raises the newest
     one's error and moves nothing (e.g. a run dir from an incompatible config).
+    ``primary=False`` (multi-host processes other than 0): restore, move nothing.
     """
     steps = checkpoint_steps(out_dir)
     errors: list[tuple[int, JaxmecError]] = []
@@ -520,7 +580,7 @@ def restore_latest_good(out_dir: Path, abstract_state: Any) -> tuple[Any, int] |
         except JaxmecError as exc:
             errors.append((step, exc))
             continue
-        if errors:
+        if errors and primary:
             aside = Path(out_dir) / "checkpoints.corrupt"
             aside.mkdir(exist_ok=True)
             for bad, exc in errors:
@@ -550,10 +610,20 @@ def make_algorithm(cfg: TrainConfig, env: Any, env_params: Any) -> Any:
         ) from exc
 
 
-def init_states(cfg: TrainConfig, algo: Any, env_params: Any) -> Any:
-    """Initial states of all seeds (leading axis ``num_seeds``)."""
+def init_states(cfg: TrainConfig, algo: Any, env_params: Any, out_shardings: Any = None) -> Any:
+    """Initial states of all seeds (leading axis ``num_seeds``).
+
+    ``out_shardings``: place the state so (:func:`jaxmec.distributed.state_shardings`); the
+    keys are then split inside the jitted function (the same keys, no host-local input).
+    """
     import jax
 
+    if out_shardings is not None:
+        def init_all(p: Any) -> Any:
+            ks = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.num_seeds)
+            return jax.vmap(algo.init, in_axes=(0, None))(ks, p)
+
+        return jax.jit(init_all, out_shardings=out_shardings)(env_params)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.num_seeds)
     return jax.jit(jax.vmap(algo.init, in_axes=(0, None)))(keys, env_params)
 
@@ -637,8 +707,13 @@ def run(
     progress: bool = True,
     stop_after: int | None = None,
     memory_limit: str | int | None = None,
+    devices: int | None = None,
+    shard: str = "auto",
 ) -> dict[str, Any]:
     """Train (or continue) a run in ``out_dir``; returns a summary dict.
+
+    ``devices``/``shard``: how many devices (default all of ``jax.devices()``) and which
+    axes to shard (``auto``, ``env``, ``seed``, ``none``); see :mod:`jaxmec.distributed`.
 
     ``stop_after``: stop after this many updates *in this call* (a checkpoint is
     written there), e.g. to split a run across sessions; ``--resume`` continues.
@@ -653,13 +728,26 @@ def run(
     # Everything that can fail on bad input happens before anything is written.
     cfg = check_run_dir(out_dir, cfg, resume, overwrite)
     env, env_params = build_env(cfg, "train")
+    if env.config.deployment == "qlearning" and cfg.env_params.get("deployment_cells") is None:
+        # Saved in config.json, so eval/render/resume start from the same cells without a new search.
+        cells = np.asarray(env_params.deployment_cells).tolist()
+        cfg = dataclasses.replace(cfg, env_params={**cfg.env_params, "deployment_cells": cells})
     algo = make_algorithm(cfg, env, env_params)
     abstract = abstract_states(cfg, algo, env_params)
     check_memory(estimate_memory(cfg, env, env_params, algo, abstract), memory_limit)
-    if not resume:
+    from jaxmec import distributed
+
+    layout = distributed.make_layout(
+        cfg.num_seeds, cfg.ppo.num_envs, shard, devices, distributed.env_shardable(abstract)
+    )
+    primary = distributed.is_primary()
+    distributed.barrier("jaxmec-run-dir-checked")  # every process checked before process 0 writes
+    if not resume and primary:
         create_run_dir(out_dir, cfg, overwrite)
-    with run_lock(out_dir):
-        return _run_locked(cfg, out_dir, env, env_params, algo, abstract, resume, progress, stop_after)
+    distributed.barrier("jaxmec-run-dir-created")
+    with run_lock(out_dir) if primary else contextlib.nullcontext():
+        return _run_locked(cfg, out_dir, env, env_params, algo, abstract, resume, progress, stop_after,
+                           layout=layout)
 
 
 def _run_locked(
@@ -672,12 +760,23 @@ def _run_locked(
     resume: bool,
     progress: bool,
     stop_after: int | None,
+    layout: Any = None,
 ) -> dict[str, Any]:
     import jax
     import orbax.checkpoint as ocp
     from tqdm import tqdm
 
-    from jaxmec.algorithms import SEED_AXIS
+    from jaxmec import distributed
+
+    # Sharded runs (docs/scaling.md): the state, env_params and the chunk carry NamedShardings.
+    layout = layout if layout is not None else distributed.SINGLE
+    sharded = layout.mesh is not None
+    primary = distributed.is_primary()
+    multi = jax.process_count() > 1
+    shardings = distributed.state_shardings(abstract, layout) if sharded else None
+    if sharded:
+        abstract = distributed.with_shardings(abstract, shardings)
+        env_params = distributed.put_replicated(env_params, layout)
 
     total = algo.num_updates
     rows: list[dict[str, Any]] = []
@@ -685,8 +784,9 @@ def _run_locked(
     wall_offset = 0.0
     state = None
     if resume:
-        remove_stale_temps(out_dir)
-        restored = restore_latest_good(out_dir, abstract)
+        if primary:
+            remove_stale_temps(out_dir)
+        restored = restore_latest_good(out_dir, abstract, primary=primary)
         if restored is not None:
             state, done_updates = restored
         # Rows after the restored checkpoint are recomputed: drop them, keep one row per (update, seed).
@@ -698,9 +798,11 @@ def _run_locked(
                   f"{done_updates}; they are not recomputed", file=sys.stderr)
         if rows:
             wall_offset = float(rows[-1].get("wall_time_s") or 0.0)
-        write_metrics(out_dir, rows)
+        if primary:
+            write_metrics(out_dir, rows)
+        distributed.barrier("jaxmec-resume-prepared")
     if state is None:  # new run, or crashed before the first checkpoint: start over
-        state = init_states(cfg, algo, env_params)
+        state = init_states(cfg, algo, env_params, out_shardings=shardings)
     run_info = {
         "algo": algo.name,
         "describe": algo.describe,
@@ -711,10 +813,13 @@ def _run_locked(
         "versions": versions(),
         "status": "running",
     }
+    if sharded:
+        run_info["layout"] = layout.describe()
 
     def write_info(**extra: Any) -> None:
         run_info.update(extra)
-        atomic_write_text(out_dir / "run.json", json.dumps(run_info, indent=2) + "\n")
+        if primary:
+            atomic_write_text(out_dir / "run.json", json.dumps(run_info, indent=2) + "\n")
 
     write_info()
 
@@ -723,15 +828,15 @@ def _run_locked(
 
     def get_chunk(k: int) -> Any:
         if k not in chunks:
-            fn = jax.vmap(algo.make_chunk(k), in_axes=(0, None), axis_name=SEED_AXIS)
-            chunks[k] = jax.jit(fn, donate_argnums=(0,))
+            chunks[k] = distributed.jit_chunk(algo, k, layout, shardings)
         return chunks[k]
 
     last_saved = done_updates if (resume and done_updates) else -1
 
     def save(step: int) -> None:
         nonlocal last_saved
-        write_metrics(out_dir, rows)  # first: a checkpoint always has its metrics rows
+        if primary:
+            write_metrics(out_dir, rows)  # first: a checkpoint always has its metrics rows
         if step in mngr.all_steps():  # pragma: no cover - e.g. a restored run stopped at once
             last_saved = step
             return
@@ -746,30 +851,40 @@ def _run_locked(
 
     target = total if stop_after is None else min(total, done_updates + stop_after)
     bar = tqdm(
-        total=total, initial=done_updates, disable=not progress, unit="upd", dynamic_ncols=True
+        total=total, initial=done_updates, disable=not (progress and primary), unit="upd", dynamic_ncols=True
     )
     t_start = time.perf_counter()
     last_flush = t_start
     u = done_updates
     stopper = _StopOnSignal()
+    agreed: list[int | None] = [None]  # multi-host: the signal all processes agreed on after a chunk
+
+    def stop_sig() -> int | None:
+        return agreed[0] if multi else stopper.signum
+
     try:
         with stopper:
-            while u < target and stopper.signum is None:
+            while u < target and stop_sig() is None:
                 k = cfg.updates_per_chunk
                 if cfg.checkpoint_every:
                     k = min(k, cfg.checkpoint_every - u % cfg.checkpoint_every)
                 k = min(k, target - u)
                 if fault_nan_at is not None and u < fault_nan_at <= u + k:
                     state = _poison_params(state)
+                    if sharded:
+                        state = jax.device_put(state, shardings)
                 t0 = time.perf_counter()
                 state, metrics = get_chunk(k)(state, env_params)
                 metrics = jax.device_get(metrics)
                 dt = time.perf_counter() - t0
                 bad = _first_bad_update(metrics, watched, k)
-                if bad is None and check_params and _nonfinite_params(algo.policy_params(state)):
+                if bad is None and check_params and (
+                    not distributed.all_finite(algo.policy_params(state), layout) if sharded
+                    else _nonfinite_params(algo.policy_params(state))
+                ):
                     bad = (0, "parameters")
                 if bad is not None:
-                    _diverged(out_dir, rows, write_info, u, k, bad, last_saved)
+                    _diverged(out_dir, rows, write_info, u, k, bad, last_saved, primary=primary)
                 sps = k * algo.steps_per_update * cfg.num_seeds / dt
                 wall = wall_offset + time.perf_counter() - t_start
                 for i in range(k):
@@ -800,14 +915,18 @@ def _run_locked(
                     save(u)
                     last_flush = time.perf_counter()
                 elif time.perf_counter() - last_flush > METRICS_FLUSH_S:
-                    write_metrics(out_dir, rows)
+                    if primary:
+                        write_metrics(out_dir, rows)
                     last_flush = time.perf_counter()
-            if stopper.signum is not None and u != last_saved:
+                if multi:  # a signal to any process stops all of them at the same update
+                    agreed[0] = distributed.any_process(stopper.signum or 0) or None
+            if stop_sig() is not None and u != last_saved:
                 save(u)
     finally:
         bar.close()
         mngr.close()
-    interrupted = signal.Signals(stopper.signum).name if stopper.signum is not None else None
+    signum = stop_sig()
+    interrupted = signal.Signals(signum).name if signum is not None else None
     status = "finished" if u >= total else ("interrupted" if interrupted else "stopped")
     write_info(status=status, updates_done=u)
     last = rows[-cfg.num_seeds :] if rows else []
@@ -820,7 +939,7 @@ def _run_locked(
     }
     if interrupted:
         summary["interrupted"] = interrupted
-        summary["signal"] = int(stopper.signum)
+        summary["signal"] = int(signum)
     return summary
 
 
@@ -850,7 +969,7 @@ def _first_bad_update(metrics: dict[str, Any], watched: set[str], k: int) -> tup
 
 def _diverged(
     out_dir: Path, rows: list[dict[str, Any]], write_info: Any, u: int, k: int,
-    bad: tuple[int, str], last_saved: int,
+    bad: tuple[int, str], last_saved: int, primary: bool = True,
 ) -> None:
     """Record the failure and raise TrainingError (the chunk's state is discarded)."""
     i, what = bad
@@ -860,6 +979,7 @@ def _diverged(
     msg = (f"training diverged: non-finite {what} at {where}; {ckpt}; nothing of that chunk was "
            f"saved. Lower ppo.lr, ppo.reward_scale or ppo.max_grad_norm (a new run), or resume with "
            f"--resume after fixing the cause")
-    write_metrics(out_dir, rows)
+    if primary:
+        write_metrics(out_dir, rows)
     write_info(status="failed", error=msg, updates_done=u)
     raise TrainingError(msg)

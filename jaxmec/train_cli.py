@@ -33,7 +33,10 @@ def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from jaxmec import runner
+    from jaxmec import distributed, runner
+
+    # Before any JAX computation: join a multi-host run if one is configured (flags or $JAXMEC_*).
+    distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     from jaxmec.train_config import from_dict, load_json, load_toml, merge, to_dict
 
     over = _train_overrides(args)
@@ -53,8 +56,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         stop_after=args.stop_after_updates,
         memory_limit=args.memory_limit,
+        devices=args.devices,
+        shard=args.shard,
     )
-    print(json.dumps(summary))
+    if distributed.is_primary():
+        print(json.dumps(summary))
     if summary.get("interrupted"):
         print(
             f"jaxmec: interrupted by {summary['interrupted']} at update {summary['updates']} of "
@@ -141,6 +147,23 @@ def register(subparsers: Any) -> None:
         "$JAXMEC_MEMORY_LIMIT, else the accelerator's free memory or MemAvailable",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = p.add_argument_group("devices and hosts (docs/scaling.md)")
+    g.add_argument(
+        "--devices", type=int, default=None, metavar="N",
+        help="use the first N of the devices JAX sees (default: all; 1 = no sharding)",
+    )
+    g.add_argument(
+        "--shard", default="auto", choices=("auto", "env", "seed", "none"),
+        help="what to split over the devices: auto = seeds as far as num_seeds divides, the rest "
+        "envs (falls back to fewer devices with a note if ppo.num_envs does not divide); env/seed "
+        "= all devices on that axis (error if it does not divide); none = one device",
+    )
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="multi-host: address of process 0 (default $JAXMEC_COORDINATOR)")
+    g.add_argument("--num-processes", type=int, default=None, metavar="P",
+                   help="multi-host: number of processes (default $JAXMEC_NUM_PROCESSES)")
+    g.add_argument("--process-id", type=int, default=None, metavar="I",
+                   help="multi-host: this process's index, 0..P-1 (default $JAXMEC_PROCESS_ID)")
     p.set_defaults(func=_cmd_train)
 
     e = subparsers.add_parser(

@@ -209,7 +209,7 @@ def test_quick_profile_end_to_end_and_resume(tmp_path, capsys):
     from jaxmec.cli import main
 
     out = tmp_path / "quick"
-    assert main(["reproduce", "--profile", "quick", "--out", str(out), "--no-progress"]) == 0
+    assert main(["reproduce", "--profile", "quick", "--out", str(out), "--no-progress", "--workers", "2"]) == 0
     jobs = json.loads((out / "jobs.json").read_text())["jobs"]
     assert len(jobs) == len(make_jobs(QUICK)) and {e["status"] for e in jobs.values()} == {"done"}
     text = (out / "report.md").read_text()
