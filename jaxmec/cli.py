@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from jaxmec.errors import JaxmecError
@@ -39,10 +40,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Environment variable: host (CPU) devices the ``jaxmec`` command asks XLA for (``1`` turns it off).
+CPU_DEVICES_ENV = "JAXMEC_CPU_DEVICES"
+_DEVICE_FLAG = "--xla_force_host_platform_device_count"
+
+
+def configure_cpu_devices(argv: list[str] | None = None) -> int | None:
+    """Ask XLA for one host device per core (at most 8) before JAX starts; returns the count set.
+
+    XLA:CPU runs one device's many small kernels mostly one after another (a training chunk
+    keeps ~1.3 of 2 cores busy), so seeds sharded over 2 host devices train ~1.4-1.5x faster
+    on 2 cores (docs/scaling.md). Only the CPU platform is affected (accelerators are used as
+    before); nothing is changed when ``XLA_FLAGS`` already sets the device count, when JAX is
+    already running in this process, for a multi-host run, or with ``JAXMEC_CPU_DEVICES=1``.
+    """
+    if "jax" in sys.modules or _DEVICE_FLAG in os.environ.get("XLA_FLAGS", ""):
+        return None
+    if os.environ.get("JAXMEC_COORDINATOR") or any(a.startswith("--coordinator") for a in (argv or sys.argv)):
+        return None
+    raw = os.environ.get(CPU_DEVICES_ENV, "").strip()
+    if raw:
+        if not raw.isdigit() or int(raw) < 1:
+            raise JaxmecError(f"${CPU_DEVICES_ENV}: expected a positive integer, got {raw!r}")
+        n = int(raw)
+    else:
+        n = min(os.cpu_count() or 1, 8)
+    if n <= 1:
+        return None
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_DEVICE_FLAG}={n}".strip()
+    return n
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``jaxmec`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        configure_cpu_devices(argv)
+    except JaxmecError as exc:
+        print(f"jaxmec: error: {exc}", file=sys.stderr)
+        return 2
     try:
         return int(args.func(args) or 0)
     except JaxmecError as exc:

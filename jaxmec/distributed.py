@@ -18,7 +18,9 @@ Design (docs/scaling.md):
   Seed shards need no communication but the "any env truncated/reset?" ``pmax`` over seeds.
 * **Layout choice** (:func:`make_layout`, ``--shard``): ``auto`` puts ``gcd(num_seeds, D)`` devices on
   seeds (no gradient traffic) and the rest on envs when ``num_envs`` divides evenly, else falls back
-  to the devices it can use (a note on stderr); ``env``/``seed`` put all devices on one axis and raise
+  to the devices it can use (a note on stderr); on CPU host devices (which share the cores) ``auto``
+  shards seeds only, unless ``--devices`` is given or the run is multi-host; ``env``/``seed`` put all
+  devices on one axis and raise
   :class:`~jaxmec.errors.ConfigError` if the count does not divide; ``none`` is the 1-device path.
 * **Multi-host.** :func:`initialize` wraps :func:`jax.distributed.initialize` (flags or
   ``$JAXMEC_COORDINATOR`` / ``$JAXMEC_NUM_PROCESSES`` / ``$JAXMEC_PROCESS_ID``; CPU collectives via
@@ -218,6 +220,10 @@ def make_layout(
     else:  # auto
         ds = math.gcd(num_seeds, d)
         de = d // ds
+        if avail[0].platform == "cpu" and not explicit and not multi:
+            # Host devices share the cores: env sharding adds collectives for nothing (measured 0.77x),
+            # seed sharding only adds a second kernel stream (1.4-1.5x): seeds only, on gcd devices.
+            de = 1
         if de > 1 and (not env_shardable or num_envs % de):
             why = (f"ppo.num_envs ({num_envs}) is not divisible by {de}" if env_shardable
                    else "this algorithm's state has no env-batch axis")

@@ -30,7 +30,7 @@ import numpy as np
 from flax import struct
 
 from jaxmec import channel
-from jaxmec.env_params import ACTION_SETS, CELL_DEPLOYMENTS, EnvConfig, EnvParams, make_params
+from jaxmec.env_params import ACTION_SETS, CELL_DEPLOYMENTS, RASTER_BIN_EPS, EnvConfig, EnvParams, make_params
 from jaxmec.errors import ConfigError
 from jaxmec.traces.schema import TraceBank
 
@@ -349,8 +349,14 @@ class UAVMecEnv:
 
     # --------------------------------------------------------------- observation
     def _raster_cells(self, xy: Array, params: EnvParams) -> Array:
+        """Raster cells ``[..., 2]`` of positions ``xy [..., 2]`` (m), robust to one-ulp rounding.
+
+        Positions within :data:`RASTER_BIN_EPS` cells below a boundary count in the upper cell:
+        grid10's vehicles drive on lattice-aligned roads, exactly on cell boundaries, and two
+        compiled programs (e.g. 1 vs 2 devices) may round ``x / area * R`` one ulp apart.
+        """
         r = self.config.raster_size
-        return jnp.clip(jnp.floor(xy / params.trace.area * r).astype(jnp.int32), 0, r - 1)
+        return jnp.clip(jnp.floor(xy / params.trace.area * r + RASTER_BIN_EPS).astype(jnp.int32), 0, r - 1)
 
     def observe(self, res: SlotResult, uav_cell: Array, t: Array, params: EnvParams) -> Observation:
         """Build the per-agent observation of MODEL.md section 6 from a slot result."""

@@ -53,6 +53,10 @@ ACTION_SETS: dict[str, np.ndarray] = {
 #: ``fixed``: the cells in ``EnvParams.deployment_cells``; ``qlearning``: the same field, filled by the
 #: Q-learning deployment search (``jaxmec.baselines.deployment``) when the runner builds the env.
 DEPLOYMENTS = ("margin", "random", "kmeans", "fixed", "qlearning")
+#: Observation-raster binning tolerance, in cells (5 cm at grid10's 50 m cells): positions this close
+#: below a cell boundary count in the upper cell, so that one-ulp rounding differences between
+#: compiled programs (1 vs 2 devices) cannot move a vehicle sitting on a boundary.
+RASTER_BIN_EPS: float = 1e-3
 #: Deployments that read ``EnvParams.deployment_cells``.
 CELL_DEPLOYMENTS = ("fixed", "qlearning")
 REWARDS = ("paper", "mos", "monitoring")

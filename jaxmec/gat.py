@@ -227,18 +227,28 @@ class ActorCritic(nn.Module):
             z = jnp.concatenate([hc, h], -1)
         else:
             z = hc
-        a = z
-        for k, u in enumerate(cfg.head_hidden):
+        v = z
+        if cfg.critic == "central":
+            pooled = jnp.broadcast_to(jnp.mean(hc, axis=-2, keepdims=True), hc.shape)
+            v = jnp.concatenate([z, pooled], -1)
+        a, hidden = z, list(cfg.head_hidden)
+        if hidden and cfg.critic == "local":
+            # Actor and critic read the same z: their first hidden layers run as one
+            # Dense of width 2u (the same function as two Dense(u), one matmul and one
+            # weight-gradient matmul instead of two; XLA:CPU pays per op at these sizes).
+            u = hidden.pop(0)
+            both = nn.tanh(nn.Dense(2 * u, name="actor_critic0")(z))
+            a, v = both[..., :u], both[..., u:]
+            first = 1
+        else:
+            first = 0
+        for k, u in enumerate(hidden, start=first):
             a = nn.tanh(nn.Dense(u, name=f"actor{k}")(a))
         logits = nn.Dense(
             self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="actor_out"
         )(a)
         logits = jnp.where(action_mask, logits, MASK_LOGIT)
-        v = z
-        if cfg.critic == "central":
-            pooled = jnp.broadcast_to(jnp.mean(hc, axis=-2, keepdims=True), hc.shape)
-            v = jnp.concatenate([z, pooled], -1)
-        for k, u in enumerate(cfg.head_hidden):
+        for k, u in enumerate(hidden, start=first):
             v = nn.tanh(nn.Dense(u, name=f"critic{k}")(v))
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_out")(v)
         return logits, value[..., 0]

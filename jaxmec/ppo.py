@@ -193,6 +193,11 @@ def _masked_log_probs(logits: Array) -> Array:
     return jax.nn.log_softmax(logits, axis=-1)
 
 
+def _action_log_prob(logp: Array, action: Array) -> Array:
+    """``logp[..., action]`` as a one-hot dot (no gather; ``logp [..., A]``, ``action [...]``)."""
+    return jnp.sum(jnp.where(jax.nn.one_hot(action, logp.shape[-1], dtype=bool), logp, 0.0), axis=-1)
+
+
 def _entropy(logits: Array) -> Array:
     logp = jax.nn.log_softmax(logits, axis=-1)
     return -jnp.sum(jnp.exp(logp) * logp, axis=-1)
@@ -256,9 +261,7 @@ def make_update_step(
             rng, k_act, k_env = jax.random.split(rng, 3)
             logits, value = net.apply_obs(params, obs)  # [B, N, A], [B, N]
             action = jax.random.categorical(k_act, logits).astype(jnp.int32)
-            log_prob = jnp.take_along_axis(
-                _masked_log_probs(logits), action[..., None], axis=-1
-            )[..., 0]
+            log_prob = _action_log_prob(_masked_log_probs(logits), action)
             obs2, env_state2, reward, term, trunc, info = step_env(
                 jax.random.split(k_env, cfg.num_envs), env_state, action, env_params
             )
@@ -308,7 +311,7 @@ def make_update_step(
             obs, action, old_logp, old_v, a, tgt = mb
             logits, v = net.apply_obs(p, obs)
             logp_all = _masked_log_probs(logits)
-            logp = jnp.take_along_axis(logp_all, action[..., None], axis=-1)[..., 0]
+            logp = _action_log_prob(logp_all, action)
             if cfg.norm_adv:
                 a = (a - a.mean()) / (a.std() + 1e-8)
             log_ratio = logp - old_logp
@@ -327,14 +330,17 @@ def make_update_step(
             return total, (pg, vl, ent, kl)
 
         # Leaves [T, B, ...]. A minibatch is a block of mb_envs whole env
-        # trajectories (envs are i.i.d., so blocks in a random order per epoch
-        # replace a full shuffle; this avoids a gather of the whole rollout).
+        # trajectories (envs are i.i.d., so taking contiguous blocks replaces a
+        # full shuffle and avoids a gather of the whole rollout). Epoch e visits
+        # the blocks in the order (e, e+1, ...) mod num_minibatches: the order is
+        # the same for every seed, so under the seed vmap the slice stays a
+        # dynamic_slice (a per-seed random order made it a gather copying every
+        # minibatch's observations).
         data = (traj.obs, traj.action, traj.log_prob, traj.value, adv, targets)
 
-        def epoch(carry: tuple, _: None) -> tuple[tuple, tuple]:
-            p, o, rng = carry
-            rng, k = jax.random.split(rng)
-            order = jax.random.permutation(k, cfg.num_minibatches)
+        def epoch(carry: tuple, e: Array) -> tuple[tuple, tuple]:
+            p, o = carry
+            order = (jnp.arange(cfg.num_minibatches) + e) % cfg.num_minibatches
 
             def minibatch(c: tuple, idx: Array) -> tuple[tuple, tuple]:
                 p, o = c
@@ -348,10 +354,10 @@ def make_update_step(
                 return (p, o), aux
 
             (p, o), aux = jax.lax.scan(minibatch, (p, o), order)
-            return (p, o, rng), aux
+            return (p, o), aux
 
-        (params, opt_state, rng), (pg, vl, ent, kl) = jax.lax.scan(
-            epoch, (params, state.opt_state, rng), None, length=cfg.update_epochs
+        (params, opt_state), (pg, vl, ent, kl) = jax.lax.scan(
+            epoch, (params, state.opt_state), jnp.arange(cfg.update_epochs)
         )
 
         metrics = {

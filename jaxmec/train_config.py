@@ -64,8 +64,9 @@ class TrainConfig:
     scenario: str = "grid10"
     #: N, UAVs (agents).
     num_uavs: int = 5
-    #: Independent training seeds, trained in parallel (vmapped).
-    num_seeds: int = 3
+    #: Independent training seeds, trained in parallel (vmapped; on CPU sharded over the host devices
+    #: ``jaxmec`` creates, one per core: 4 = 2 per device on 2 cores, see docs/scaling.md).
+    num_seeds: int = 4
     #: Training budget in env slots per seed (``num_updates = total_steps // (envs * steps)``).
     total_steps: int = 400_000
     #: Master PRNG seed.

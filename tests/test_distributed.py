@@ -186,6 +186,8 @@ for name, args in {
 }.items():
     lay = make_layout(*args)
     out[name] = [lay.seed_shards, lay.env_shards]
+lay = make_layout(3, 4, "auto", devices=2)  # an explicit device count may shard envs on CPU
+out["auto_envs_explicit"] = [lay.seed_shards, lay.env_shards]
 for name, args, kw in [
     ("env_odd", (2, 3, "env"), {}), ("seed_odd", (3, 4, "seed"), {}), ("too_many", (2, 4, "auto"), {"devices": 3}),
     ("explicit_odd", (3, 3, "auto"), {"devices": 2}), ("bad_mode", (2, 4, "rows"), {}),
@@ -211,8 +213,9 @@ def test_layouts_and_errors(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(res.stdout.strip().splitlines()[-1])
     assert got["auto_seeds"] == [2, 1]  # seeds first: no gradient traffic
-    assert got["auto_envs"] == [1, 2]
-    assert got["auto_fallback"] == [1, 1] and "note: using 1 of 2 devices" in res.stderr
+    # On CPU host devices (they share the cores) auto shards seeds only: env sharding measured 0.77x.
+    assert got["auto_envs"] == [1, 1] and got["auto_fallback"] == [1, 1]
+    assert got["auto_envs_explicit"] == [1, 2]
     assert got["env"] == [1, 2] and got["seed"] == [2, 1] and got["none"] == [1, 1]
     assert "ppo.num_envs (3) must be divisible by the device count (2)" in got["env_odd"]
     assert "num_seeds (3) must be divisible" in got["seed_odd"]

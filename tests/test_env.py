@@ -312,3 +312,19 @@ def test_numpy_vectorised_observation_equals_loop_version(trace):
     slow, fast = ref.observe(res, cells, t), ref.observe_vectorised(res, cells, t)
     for key in slow:
         np.testing.assert_allclose(fast[key], slow[key], atol=1e-12, err_msg=key)
+
+
+def test_raster_binning_is_robust_to_one_ulp_at_cell_boundaries(trace):
+    """A vehicle exactly on a cell boundary lands in the same cell whether ``x / area * R`` rounds up or
+    down by one ulp (two compiled programs, e.g. 1 vs 2 devices, may differ there)."""
+    env, params = _env(trace, num_uavs=2)
+    area = np.asarray(params.trace.area, np.float32)
+    cell = area[0] / env.config.raster_size
+    on = np.float32(5 * cell)
+    xy = np.array([[on, on], [np.nextafter(on, np.float32(0)), np.nextafter(on, np.float32(1e9))]], np.float32)
+    cells = np.asarray(env._raster_cells(jnp.asarray(xy), params))
+    assert (cells == 5).all(), cells
+    ref = NumpyUAVMecEnv(env.config, params)
+    assert (ref._raster_cell(xy.astype(np.float64)) == cells).all()
+    mid = np.array([[np.float32(5.5 * cell)] * 2], np.float32)  # cell interiors are untouched
+    assert (np.asarray(env._raster_cells(jnp.asarray(mid), params)) == 5).all()

@@ -160,3 +160,26 @@ def test_agent_id_bits_break_symmetry() -> None:
         logits, _ = jax.jit(net.apply_obs)(params, same)
         equal = bool(jnp.allclose(logits[:, 0], logits[:, 1]))
         assert equal == expect_equal
+
+
+def test_fused_actor_critic_first_layer_is_two_heads() -> None:
+    # With a local critic the first hidden layers of actor and critic run as one Dense(2u):
+    # the first u units feed the actor, the last u the critic (the same function as two layers).
+    cfg = NetworkConfig(head_hidden=(8, 4))
+    net = ActorCritic(A, cfg)
+    obs = fake_obs(jax.random.PRNGKey(3), (2,), 3)
+    params = init_params(net, jax.random.PRNGKey(4), obs)
+    names = set(params["params"])
+    assert {"actor_critic0", "actor1", "critic1"} <= names and not {"actor0", "critic0"} & names
+    logits, value = net.apply_obs(params, obs)
+    # Zeroing the critic's half of the fused kernel changes the value, not the logits.
+    p2 = jax.tree.map(lambda x: x, params)
+    k = p2["params"]["actor_critic0"]["kernel"]
+    p2["params"]["actor_critic0"]["kernel"] = k.at[:, 8:].set(0.0)
+    logits2, value2 = net.apply_obs(p2, obs)
+    np.testing.assert_allclose(np.asarray(logits2), np.asarray(logits), rtol=1e-6, atol=1e-6)
+    assert not np.allclose(np.asarray(value2), np.asarray(value))
+    # A central critic reads a different input: separate layers.
+    central = ActorCritic(A, NetworkConfig(critic="central"))
+    names_c = set(init_params(central, jax.random.PRNGKey(4), obs)["params"])
+    assert {"actor0", "critic0"} <= names_c

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -123,3 +125,34 @@ def test_make_train_vmapped_over_seeds(tiny) -> None:
     # Different seeds give different parameters.
     leaf = jax.tree.leaves(state.params)[0]
     assert not np.allclose(np.asarray(leaf[0]), np.asarray(leaf[1]))
+
+
+def test_action_log_prob_matches_take_along_axis() -> None:
+    from jaxmec.ppo import _action_log_prob
+
+    logits = jax.random.normal(jax.random.PRNGKey(0), (4, 3, 9)).at[..., 2].set(-1e9)
+    logp = jax.nn.log_softmax(logits, -1)
+    act = jax.random.randint(jax.random.PRNGKey(1), (4, 3), 0, 9)
+    ref = jnp.take_along_axis(logp, act[..., None], axis=-1)[..., 0]
+    np.testing.assert_allclose(np.asarray(_action_log_prob(logp, act)), np.asarray(ref), rtol=1e-6)
+
+
+def _gathered_sizes(hlo: str) -> set[int]:
+    """Element counts of the results of gather ops (or fusions named after one) in compiled HLO text."""
+    sizes = set()
+    for m in re.finditer(r"%(\S*gather\S*) = \w+\[([\d,]*)\]", hlo):
+        sizes.add(int(np.prod([int(d) for d in m.group(2).split(",") if d])))
+    return sizes
+
+
+def test_minibatches_are_slices_not_gathers(tiny) -> None:
+    # The minibatch block order is shared across seeds, so under the seed vmap XLA turns the
+    # minibatch selection into a dynamic slice; a per-seed order made it a gather that copied
+    # every minibatch's local windows [seed, T, envs/minibatch, N, L, L, C].
+    env, params, cfg, net = tiny
+    init = jax.vmap(make_init(env, net, cfg, 4), in_axes=(0, None))
+    run = make_update_chunk(env, net, cfg, 4, 1, seed_axis="seed")
+    state = init(jax.random.split(jax.random.PRNGKey(0), 2), params)
+    hlo = jax.jit(jax.vmap(run, in_axes=(0, None), axis_name="seed")).lower(state, params).compile().as_text()
+    mb_local = 2 * cfg.num_steps * (cfg.num_envs // cfg.num_minibatches) * int(np.prod(state.obs.local.shape[2:]))
+    assert mb_local not in _gathered_sizes(hlo)

@@ -205,9 +205,12 @@ def test_out_dir_is_never_clobbered(tmp_path):
 
 
 # ----------------------------------------------------------------------------- end to end
-def test_quick_profile_end_to_end_and_resume(tmp_path, capsys):
+def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch):
     from jaxmec.cli import main
 
+    # The 2 worker processes (spawned) start JAX afresh: XLA's optimisation passes cost more than
+    # they save on these tiny budgets, so they run unoptimised (the numbers are not checked).
+    monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=0")
     out = tmp_path / "quick"
     assert main(["reproduce", "--profile", "quick", "--out", str(out), "--no-progress", "--workers", "2"]) == 0
     jobs = json.loads((out / "jobs.json").read_text())["jobs"]

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxmec.env_params import ACTION_SETS, EnvConfig, EnvParams
+from jaxmec.env_params import ACTION_SETS, RASTER_BIN_EPS, EnvConfig, EnvParams
 from jaxmec.reference import channel_np as ch
 
 
@@ -129,7 +129,7 @@ class NumpyUAVMecEnv:
     # -------------------------------------------------------------- observation
     def _raster_cell(self, xy: np.ndarray) -> np.ndarray:
         r = self.cfg.raster_size
-        return np.clip(np.floor(xy / self.area * r).astype(int), 0, r - 1)
+        return np.clip(np.floor(xy / self.area * r + RASTER_BIN_EPS).astype(int), 0, r - 1)
 
     def observe(self, res: dict[str, Any], cell: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
         """The observation dict (same fields as :class:`jaxmec.env.Observation`), batched ``[B, N, ...]``."""

@@ -60,7 +60,7 @@ class Profile:
     learners: tuple[str, ...] = LEARNERS
     curve_uavs: int = 10
     uav_counts: tuple[int, ...] = (1, 2, 4, 6, 8, 10)
-    num_seeds: int = 5
+    num_seeds: int = 6
     episodes: int = 5000
     eval_episodes: int = 32
     reward_maps: tuple[str, ...] = MAPS
@@ -102,7 +102,8 @@ class Profile:
         return d
 
 
-#: ``paper``: the paper's budget (5000 episodes per seed), 5 seeds, both maps.
+#: ``paper``: the paper's budget (5000 episodes per seed), 6 seeds (>= 5; even, so the seeds shard over
+#: 2 CPU host devices), both maps.
 PAPER = Profile(name="paper")
 
 #: ``quick``: the whole pipeline on both maps in a few minutes on 2 cores (small budgets; it
