@@ -335,6 +335,22 @@ def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def nest_dotted(key: str, value: Any, into: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Set ``into["a"]["b"]["c"] = value`` for ``key = "a.b.c"`` (creating tables); returns ``into``.
+
+    Raises ConfigError if a part of the path is already a value, not a table.
+    """
+    out: dict[str, Any] = {} if into is None else into
+    node = out
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{key}: {part} is not a table")
+    node[parts[-1]] = value
+    return out
+
+
 def parse_set(items: list[str]) -> dict[str, Any]:
     """``["ppo.lr=1e-3", "env.reward='mos'"]`` -> nested dict; values parsed as TOML.
 
@@ -352,13 +368,10 @@ def parse_set(items: list[str]) -> dict[str, Any]:
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw
-        node = out
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"--set {item!r}: {part} is not a table")
-        node[parts[-1]] = value
+        try:
+            nest_dotted(key, value, out)
+        except ConfigError as exc:
+            raise ConfigError(f"--set {item!r}: {exc}") from exc
     return out
 
 

@@ -84,13 +84,11 @@ class Profile:
 
     def overrides_dict(self) -> dict[str, Any]:
         """``overrides`` as a nested dict (it is stored as pairs to stay hashable)."""
+        from jaxmec.train_config import nest_dotted
+
         out: dict[str, Any] = {}
         for key, value in self.overrides:
-            node = out
-            parts = key.split(".")
-            for part in parts[:-1]:
-                node = node.setdefault(part, {})
-            node[parts[-1]] = value
+            nest_dotted(key, value, out)
         return out
 
     def to_json(self) -> dict[str, Any]:

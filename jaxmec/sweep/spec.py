@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from jaxmec.errors import ConfigError
-from jaxmec.train_config import TrainConfig, from_dict, load_toml, merge, to_dict
+from jaxmec.train_config import TrainConfig, from_dict, load_toml, merge, nest_dotted, to_dict
 
 #: Top-level tables of a sweep file.
 TABLES: tuple[str, ...] = ("base", "grid", "sweep")
@@ -163,13 +163,7 @@ def check_grid_key(key: str, where: str) -> None:
 
 
 def _nest(key: str, value: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    node = out
-    parts = key.split(".")
-    for p in parts[:-1]:
-        node = node.setdefault(p, {})
-    node[parts[-1]] = value
-    return out
+    return nest_dotted(key, value)
 
 
 def static_signature(cfg: TrainConfig) -> str:
