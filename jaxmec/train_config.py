@@ -13,7 +13,7 @@ TOML layout (every key optional)::
     algo = "magcdrl"          # registered algorithm (jaxmec.algorithms)
     scenario = "grid10"       # shipped trace name, a .npz path, or "synthetic"
     num_uavs = 5
-    num_seeds = 3
+    num_seeds = 4
     total_steps = 400_000     # env slots per seed
     [ppo]                     # jaxmec.ppo.PPOConfig
     num_envs = 64

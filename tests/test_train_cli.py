@@ -159,9 +159,9 @@ def test_eval_json(runs: dict[str, Path], capsys) -> None:
 
 @pytest.mark.slow
 def test_learning_bar(tmp_path: Path) -> None:
-    """grid10, N = 5, 3 seeds, the default budget (<= 5 min on 2 cores): trained beats random and static.
+    """grid10, N = 5, 4 seeds, the default budget (<= 5 min on 2 cores): trained beats random and static.
 
-    The margin must exceed the 95% CIs (across the 3 seeds / replicates), for the
+    The margin must exceed the 95% CIs (across the 4 seeds / replicates), for the
     greedy (argmax) policy and for the sampled policy (see docs/training.md).
     """
     out = tmp_path / "bar"
