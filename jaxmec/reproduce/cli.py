@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "list; seeds vmapped in each job), then write OUT/curves.csv, OUT/eval.csv, OUT/claims.csv, "
             "OUT/figures/*.png and OUT/report.md. Rerunning with the same --out resumes: finished jobs are not "
             "recomputed. Profiles: quick (a few minutes; checks the pipeline, not the claims) and paper "
-            "(the paper's 5000 episodes per seed, 5 seeds)."
+            "(the paper's 5000 episodes per seed, 6 seeds)."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
