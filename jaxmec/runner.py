@@ -37,9 +37,7 @@ compiled or written, :func:`estimate_memory` is compared with
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
-import io
 import json
 import math
 import os
@@ -47,7 +45,6 @@ import platform
 import shutil
 import signal
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -60,11 +57,24 @@ from jaxmec.errors import ConfigError, JaxmecError, TrainingError
 
 # The memory estimate lives in jaxmec.memory; re-exported where the runner's callers find it.
 from jaxmec.memory import MEMORY_LIMIT_ENV, check_memory, estimate_memory, parse_bytes  # noqa: F401
-from jaxmec.ppo import METRIC_NAMES
-from jaxmec.train_config import TrainConfig, load_json, save_json, to_dict
 
-#: CSV columns (in order); every row also has them in metrics.jsonl.
-CSV_COLUMNS: tuple[str, ...] = ("update", "seed", "env_steps", *METRIC_NAMES, "sps", "wall_time_s")
+# The run folder's files and checkpoints live in jaxmec.rundir; re-exported where callers find them.
+from jaxmec.rundir import (  # noqa: F401
+    CSV_COLUMNS,
+    RUN_FILES,
+    _checkpoint_manager,
+    _first_line,
+    _json_value,
+    _with_default_sharding,
+    atomic_write_text,
+    checkpoint_steps,
+    read_metrics,
+    remove_stale_temps,
+    restore_latest_good,
+    restore_state,
+    write_metrics,
+)
+from jaxmec.train_config import TrainConfig, load_json, save_json, to_dict
 
 #: Seconds between rewrites of the metrics files (and always at checkpoints / the end).
 METRICS_FLUSH_S: float = 5.0
@@ -77,89 +87,8 @@ LOSS_KEYS: tuple[str, ...] = ("policy_loss", "value_loss", "entropy", "approx_kl
 #: update (1-based) runs, so the NaN guard must stop the run there.
 FAULT_NAN_ENV: str = "JAXMEC_FAULT_NAN_AT_UPDATE"
 
-#: Files of a run directory written with :func:`atomic_write_text` (stale temps are removed).
-RUN_FILES: tuple[str, ...] = ("config.json", "run.json", "metrics.jsonl", "metrics.csv")
 
 LOCK_NAME: str = ".jaxmec.lock"
-
-
-# ----------------------------------------------------------------------------- files
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder + fsync + rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):  # make the rename durable (best effort)
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-
-
-def remove_stale_temps(out_dir: Path) -> list[Path]:
-    """Delete temp files left by an :func:`atomic_write_text` that was killed; returns them."""
-    removed = []
-    for name in RUN_FILES:
-        for p in Path(out_dir).glob(f".{name}.*.tmp"):
-            with contextlib.suppress(OSError):
-                p.unlink()
-                removed.append(p)
-    return removed
-
-
-def _json_value(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def write_metrics(out_dir: Path, rows: list[dict[str, Any]]) -> None:
-    """Rewrite ``metrics.jsonl`` and ``metrics.csv`` atomically from ``rows``."""
-    lines = [json.dumps({k: _json_value(v) for k, v in r.items()}) for r in rows]
-    atomic_write_text(out_dir / "metrics.jsonl", "".join(line + "\n" for line in lines))
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(CSV_COLUMNS), extrasaction="ignore")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in CSV_COLUMNS})
-    atomic_write_text(out_dir / "metrics.csv", buf.getvalue())
-
-
-def read_metrics(out_dir: Path) -> list[dict[str, Any]]:
-    """Rows of ``metrics.jsonl`` (``None`` for missing/NaN values); [] if absent.
-
-    Raises JaxmecError naming the file and line if a row is not a JSON object
-    with integer ``update`` and ``seed``.
-    """
-    p = Path(out_dir) / "metrics.jsonl"
-    if not p.is_file():
-        return []
-    rows = []
-    for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise JaxmecError(f"{p}: line {i}: not valid JSON ({exc})") from exc
-        if not (
-            isinstance(row, dict)
-            and all(isinstance(row.get(k), int) and not isinstance(row.get(k), bool) for k in ("update", "seed"))
-        ):
-            raise JaxmecError(f"{p}: line {i}: expected an object with integer 'update' and 'seed'")
-        rows.append(row)
-    return rows
 
 
 # ----------------------------------------------------------------------------- env
@@ -355,103 +284,6 @@ def run_lock(out_dir: Path) -> Iterator[None]:
         yield
     finally:
         os.close(fd)  # releases the lock
-
-
-# ----------------------------------------------------------------------------- checkpoints
-def _checkpoint_manager(out_dir: Path, keep: int, read_only: bool = False) -> Any:
-    import orbax.checkpoint as ocp
-
-    if read_only:  # (not orbax's read_only=True, which logs a warning on every use)
-        opts = ocp.CheckpointManagerOptions(create=False)
-    else:  # the training process (under run_lock) also removes unfinished saves
-        opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
-    return ocp.CheckpointManager((Path(out_dir) / "checkpoints").absolute(), options=opts)
-
-
-def _first_line(exc: BaseException, n: int = 300) -> str:
-    text = str(exc).strip().splitlines()
-    msg = f"{type(exc).__name__}: {text[0] if text else ''}"
-    return msg if len(msg) <= n else msg[: n - 3] + "..."
-
-
-def checkpoint_steps(out_dir: Path) -> list[int]:
-    """Finished checkpoint steps (ascending); orbax temporaries are ignored."""
-    d = Path(out_dir) / "checkpoints"
-    if not d.is_dir():
-        return []
-    return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
-
-
-def _with_default_sharding(abstract_state: Any) -> Any:
-    """Leaves without a sharding restore onto the default device (whatever devices wrote them)."""
-    import jax
-
-    dev = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-
-    def fill(x: Any) -> Any:
-        if not isinstance(x, jax.ShapeDtypeStruct) or getattr(x, "sharding", None) is not None:
-            return x
-        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=dev)
-
-    return jax.tree.map(fill, abstract_state)
-
-
-def restore_state(out_dir: Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
-    """Restore the latest (or ``step``) checkpoint into the structure of ``abstract_state``.
-
-    Raises JaxmecError if there is none, or naming the checkpoint and the cause if
-    it cannot be restored (corrupt, or written by a different configuration).
-    """
-    import orbax.checkpoint as ocp
-
-    steps = checkpoint_steps(out_dir)
-    step = (steps[-1] if steps else None) if step is None else step
-    if step is None:
-        raise JaxmecError(f"{out_dir}: no checkpoint to restore")
-    if step not in steps:
-        raise JaxmecError(f"{out_dir}: no checkpoint {step} (found: {steps or 'none'})")
-    abstract_state = _with_default_sharding(abstract_state)
-    mngr = _checkpoint_manager(out_dir, 1000, read_only=True)
-    try:
-        state = mngr.restore(step, args=ocp.args.StandardRestore(abstract_state))
-    except Exception as exc:  # noqa: BLE001 - orbax/tensorstore raise many kinds
-        raise JaxmecError(
-            f"{Path(out_dir) / 'checkpoints' / str(step)}: cannot restore this checkpoint into the "
-            f"training state of the run's configuration (corrupt, or written by a different "
-            f"config or jaxmec version): {_first_line(exc)}"
-        ) from exc
-    finally:
-        mngr.close()
-    return state, int(step)
-
-
-def restore_latest_good(out_dir: Path, abstract_state: Any, primary: bool = True) -> tuple[Any, int] | None:
-    """Restore the newest checkpoint that restores; newer broken ones move to ``checkpoints.corrupt/``.
-
-    Returns None when there is no checkpoint. If none restores, raises the newest
-    one's error and moves nothing (e.g. a run dir from an incompatible config).
-    ``primary=False`` (multi-host processes other than 0): restore, move nothing.
-    """
-    steps = checkpoint_steps(out_dir)
-    errors: list[tuple[int, JaxmecError]] = []
-    for step in reversed(steps):
-        try:
-            result = restore_state(out_dir, abstract_state, step)
-        except JaxmecError as exc:
-            errors.append((step, exc))
-            continue
-        if errors and primary:
-            aside = Path(out_dir) / "checkpoints.corrupt"
-            aside.mkdir(exist_ok=True)
-            for bad, exc in errors:
-                dst = aside / f"{bad}-{int(time.time())}"
-                os.replace(Path(out_dir) / "checkpoints" / str(bad), dst)
-                print(f"jaxmec: warning: {exc}; moved it to {dst}, resuming from checkpoint {step}",
-                      file=sys.stderr)
-        return result
-    if errors:
-        raise errors[0][1]
-    return None
 
 
 def make_algorithm(cfg: TrainConfig, env: Any, env_params: Any) -> Any:
