@@ -16,6 +16,7 @@ Every file here is written atomically.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import time
@@ -134,13 +135,26 @@ def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, prog
     return entry, True
 
 
+def job_cost(job: Job) -> float:
+    """Relative training cost of a job (for scheduling only): PPO learners cost ~ N + 2.5 (the
+    per-agent network plus the env), Q-learning about a fifth of that (measured, docs/reproduce.md)."""
+    return (0.2 if job.algo == "qlearning" else 1.0) * (job.num_uavs + 2.5)
+
+
+def _one_device_flags(flags: str) -> str:
+    """``XLA_FLAGS`` with the host-device count set to 1 (other flags kept)."""
+    kept = [f for f in flags.split() if not f.startswith("--xla_force_host_platform_device_count")]
+    return " ".join([*kept, "--xla_force_host_platform_device_count=1"])
+
+
 def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress: bool = True,
             workers: int = 1) -> dict[str, Any]:
     """Run every job of ``profile`` not yet done in ``out``; returns ``{"done", "total", "interrupted", "wall_s"}``.
 
-    ``workers > 1`` runs that many jobs at once in worker processes (``spawn``): XLA compiles
-    on one core, so on a 2-core machine two workers shorten a compile-bound profile such as
-    ``quick``; a training-bound one gains less (each job's XLA uses every core).
+    ``workers > 1`` runs that many jobs at once in worker processes (``spawn``), longest jobs
+    first, each on one CPU device: one job's compile and evaluation (mostly one core) overlap
+    another's training, and two single-device jobs use 2 cores as well as one job sharded over
+    2 host devices does (docs/reproduce.md).
     """
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"--workers: expected a positive integer, got {workers!r}")
@@ -156,6 +170,9 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
         if entry["status"] == "done":  # eval.json lost: evaluate again
             entry["status"] = "trained"
         todo.append((i, job))
+    if workers > 1:
+        # Longest jobs first, so that no worker is left with one long job at the end.
+        todo.sort(key=lambda ij: -job_cost(ij[1]))
 
     def announce(i: int, job: Job) -> None:
         print(f"jaxmec reproduce [{i}/{len(jobs)}] {job.name}: {table[job.name]['status']} -> done "
@@ -172,29 +189,49 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
                 interrupted = True
                 break
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {}
-            for i, job in todo:
-                announce(i, job)
-                futures[pool.submit(run_job, out, job, table[job.name], *args)] = job
-            try:
-                for fut in as_completed(futures):
-                    table[futures[fut].name], finished = fut.result()
-                    save_table(out, table)
-                    interrupted |= not finished
-            except KeyboardInterrupt:  # the workers got the signal too: let them write their checkpoints
-                interrupted = True
-                for fut in futures:
-                    fut.cancel()
-                for fut, job in futures.items():
-                    if not fut.cancelled():
-                        try:
-                            table[job.name], _ = fut.result()
-                        except Exception:  # noqa: BLE001 - a job that failed while stopping stays pending
-                            pass
-                save_table(out, table)
+        saved_flags = os.environ.get("XLA_FLAGS")
+        # Each worker runs its job on one CPU device: W single-device jobs keep the cores as busy as
+        # one job sharded over W host devices, and one job's compile (one core) overlaps another's
+        # training (docs/reproduce.md). Workers are spawned on demand and inherit this environment,
+        # so it stays set while the pool lives (this process runs no XLA meanwhile).
+        os.environ["XLA_FLAGS"] = _one_device_flags(saved_flags or "")
+        try:
+            interrupted = _run_pool(workers, todo, out, table, args, announce)
+        finally:
+            if saved_flags is None:
+                os.environ.pop("XLA_FLAGS", None)
+            else:
+                os.environ["XLA_FLAGS"] = saved_flags
     done = sum(1 for j in jobs if table[j.name]["status"] == "done")
     return {"done": done, "total": len(jobs), "interrupted": interrupted, "wall_s": time.perf_counter() - t_start}
+
+
+def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple,
+              announce: Any) -> bool:
+    """Run ``todo`` in ``workers`` spawned processes, recording each entry as it finishes; True if interrupted."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    interrupted = False
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {}
+        for i, job in todo:
+            announce(i, job)
+            futures[pool.submit(run_job, out, job, table[job.name], *args)] = job
+        try:
+            for fut in as_completed(futures):
+                table[futures[fut].name], finished = fut.result()
+                save_table(out, table)
+                interrupted |= not finished
+        except KeyboardInterrupt:  # the workers got the signal too: let them write their checkpoints
+            interrupted = True
+            for fut in futures:
+                fut.cancel()
+            for fut, job in futures.items():
+                if not fut.cancelled():
+                    try:
+                        table[job.name], _ = fut.result()
+                    except Exception:  # noqa: BLE001 - a job that failed while stopping stays pending
+                        pass
+            save_table(out, table)
+    return interrupted

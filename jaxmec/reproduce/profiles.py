@@ -100,9 +100,21 @@ class Profile:
         return d
 
 
-#: ``paper``: the paper's budget (5000 episodes per seed), 6 seeds (>= 5; even, so the seeds shard over
-#: 2 CPU host devices), both maps.
-PAPER = Profile(name="paper")
+#: ``paper``: the paper's budget (5000 episodes of T = 100 slots per seed), 5 seeds, both maps, N in
+#: {1, 2, 4, 7, 10}. PPO (M-AGCDRL and AC) runs 1 epoch of 8 minibatches per update instead of the
+#: trainer's 3 x 2: the same learning at N = 5 (greedy 3.04 +- 0.07 vs 3.05 +- 0.07 mean MOS, sampled
+#: 3.16 vs 3.18) at 2.3x the speed (docs/reproduce.md), which is what fits the profile in well under
+#: 90 minutes on 2 cores with ``--workers 2``.
+PAPER = Profile(
+    name="paper",
+    num_seeds=5,
+    uav_counts=(1, 2, 4, 7, 10),
+    eval_episodes=16,
+    overrides=(
+        ("ppo.update_epochs", 1),
+        ("ppo.num_minibatches", 8),
+    ),
+)
 
 #: ``quick``: the whole pipeline on both maps in a few minutes on 2 cores (small budgets; it
 #: checks the pipeline, not the claims).
