@@ -204,19 +204,34 @@ def test_out_dir_is_never_clobbered(tmp_path):
     assert {e["status"] for e in table.values()} == {"pending"}
 
 
+def test_workers_get_one_device_and_the_longest_jobs_first():
+    from jaxmec.reproduce.jobs import _one_device_flags, job_cost
+
+    assert _one_device_flags("--a=1 --xla_force_host_platform_device_count=2 --b") == (
+        "--a=1 --b --xla_force_host_platform_device_count=1")
+    assert _one_device_flags("") == "--xla_force_host_platform_device_count=1"
+    jobs = {(j.algo, j.num_uavs): j for j in make_jobs(PAPER)}
+    assert job_cost(jobs["magcdrl", 10]) > job_cost(jobs["magcdrl", 7]) > job_cost(jobs["qlearning", 10])
+    assert job_cost(jobs["ac", 1]) > job_cost(jobs["qlearning", 1])
+
+
 # ----------------------------------------------------------------------------- end to end
 def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch):
     from jaxmec.cli import main
 
     # The 2 worker processes (spawned) start JAX afresh: XLA's optimisation passes cost more than
-    # they save on these tiny budgets, so they run unoptimised (the numbers are not checked).
-    monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=0")
+    # they save on these tiny budgets, so they run unoptimised (the numbers are not checked). The
+    # device count asks for 2 host devices: the workers must still run their jobs on one each.
+    monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_force_host_platform_device_count=2")
     out = tmp_path / "quick"
     assert main(["reproduce", "--profile", "quick", "--out", str(out), "--no-progress", "--workers", "2"]) == 0
     jobs = json.loads((out / "jobs.json").read_text())["jobs"]
     assert len(jobs) == len(make_jobs(QUICK)) and {e["status"] for e in jobs.values()} == {"done"}
+    for name in jobs:  # a sharded run records its layout; single-device runs do not
+        assert "layout" not in json.loads((out / "runs" / name / "run.json").read_text()), name
     text = (out / "report.md").read_text()
     assert "quick profile" in text and "## The paper's claims" in text
+    assert f"--out {out} --workers 2`" in text and "1 call of `jaxmec reproduce`" in text
     assert len([ln for ln in text.splitlines() if ln.startswith("| ") and " | grid10 | " in ln]) == 5
     for png in ("fig6_grid10_reward.png", "fig7_berlin_reward.png", "fig10_mos_vs_n.png"):
         assert (out / "figures" / png).stat().st_size > 1000
@@ -239,10 +254,12 @@ def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert victim in err and err.count("-> done") == 1, err
     assert (out / "runs" / victim / "eval.json").exists()
+    calls = json.loads((out / "calls.json").read_text())
+    assert [c["command"].endswith("--workers 2") for c in calls] == [True, False] and calls[1]["jobs_done"] == len(jobs)
     assert {n: (out / "runs" / n / "metrics.jsonl").stat().st_mtime_ns for n in jobs} == mtimes
     assert sorted(p.name for p in (out / "runs" / victim).rglob("*") if p.name != "eval.json") == [
         n for n in ckpt_before if n != "eval.json"]
     # ... and --report-only rebuilds the report without running anything.
     (out / "report.md").unlink()
     assert main(["reproduce", "--profile", "quick", "--out", str(out), "--report-only"]) == 0
-    assert (out / "report.md").exists()
+    assert "2 calls of `jaxmec reproduce`" in (out / "report.md").read_text()  # the wall time of both calls

@@ -196,7 +196,7 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
         # so it stays set while the pool lives (this process runs no XLA meanwhile).
         os.environ["XLA_FLAGS"] = _one_device_flags(saved_flags or "")
         try:
-            interrupted = _run_pool(workers, todo, out, table, args, announce)
+            interrupted = _run_pool(workers, todo, out, table, args)
         finally:
             if saved_flags is None:
                 os.environ.pop("XLA_FLAGS", None)
@@ -206,8 +206,7 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
     return {"done": done, "total": len(jobs), "interrupted": interrupted, "wall_s": time.perf_counter() - t_start}
 
 
-def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple,
-              announce: Any) -> bool:
+def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple) -> bool:
     """Run ``todo`` in ``workers`` spawned processes, recording each entry as it finishes; True if interrupted."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -215,14 +214,18 @@ def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[
     interrupted = False
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = {}
-        for i, job in todo:
-            announce(i, job)
+        for _, job in todo:
             futures[pool.submit(run_job, out, job, table[job.name], *args)] = job
+        print(f"jaxmec reproduce: {len(todo)} jobs queued on {workers} workers, longest first", file=sys.stderr)
         try:
-            for fut in as_completed(futures):
-                table[futures[fut].name], finished = fut.result()
+            for k, fut in enumerate(as_completed(futures), 1):
+                job = futures[fut]
+                table[job.name], finished = fut.result()
                 save_table(out, table)
                 interrupted |= not finished
+                e = table[job.name]
+                print(f"jaxmec reproduce: {k}/{len(todo)} {job.name}: {e['status']} (training "
+                      f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)", file=sys.stderr)
         except KeyboardInterrupt:  # the workers got the signal too: let them write their checkpoints
             interrupted = True
             for fut in futures:

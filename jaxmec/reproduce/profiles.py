@@ -18,9 +18,10 @@ training: they are evaluated on the same episodes as the M-AGCDRL job of each
 
 Budgets: an *episode* is ``T = 100`` slots (``EnvConfig.episode_slots``), so ``episodes =
 5000`` is ``total_steps = 500,000`` env slots per seed, for every method. The learners
-share the trainer's default hyper-parameters (``TrainConfig()``), and ``qlearning`` runs
-as many parallel envs as PPO (``ppo.num_envs``), so the methods see the same number of
-episodes per seed.
+share the trainer's hyper-parameters (``TrainConfig()`` plus the profile's ``overrides``,
+the same for every job: ``paper`` runs PPO with 1 epoch x 8 minibatches), and
+``qlearning`` runs as many parallel envs as PPO (``ppo.num_envs``), so the methods see the
+same number of episodes per seed.
 """
 
 from __future__ import annotations

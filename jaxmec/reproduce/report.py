@@ -87,6 +87,9 @@ def render_report(profile: Any, claims: list[dict], evals: list[dict], figures: 
         f"N = {profile.curve_uavs} for the curves, N in {counts} for Fig. 9 / 10, maps {', '.join(maps)}; "
         f"evaluation: greedy policies on the held-out trace seed, {profile.eval_episodes} episodes per replicate "
         f"(a learner's replicate = one training seed).",
+        "* Hyper-parameters: the trainer's defaults (`TrainConfig()`), the same for every job"
+        + (f", with {', '.join(f'`{k}={v}`' for k, v in profile.overrides)}" if profile.overrides else "")
+        + ".",
         "* Every number is a mean ± the 95% Student-t half-width across seeds (replicates); a difference is "
         "Welch's 95% interval, *n.s.* when it contains 0.",
         "",
