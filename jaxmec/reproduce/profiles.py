@@ -104,7 +104,7 @@ class Profile:
 #: ``paper``: the paper's budget (5000 episodes of T = 100 slots per seed), 5 seeds, both maps, N in
 #: {1, 2, 4, 7, 10}. PPO (M-AGCDRL and AC) runs 1 epoch of 8 minibatches per update instead of the
 #: trainer's 3 x 2: the same learning at N = 5 (greedy 3.04 +- 0.07 vs 3.05 +- 0.07 mean MOS, sampled
-#: 3.16 vs 3.18) at 2.3x the speed (docs/reproduce.md), which is what fits the profile in well under
+#: 3.16 vs 3.18) at 1.8-2x the speed (docs/reproduce.md), which is what fits the profile in well under
 #: 90 minutes on 2 cores with ``--workers 2``.
 PAPER = Profile(
     name="paper",
