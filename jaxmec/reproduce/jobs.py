@@ -137,7 +137,9 @@ def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, prog
 
 def job_cost(job: Job) -> float:
     """Relative training cost of a job (for scheduling only): PPO learners cost ~ N + 2.5 (the
-    per-agent network plus the env), Q-learning about a fifth of that (measured, docs/reproduce.md)."""
+    per-agent network plus the env), Q-learning about a fifth of that. The paper run's timings
+    (docs/results/paper/jobs.json) roughly follow it: AC 68-93 s at N = 1, 323-363 s at N = 10;
+    Q-learning 69-71 s at N = 10."""
     return (0.2 if job.algo == "qlearning" else 1.0) * (job.num_uavs + 2.5)
 
 
