@@ -225,14 +225,20 @@ def from_dict(cls: type, data: Any, prefix: str = "") -> Any:
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a table, got {data!r}")
     hints = typing.get_type_hints(cls)
-    fields = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - fields)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(
             f"{prefix + '.' if prefix else ''}{unknown[0]}: unknown key (known keys of {where}: "
             f"{', '.join(sorted(fields))})"
         )
-    kwargs = {key: _coerce(f"{prefix}.{key}" if prefix else key, value, hints[key]) for key, value in data.items()}
+    kwargs = {}
+    for key, value in data.items():
+        default = fields[key].default
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            # A partial table overrides the field's own default (which may differ from the class's).
+            value = merge(to_dict(default), value)
+        kwargs[key] = _coerce(f"{prefix}.{key}" if prefix else key, value, hints[key])
     try:
         return cls(**kwargs)
     except ConfigError as exc:

@@ -465,7 +465,7 @@ def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path):
                 "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
                 "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1"]
         if algo == "ac":
-            argv += ["--set", "ppo.num_steps=5"]
+            argv += ["--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2"]
         assert main(argv) == 0, algo
         with (out / "metrics.csv").open() as f:
             headers[algo] = next(csv.reader(f))

@@ -158,8 +158,14 @@ def test_obs_channels_are_consistent(trace):
         {},
         {"reward": "paper"},
         {"reward": "mos", "activation": "shortage"},
+        {"credit": "difference", "num_uavs": 4},
+        {"credit": "difference", "reward": "paper", "activation": "shortage", "observe_others": False},
+        {"credit": "difference", "reward": "monitoring", "num_uavs": 3},
         {"reward": "monitoring", "monitoring_density_weight": True, "action_set": "full27"},
         {"los_model": "al-hourani", "bs_model": "paper", "action_set": "axis7", "num_uavs": 3},
+        {"los_model": "3gpp-uma", "action_set": "axis7", "num_uavs": 3},
+        {"los_model": "3gpp-umi", "action_set": "full27", "num_uavs": 2},
+        {"los_model": "3gpp-rma", "action_set": "cube9", "num_uavs": 3},
         {"action_set": "cube9", "num_uavs": 7, "lattice_xy": (8, 6)},
     ],
 )
@@ -188,7 +194,7 @@ def test_matches_numpy_reference(trace, kw):
         _compare_obs(obs, robs)
         np.testing.assert_allclose(np.asarray(reward), rreward, rtol=1e-4, atol=1e-5)
         np.testing.assert_array_equal(np.asarray(trunc), rtrunc)
-        for k in METRIC_NAMES:
+        for k in (*METRIC_NAMES, "team_reward"):
             np.testing.assert_allclose(np.asarray(info[k]), rinfo[k], rtol=2e-4, atol=2e-4, err_msg=k)
 
 
@@ -342,3 +348,38 @@ def test_mos_is_the_default_reward_everywhere(trace):
     _, state = env.reset(jax.random.PRNGKey(0), params)
     _, _, reward, _, _, info = jax.jit(env.step)(jax.random.PRNGKey(1), state, jnp.zeros(5, jnp.int32), params)
     assert float(reward) == pytest.approx(float(info["mean_mos"]))
+
+
+def test_difference_rewards_credit_each_uav_with_its_marginal_contribution(trace):
+    """A UAV stacked on another adds nothing (ties go to the lower index): its difference reward is 0; a UAV
+    alone over vehicles earns a positive one; the team reward stays in info."""
+    env, params = _env(trace, credit="difference", num_uavs=3)
+    _, state = env.reset(jax.random.PRNGKey(0), params)
+    state = state.replace(uav_cell=state.uav_cell.at[1].set(state.uav_cell[0]))
+    _, _, reward, _, _, info = jax.jit(env.step_env)(jax.random.PRNGKey(1), state, jnp.zeros(3, jnp.int32), params)
+    assert reward.shape == (3,) and reward.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(reward[:2]), 0.0, atol=1e-6)
+    team_env, _ = _env(trace, num_uavs=3)
+    _, _, team, _, _, _ = jax.jit(team_env.step_env)(jax.random.PRNGKey(1), state, jnp.zeros(3, jnp.int32), params)
+    assert float(info["team_reward"]) == pytest.approx(float(team))
+    # Removing every UAV but one, one at a time, never raises the total MOS: rewards are >= 0 for `mos`.
+    for seed in range(4):
+        _, st = env.reset(jax.random.PRNGKey(seed), params)
+        r = jax.jit(env.step_env)(jax.random.PRNGKey(seed), st, jnp.zeros(3, jnp.int32), params)[2]
+        assert (np.asarray(r) >= -1e-6).all()
+
+
+def test_partial_observation_hides_the_other_uavs(trace):
+    env, params = _env(trace, observe_others=False)
+    full, _ = _env(trace)
+    key = jax.random.PRNGKey(0)
+    obs, state = jax.jit(env.reset)(key, params)
+    obs_full, _ = jax.jit(full.reset)(key, params)
+    assert float(jnp.abs(obs.local[..., 2]).sum()) == 0.0 and float(jnp.abs(obs.global_map[..., 2]).sum()) == 0.0
+    assert float(jnp.abs(obs_full.local[..., 2]).sum()) + float(jnp.abs(obs_full.global_map[..., 2]).sum()) > 0
+    np.testing.assert_array_equal(np.asarray(obs.local[..., :2]), np.asarray(obs_full.local[..., :2]))
+    # Beyond the sensing range the global map is blank; a range covering the area shows everything.
+    wide = params.replace(sensing_range_m=jnp.float32(1e6))
+    obs_wide, _ = jax.jit(env.reset)(key, wide)
+    np.testing.assert_array_equal(np.asarray(obs_wide.global_map[..., :2]), np.asarray(obs_full.global_map[..., :2]))
+    assert float(obs.global_map[..., 0].sum()) < float(obs_wide.global_map[..., 0].sum())

@@ -22,13 +22,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxmec.agents.ppo import METRIC_NAMES
+from jaxmec.agents.ppo import IMITATION_METRICS, METRIC_NAMES
 from jaxmec.commands import main
 from jaxmec.experiment.guards import FAULT_NAN_ENV
 from jaxmec.experiment.memory import MEMORY_LIMIT_ENV
 from jaxmec.experiment.rundir import checkpoint_steps, csv_columns
 
-CSV_COLUMNS = csv_columns(METRIC_NAMES)
+CSV_COLUMNS = csv_columns(METRIC_NAMES + IMITATION_METRICS)  # the default PPO config imitates
 
 UPDATES = 32
 EVERY = 4  # checkpoint_every (updates)

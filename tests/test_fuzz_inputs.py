@@ -87,7 +87,7 @@ FIELDS = {
          "env_params", "baselines", "bogus"],
     "ppo": ["num_envs", "num_steps", "lr", "anneal_lr", "update_epochs", "num_minibatches", "gamma",
             "gae_lambda", "clip_eps", "ent_coef", "vf_coef", "max_grad_norm", "norm_adv",
-            "clip_value", "reward_scale", "lr_typo"],
+            "clip_value", "reward_scale", "imitation_coef", "imitation_share", "lr_typo"],
     "network": ["encoder", "local_features", "global_features", "local_channels", "local_stride",
                 "global_channels", "embed_dim", "gat_version", "gat_heads", "gat_head_dim",
                 "use_gat", "adjacency", "comm_range_m", "head_hidden", "critic", "agent_id_bits",

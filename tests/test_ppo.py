@@ -154,3 +154,59 @@ def test_minibatches_are_slices_not_gathers(tiny) -> None:
     hlo = jax.jit(jax.vmap(run, in_axes=(0, None), axis_name="seed")).lower(state, params).compile().as_text()
     mb_local = 2 * cfg.num_steps * (cfg.num_envs // cfg.num_minibatches) * int(np.prod(state.obs.local.shape[2:]))
     assert mb_local not in _gathered_sizes(hlo)
+
+
+def test_imitation_weight_schedule() -> None:
+    from jaxmec.agents.ppo import imitation_weight_at
+
+    cfg = PPOConfig(imitation_coef=2.0, imitation_share=0.25)
+    w = [float(imitation_weight_at(cfg, jnp.asarray(u), 100)) for u in (0, 10, 25, 50)]
+    assert w == pytest.approx([2.0, 1.2, 0.0, 0.0])
+    assert float(imitation_weight_at(PPOConfig(imitation_coef=0.0), jnp.asarray(0), 100)) == 0.0
+
+
+def test_imitation_pulls_the_policy_towards_the_greedy_heuristic(tiny) -> None:
+    """DAgger-style imitation: with a large weight the learner's argmax agrees more and more with the greedy
+    heuristic's action on the states its own rollouts visit (measured on fresh states)."""
+    import dataclasses
+
+    from jaxmec.agents.reference import make_greedy_policy
+    from jaxmec.sim.rollout import reset_batch
+
+    env, params, _, net = tiny
+    cfg = PPOConfig(num_envs=8, num_steps=5, update_epochs=2, num_minibatches=2, imitation_coef=20.0,
+                    imitation_share=1.0, lr=1e-2, ent_coef=0.0)
+    chunk = jax.jit(make_update_chunk(env, net, cfg, 40, 20))
+    state = jax.jit(make_init(env, net, cfg, 40))(jax.random.PRNGKey(0), params)
+    greedy = jax.vmap(make_greedy_policy(env.config), in_axes=(None, 0, 0, None, None))
+
+    def agreement(p):
+        obs, es = reset_batch(env, params, jax.random.PRNGKey(7), 64)
+        mine = jnp.argmax(net.apply_obs(p, obs)[0], -1)
+        return float(jnp.mean(mine == greedy(None, obs, es, params, jax.random.PRNGKey(0))))
+
+    before = agreement(state.params)
+    state, metrics = chunk(state, params)
+    after = agreement(state.params)
+    assert after > before + 0.2, (before, after)
+    il = np.asarray(metrics["imitation_loss"])
+    assert il[-1] < il[0]
+    assert dataclasses.replace(cfg, imitation_coef=0.0).imitation_coef == 0.0
+
+
+def test_trained_policy_is_deterministic(tiny) -> None:
+    """The policy `jaxmec eval` reports as `trained` ignores its key: the same observation gives the same actions."""
+    from jaxmec.ppo import make_policy
+    from jaxmec.sim.rollout import reset_batch
+
+    env, params, cfg, net = tiny
+    state = jax.jit(make_init(env, net, cfg, 4))(jax.random.PRNGKey(0), params)
+    obs, es = reset_batch(env, params, jax.random.PRNGKey(3), 16)
+    pol = jax.jit(jax.vmap(make_policy(net, True), in_axes=(None, 0, 0, None, 0)))
+    a = pol(state.params, obs, es, params, jax.random.split(jax.random.PRNGKey(1), 16))
+    b = pol(state.params, obs, es, params, jax.random.split(jax.random.PRNGKey(2), 16))
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    sampled = jax.jit(jax.vmap(make_policy(net, False), in_axes=(None, 0, 0, None, 0)))
+    c = sampled(state.params, obs, es, params, jax.random.split(jax.random.PRNGKey(1), 16))
+    d = sampled(state.params, obs, es, params, jax.random.split(jax.random.PRNGKey(2), 16))
+    assert not np.array_equal(np.asarray(c), np.asarray(d))

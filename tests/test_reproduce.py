@@ -173,10 +173,12 @@ def test_job_list_covers_every_cell_once(profile):
             assert sum(j.references for j in cell) == 1
     assert sum(j.reward == "paper" for j in jobs) == len(profile.reward_maps)
     slots = profile.overrides_dict().get("env", {}).get("episode_slots", 100)
-    assert {j.config["total_steps"] for j in jobs} == {profile.episodes * slots}
+    for j in jobs:
+        assert j.config["total_steps"] == profile.episodes_of(j.algo) * slots, j.name
     assert {j.config["num_seeds"] for j in jobs} == {profile.num_seeds}
     if profile is PAPER:
         assert profile.episodes == 5000 and profile.num_seeds >= 5 and set(profile.maps) == {"grid10", "berlin"}
+        assert profile.episodes_of("qlearning") >= profile.episodes  # a tuned, never smaller, baseline budget
 
 
 def test_profile_validation():
@@ -211,7 +213,8 @@ def test_workers_get_one_device_and_the_longest_jobs_first():
         "--a=1 --b --xla_force_host_platform_device_count=1")
     assert one_device_flags("") == "--xla_force_host_platform_device_count=1"
     jobs = {(j.algo, j.num_uavs): j for j in make_jobs(PAPER)}
-    assert job_cost(jobs["magcdrl", 10]) > job_cost(jobs["magcdrl", 7]) > job_cost(jobs["qlearning", 10])
+    assert job_cost(jobs["magcdrl", 10]) > job_cost(jobs["magcdrl", 7]) > job_cost(jobs["magcdrl", 1])
+    assert job_cost(jobs["magcdrl", 10]) > job_cost(jobs["qlearning", 10])  # 4x the slots at a fifth the cost
     assert job_cost(jobs["ac", 1]) > job_cost(jobs["qlearning", 1])
 
 

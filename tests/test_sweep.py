@@ -283,3 +283,10 @@ def test_interrupted_group_resumes_from_checkpoint(sweep_run: dict, tmp_path: Pa
         _assert_same_rows(ref_rows[c["id"]], _rows(out / c["dir"]))
         assert sorted(p.name for p in (out / c["dir"] / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
     assert "| trained |" in (out / "results.md").read_text()
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml")))
+def test_shipped_examples_parse(path: Path) -> None:
+    """Every example sweep file in examples/ is valid for this version of the config."""
+    spec = sweep_spec.load_spec(path)
+    assert spec.cells and spec.groups

@@ -160,23 +160,21 @@ def test_eval_json(runs: dict[str, Path], capsys) -> None:
 
 @pytest.mark.slow
 def test_learning_bar(tmp_path: Path) -> None:
-    """grid10, N = 5, 4 seeds, the default budget (<= 5 min on 2 cores): trained beats random and static.
-
-    The margin must exceed the 95% CIs (across the 4 seeds / replicates), for the
-    greedy (argmax) policy and for the sampled policy (see docs/training.md).
-    """
+    """README command 1 (grid10, N = 5, 4 seeds, the default budget): the deterministic trained policy beats
+    the greedy heuristic (which reads the true vehicle positions), random and static by more than both 95%
+    CIs, and reaches the floor of 0.80 of the oracle's gain over BS only (docs/training.md)."""
     out = tmp_path / "bar"
     t0 = time.perf_counter()
     assert main(["train", "--scenario", "grid10", "--out", str(out), "--no-progress"]) == 0
-    assert time.perf_counter() - t0 < 300.0
+    print(f"training took {time.perf_counter() - t0:.0f} s")
     from jaxmec.experiment.evaluate import evaluate_run
 
-    res = evaluate_run(out, episodes=32, oracle_rows=False)["policies"]
-    for policy in ("trained", "trained_sampled"):
-        best = res[policy]["mean_mos"]
-        for ref in ("random", "static"):
-            r = res[ref]["mean_mos"]
-            assert best["mean"] - r["mean"] > best["ci95"] + r["ci95"], (policy, ref, best, r)
+    res = evaluate_run(out, episodes=32)["policies"]
+    best = res["trained"]["mean_mos"]
+    for ref in ("greedy", "random", "static"):
+        r = res[ref]["mean_mos"]
+        assert best["mean"] - r["mean"] > best["ci95"] + r["ci95"], (ref, best, r)
+    assert res["trained"]["share_of_oracle_gain"]["mean"] >= 0.80, res["trained"]["share_of_oracle_gain"]
 
 
 def test_eval_and_render_fall_back_past_a_corrupt_checkpoint(

@@ -102,7 +102,7 @@ def synchronised_episode(
     def observe(c: Any, step: rollout.Step) -> tuple[Any, dict[str, Array]]:
         out = {m: jnp.mean(step.info[m]) for m in EPISODE_METRICS}
         out[MOVE_RATE] = jnp.mean((step.next_env_state.uav_cell != step.env_state.uav_cell).any(-1).astype(jnp.float32))
-        out["reward"] = step.reward
+        out["reward"] = step.info["team_reward"]
         if learn is not None:
             c, aux = learn(c, step)
             out.update(aux)

@@ -14,7 +14,7 @@ deterministic MDP over the UAVs' lattice cells.
   With discount ``gamma``, the discounted sum of gains telescopes into a discounted
   average of MOS *levels*, so the learners seek the best configuration quickly.
 * B searches run in parallel (vmapped), with the TD errors averaged per
-  (agent, state, action) as in :mod:`jaxmec.baselines.qlearning`.
+  (agent, state, action) as in :mod:`jaxmec.agents.qlearning`.
 * Result: the best joint configuration found, i.e. the highest total MOS among every
   configuration visited during training and the final greedy rollout of the learned
   tables from the initial deployment.

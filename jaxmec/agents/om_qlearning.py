@@ -37,7 +37,7 @@ from flax import struct
 
 from jaxmec.agents import tabular
 from jaxmec.agents.base import MOVE_RATE, TRAINING_METRICS, Algorithm, chunk_of, synchronised_episode
-from jaxmec.agents.qlearning import QLearningConfig
+from jaxmec.agents.qlearning import QLearningConfig, agent_rewards
 from jaxmec.errors import ConfigError
 from jaxmec.sim import lattice
 from jaxmec.sim.rollout import Policy, Step
@@ -164,7 +164,7 @@ def make_iteration(env: Any, cfg: OMQLearningConfig) -> Any:
             base = (agent[None, :, None] * k_dim + kk[None, None, :]) * s_dim + s[..., None]  # [B, N, K]
             q_idx = (base * a_dim + actions[..., None]) * a_dim + a_opp
             pred = q.reshape(-1)[q_idx].sum(-1)  # [B, N]
-            td = step.reward[:, None] + cfg.gamma * v2 - pred  # [B, N]
+            td = agent_rewards(step.reward) + cfg.gamma * v2 - pred  # [B, N]
             td_k = jnp.broadcast_to(td[..., None], q_idx.shape)
             q = tabular.batched_td_step(q, q_idx.reshape(-1), td_k.reshape(-1), cfg.lr, cfg.batch_rule,
                                         scale=1.0 / k_dim)

@@ -33,6 +33,7 @@ from flax import struct
 from jaxmec.agents.base import SEED_AXIS, TRAINING_METRICS, Algorithm
 from jaxmec.agents.gae import bootstrap_values, compute_gae
 from jaxmec.agents.network import ActorCritic, NetworkConfig, forward_flops_per_agent, init_params, param_count
+from jaxmec.agents.reference import make_greedy_policy
 from jaxmec.errors import ConfigError
 from jaxmec.sim import rollout
 from jaxmec.sim.types import EPISODE_METRICS
@@ -44,6 +45,8 @@ Array = jax.Array
 LOSS_METRICS: tuple[str, ...] = ("policy_loss", "value_loss", "entropy", "approx_kl")
 #: Metrics every update reports.
 METRIC_NAMES: tuple[str, ...] = (*TRAINING_METRICS, *LOSS_METRICS)
+#: Extra metrics with imitation on (``PPOConfig.imitation_coef > 0``).
+IMITATION_METRICS: tuple[str, ...] = ("imitation_loss", "imitation_weight")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,13 +58,13 @@ class PPOConfig(Validated):
     #: Rollout length per update (slots).
     num_steps: int = setting(25, lo=1, hi=1 << 20)
     #: Adam learning rate.
-    lr: float = setting(2.5e-3, lo=0.0, hi=1.0)
+    lr: float = setting(5e-3, lo=0.0, hi=1.0)
     #: Linearly anneal the learning rate to 0 over the run.
     anneal_lr: bool = True
     #: Epochs over each rollout (0: acting only, no learning; a benchmark mode).
-    update_epochs: int = setting(3, lo=0, hi=1000)
+    update_epochs: int = setting(1, lo=0, hi=1000)
     #: Minibatches per epoch (the ``num_envs * num_steps`` env-slots are split).
-    num_minibatches: int = setting(2, lo=1, hi=1 << 20)
+    num_minibatches: int = setting(8, lo=1, hi=1 << 20)
     #: Discount (the paper: 0.9).
     gamma: float = setting(0.9, lo=0.0, hi=1.0)
     #: GAE lambda.
@@ -81,8 +84,15 @@ class PPOConfig(Validated):
     clip_value: bool = False
     #: Rewards are multiplied by this before GAE (metrics are unscaled).
     reward_scale: float = 0.1
+    #: Imitation (DAgger): weight of ``-log pi(a_expert | obs)`` in the loss at the first update, where
+    #: the expert is the greedy heuristic (:mod:`jaxmec.agents.reference`) labelling the states the
+    #: learner's own rollout visits; 0 turns it off.
+    imitation_coef: float = setting(1.0, lo=0.0)
+    #: Share of the run over which the imitation weight falls linearly to 0 (RL alone afterwards).
+    imitation_share: float = setting(0.3, lo=0.0, hi=1.0)
 
-    def check(self) -> None:
+    def check_minibatches(self) -> None:
+        """ConfigError unless ``num_minibatches`` divides ``num_envs`` (a minibatch is a block of whole envs)."""
         if self.num_envs % self.num_minibatches:
             raise ConfigError(f"num_minibatches: must divide num_envs ({self.num_envs}), got {self.num_minibatches}")
 
@@ -117,10 +127,11 @@ class Transition:
     action: Array  # [B, N] int32
     log_prob: Array  # [B, N]
     value: Array  # [B, N]
-    reward: Array  # [B]
+    reward: Array  # [B] team reward, or [B, N] difference rewards (EnvConfig.credit)
     terminated: Array  # [B] bool
     done: Array  # [B] bool (terminated | truncated)
     next_value_final: Array  # [B, N] V(final_obs) where truncated, else 0
+    expert_action: Array | None = None  # [B, N] the greedy heuristic's actions (imitation), else None
 
 
 def num_updates_for(total_steps: int, cfg: PPOConfig) -> int:
@@ -174,6 +185,12 @@ def _rollout_keys(rng: Array, num_steps: int) -> tuple[Array, tuple[Array, Array
     return jax.lax.scan(gen, rng, None, length=num_steps)
 
 
+def imitation_weight_at(cfg: PPOConfig, update: Array, num_updates: int) -> Array:
+    """The imitation loss weight at ``update``: ``imitation_coef`` falling linearly to 0 over ``imitation_share``."""
+    horizon = max(cfg.imitation_share * num_updates, 1e-9)
+    return cfg.imitation_coef * jnp.clip(1.0 - update.astype(jnp.float32) / horizon, 0.0, 1.0)
+
+
 def make_update_step(
     env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int, seed_axis: str | None = None,
 ) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
@@ -183,21 +200,27 @@ def make_update_step(
     the "any env truncated?" test be reduced over seeds, so that ``V(final_obs)`` stays behind
     a real ``lax.cond`` (computed on truncation slots only) instead of becoming a ``select``.
     """
+    cfg.check_minibatches()
     tx = make_optimizer(cfg, num_updates)
     mb_envs = cfg.num_envs // cfg.num_minibatches
+    imitate = cfg.imitation_coef > 0
+    expert = make_greedy_policy(env.config) if imitate else None
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
         params = state.params
 
         # ---------------- rollout ----------------
-        def act(_: Any, obs: Any, es: Any, k_act: Array) -> tuple[Array, tuple[Array, Array]]:
+        def act(_: Any, obs: Any, es: Any, k_act: Array) -> tuple[Array, tuple[Array, Array, Array | None]]:
             logits, value = net.apply_obs(params, obs)  # [B, N, A], [B, N]
             action = jax.random.categorical(k_act, logits).astype(jnp.int32)
-            return action, (action_log_prob(jax.nn.log_softmax(logits, axis=-1), action), value)
+            expert_action = None
+            if imitate:  # DAgger: the expert labels the states the learner visits
+                expert_action = jax.vmap(expert, in_axes=(None, 0, 0, None, None))(None, obs, es, env_params, k_act)
+            return action, (action_log_prob(jax.nn.log_softmax(logits, axis=-1), action), value, expert_action)
 
         def observe(carry: tuple, step: rollout.Step) -> tuple[tuple, tuple]:
             ep_ret, fin_sum, fin_cnt = carry
-            log_prob, value = step.aux
+            log_prob, value, expert_action = step.aux
             term, done = step.terminated, step.terminated | step.truncated
             boot = step.truncated & ~term
             # V(final_obs) only matters on truncated slots; skip the forward otherwise.
@@ -209,11 +232,11 @@ def make_update_step(
                 lambda: jnp.where(boot[:, None], net.apply_obs(params, step.info["final_obs"])[1], 0.0),
                 lambda: jnp.zeros_like(value),
             )
-            ep_ret = ep_ret + step.reward
+            ep_ret = ep_ret + step.info["team_reward"]
             fin_sum = fin_sum + jnp.sum(jnp.where(done, ep_ret, 0.0))
             fin_cnt = fin_cnt + jnp.sum(done.astype(jnp.float32))
             ep_ret = jnp.where(done, 0.0, ep_ret)
-            tr = Transition(step.obs, step.actions, log_prob, value, step.reward, term, done, next_final)
+            tr = Transition(step.obs, step.actions, log_prob, value, step.reward, term, done, next_final, expert_action)
             return (ep_ret, fin_sum, fin_cnt), (tr, {k: jnp.mean(step.info[k]) for k in EPISODE_METRICS})
 
         rng, keys = _rollout_keys(state.rng, cfg.num_steps)
@@ -225,14 +248,16 @@ def make_update_step(
         # ---------------- GAE ----------------
         _, last_val = net.apply_obs(params, last_obs)  # [B, N]
         next_vals = bootstrap_values(traj.value, last_val, traj.next_value_final, traj.done & ~traj.terminated)
-        adv, targets = compute_gae(traj.reward[..., None] * cfg.reward_scale, traj.value, next_vals,
+        rewards = traj.reward if traj.reward.ndim == 3 else traj.reward[..., None]  # [T, B, N] or [T, B, 1]
+        adv, targets = compute_gae(rewards * cfg.reward_scale, traj.value, next_vals,
                                    traj.terminated[..., None], traj.done[..., None], cfg.gamma, cfg.gae_lambda)
 
         # ---------------- epochs x minibatches ----------------
         def loss_fn(p: Any, mb: tuple) -> tuple[Array, tuple]:
-            obs, action, old_logp, old_v, a, tgt = mb
+            obs, action, old_logp, old_v, a, tgt, expert_action = mb
             logits, v = net.apply_obs(p, obs)
-            logp = action_log_prob(jax.nn.log_softmax(logits, axis=-1), action)
+            logp_all = jax.nn.log_softmax(logits, axis=-1)
+            logp = action_log_prob(logp_all, action)
             if cfg.norm_adv:
                 a = (a - a.mean()) / (a.std() + 1e-8)
             log_ratio = logp - old_logp
@@ -245,14 +270,19 @@ def make_update_step(
                 vl = 0.5 * jnp.mean((v - tgt) ** 2)
             ent = jnp.mean(entropy(logits))
             kl = jnp.mean((ratio - 1.0) - log_ratio)
-            return pg + cfg.vf_coef * vl - cfg.ent_coef * ent, (pg, vl, ent, kl)
+            total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
+            if not imitate:
+                return total, (pg, vl, ent, kl)
+            il = -jnp.mean(action_log_prob(logp_all, expert_action))
+            return total + imitation_weight * il, (pg, vl, ent, kl, il)
 
         # Leaves [T, B, ...]. A minibatch is a block of mb_envs whole env trajectories (envs are
         # i.i.d., so contiguous blocks replace a full shuffle and avoid a gather of the whole
         # rollout). Epoch e visits the blocks in the order (e, e+1, ...) mod num_minibatches: the
         # same for every seed, so under the seed vmap the slice stays a dynamic_slice (a per-seed
         # random order made it a gather copying every minibatch's observations).
-        data = (traj.obs, traj.action, traj.log_prob, traj.value, adv, targets)
+        data = (traj.obs, traj.action, traj.log_prob, traj.value, adv, targets, traj.expert_action)
+        imitation_weight = imitation_weight_at(cfg, state.update, num_updates)
 
         def epoch(carry: tuple, e: Array) -> tuple[tuple, tuple]:
             order = (jnp.arange(cfg.num_minibatches) + e) % cfg.num_minibatches
@@ -266,8 +296,8 @@ def make_update_step(
 
             return jax.lax.scan(minibatch, carry, order)
 
-        (params, opt_state), (pg, vl, ent, kl) = jax.lax.scan(
-            epoch, (params, state.opt_state), jnp.arange(cfg.update_epochs))
+        (params, opt_state), losses = jax.lax.scan(epoch, (params, state.opt_state), jnp.arange(cfg.update_epochs))
+        pg, vl, ent, kl = losses[:4]
 
         metrics = {
             "episode_return": jnp.where(fin_cnt > 0, fin_sum / jnp.maximum(fin_cnt, 1.0), jnp.nan),
@@ -278,6 +308,9 @@ def make_update_step(
             "entropy": jnp.mean(ent),
             "approx_kl": jnp.mean(kl),
         }
+        if imitate:
+            metrics["imitation_loss"] = jnp.mean(losses[4])
+            metrics["imitation_weight"] = imitation_weight
         new_state = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=last_obs,
                                 ep_return=ep_ret, rng=rng, update=state.update + 1)
         return new_state, metrics
@@ -353,5 +386,6 @@ def build(
         make_chunk=lambda k: make_update_chunk(env, net, ppo, n_up, k, SEED_AXIS),
         policy=make_policy(net, True), sampled_policy=make_policy(net, False),
         policy_params=lambda state: state.params, num_updates=n_up, steps_per_update=ppo.steps_per_update,
-        metric_names=METRIC_NAMES, loss_names=LOSS_METRICS, describe=describe,
+        metric_names=METRIC_NAMES + (IMITATION_METRICS if ppo.imitation_coef > 0 else ()), loss_names=LOSS_METRICS,
+        describe=describe,
     )

@@ -89,6 +89,11 @@ class QLearningState:
     update: Array
 
 
+def agent_rewards(reward: Array) -> Array:
+    """``[B, N]`` per-agent rewards: the difference rewards as they are, the team reward ``[B]`` broadcast."""
+    return reward if reward.ndim == 2 else reward[:, None]
+
+
 def _num_envs(cfg: QLearningConfig) -> int:
     if cfg.num_envs is None:
         raise ConfigError("num_envs: set QLearningConfig.num_envs (the experiment fills it from ppo.num_envs)")
@@ -145,7 +150,7 @@ def make_iteration(env: Any, cfg: QLearningConfig) -> Any:
             mask2 = lattice.action_mask(ecfg, es2.uav_cell)
             v2 = jnp.where(mask2, q_values(q, rows, s2), -jnp.inf).max(-1)  # [B, N]
             q_sa = jnp.take_along_axis(q_values(q, rows, s), actions[..., None], axis=-1)[..., 0]
-            td = step.reward[:, None] + cfg.gamma * v2 - q_sa  # [B, N]
+            td = agent_rewards(step.reward) + cfg.gamma * v2 - q_sa  # [B, N]
             idx = (rows[None, :] * s_dim + s) * a_dim + actions
             q = tabular.batched_td_step(q, idx.reshape(-1), td.reshape(-1), cfg.lr, cfg.batch_rule)
             return q, {"td_error": jnp.mean(jnp.abs(td))}

@@ -68,7 +68,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from jaxmec.experiment.files import atomic_write_text
 
     result = evaluate_run(args.run, episodes=args.episodes, replicates=args.replicates, seed=args.seed,
-                          references=not args.no_references, oracle_rows=not args.no_oracle)
+                          references=not args.no_references, oracle_rows=not args.no_oracle, step=args.step)
     text = json.dumps(result, indent=2)
     out = args.output or f"{args.run}/eval.json"
     atomic_write_text(Path(out), text + "\n")
@@ -155,6 +155,8 @@ def register(subparsers: Any) -> None:
     e.add_argument("--replicates", type=int, default=None,
                    help="replicates of the reference policies (default: the run's seeds, at least 3)")
     e.add_argument("--seed", type=int, default=12345, help="PRNG seed of the episode draws")
+    e.add_argument("--step", type=int, default=None, metavar="UPDATE",
+                   help="evaluate the checkpoint of this update (default: the newest that restores)")
     e.add_argument("--no-references", action="store_true", help="skip the random/static/greedy references")
     e.add_argument("--no-oracle", action="store_true",
                    help="skip the oracle and BS-only rows (and the share of oracle gain)")

@@ -87,8 +87,10 @@ class TrainConfig(Validated):
     keep_checkpoints: int = setting(2, lo=1, hi=1000)
     #: Trace seeds held out of training for ``jaxmec eval`` (if the bank has more than this).
     eval_trace_seeds: int = setting(1, lo=0, hi=1000)
-    #: The environment's static options (N = ``env.num_uavs``).
-    env: EnvConfig = EnvConfig()
+    #: The environment's static options (N = ``env.num_uavs``). Training defaults to per-agent difference
+    #: rewards (``credit="difference"``, docs/training.md), for every algorithm; the env alone defaults to
+    #: the team reward. ``--set env.credit=team`` trains on the shared team reward.
+    env: EnvConfig = EnvConfig(credit="difference")
     #: The physical constants (SI units).
     env_params: PhysicalParams = PhysicalParams()
     #: Actor-critic sizes (``magcdrl``, ``ac``).
@@ -103,6 +105,11 @@ class TrainConfig(Validated):
             raise ConfigError(f"algo: expected one of {', '.join(registry.names())}; got {self.algo!r}")
         if not self.scenario:
             raise ConfigError("scenario: must not be empty")
+        if "ppo" in registry.REGISTRY[self.algo].tables:  # only PPO learners split their envs into minibatches
+            try:
+                self.ppo.check_minibatches()
+            except ConfigError as exc:
+                raise ConfigError(f"ppo.{exc}") from exc
         if self.checkpoint_every and self.checkpoint_every % self.updates_per_chunk:
             raise ConfigError(
                 f"checkpoint_every: must be a multiple of updates_per_chunk ({self.updates_per_chunk}), "

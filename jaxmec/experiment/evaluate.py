@@ -105,11 +105,12 @@ def add_oracle_references(
         row["share_of_oracle_gain"] = mean_ci(shares)
 
 
-def load_run(run_dir: str | Path) -> tuple[Experiment, Any]:
-    """``(experiment, state)`` of a run folder's newest good checkpoint (an older one if the newest is corrupt)."""
+def load_run(run_dir: str | Path, step: int | None = None) -> tuple[Experiment, Any]:
+    """``(experiment, state)`` of a run folder's newest good checkpoint (an older one if the newest is corrupt),
+    or of the checkpoint of update ``step``."""
     run_dir = Path(run_dir)
     exp = Experiment.build(load_json(run_dir / "config.json"))
-    state, _ = rundir.load_trained_state(run_dir, exp.abstract_state)
+    state, _ = rundir.load_trained_state(run_dir, exp.abstract_state, step)
     return exp, state
 
 
@@ -127,16 +128,17 @@ def evaluate_run(
     references: bool = True,
     oracle_rows: bool = True,
     sampled: bool = True,
+    step: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate a run (see the module docstring); returns a JSON-ready dict.
 
     ``oracle_rows``: also play the oracle and "BS only" on the same episodes and report every
     policy's ``share_of_oracle_gain``. ``sampled``: also play the trained policy with sampled
-    actions (``trained_sampled``).
+    actions (``trained_sampled``). ``step``: evaluate the checkpoint of that update (default: the newest).
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: expected a positive integer, got {episodes}")
-    exp, state = load_run(run_dir)
+    exp, state = load_run(run_dir, step)
     env, env_params = exp.eval_env
     trained = trained_policy_params(exp, state)
     n_ref = replicates if replicates is not None else max(3, exp.cfg.num_seeds)
@@ -160,6 +162,7 @@ def evaluate_run(
         "episode_slots": env.config.episode_slots,
         "held_out_trace_seeds": exp.held_out_trace_seeds,
         "seed": seed,
+        "checkpoint_update": int(jax.device_get(state.update).reshape(-1)[0]),
         "policies": res,
     }
 

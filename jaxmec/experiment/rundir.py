@@ -320,8 +320,10 @@ def restore_latest_good(
     return None
 
 
-def load_trained_state(out_dir: Path, abstract_state: Any) -> tuple[Any, int]:
-    """The state of a run's newest good checkpoint, for readers (eval, render, export)."""
+def load_trained_state(out_dir: Path, abstract_state: Any, step: int | None = None) -> tuple[Any, int]:
+    """``(state, step)`` of a run's newest good checkpoint (or exactly ``step``), for readers (eval, render, export)."""
+    if step is not None:
+        return restore_state(out_dir, abstract_state, step), step
     restored = restore_latest_good(out_dir, abstract_state, move_corrupt=False, verb="using")
     if restored is None:
         raise JaxmecError(f"{out_dir}: no checkpoint to restore (has this run trained?)")

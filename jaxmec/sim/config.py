@@ -47,8 +47,13 @@ DEPLOYMENTS = ("margin", "random", "kmeans", "fixed", "qlearning")
 #: Deployments that read ``EnvParams.deployment_cells``.
 CELL_DEPLOYMENTS = ("fixed", "qlearning")
 REWARDS = ("paper", "mos", "monitoring")
+#: ``team``: every agent gets the team reward; ``difference``: agent ``i`` gets the team reward minus the
+#: team reward recomputed with UAV ``i`` removed (its marginal contribution; the reward gets an agent axis).
+CREDITS = ("team", "difference")
 ACTIVATIONS = ("always", "shortage")
-LOS_MODELS = ("liu", "al-hourani")
+#: ``liu`` (the paper's Eq. 4, Liu et al.'s linear mean gain), ``al-hourani`` (Al-Hourani et al. 2014, the
+#: dB-averaged mean path loss), ``3gpp-uma`` / ``3gpp-umi`` / ``3gpp-rma`` (3GPP TR 36.777 Annex B aerial channel).
+LOS_MODELS = ("liu", "al-hourani", "3gpp-uma", "3gpp-umi", "3gpp-rma")
 BS_MODELS = ("psd", "paper")
 ASSOCIATIONS = ("max-snr",)
 
@@ -71,11 +76,19 @@ class EnvConfig(Validated):
       episode_slots: T, slots per episode (truncation).
       reward: ``mos`` (mean MOS over present vehicles, dense; the default everywhere),
         ``paper`` (the paper's Eq. 10, sign of the change of total MOS) or ``monitoring``.
+      credit: ``team`` (the reward is shared, a scalar) or ``difference`` (per-agent difference rewards:
+        the team reward minus the team reward with UAV ``i`` removed; ``[N]``, MODEL.md 6).
       activation: ``always`` (all UAVs serve) or ``shortage`` (the first
         ``min(N, short blocks)`` serve).
-      los_model: ``liu`` (the paper's Eq. 4) or ``al-hourani``.
+      los_model: the UAV -> vehicle channel: ``liu`` (the paper's Eq. 4 with Liu et al.'s linear mean
+        gain), ``al-hourani`` (Al-Hourani et al. 2014: S-curve LoS probability, mean path loss averaged
+        in dB) or ``3gpp-uma`` / ``3gpp-umi`` / ``3gpp-rma`` (3GPP TR 36.777 Annex B, the UAV as the
+        aerial UE; heights clamped to the TR's range). See docs/model.md.
       bs_model: ``psd`` (constant PSD) or ``paper`` (Eq. 2).
       association: ``max-snr``.
+      observe_others: the other UAVs appear in the observation (True, MODEL.md 6); False is the
+        partial-observation mode: no other-UAV channels, and the global map only within
+        ``EnvParams.sensing_range_m`` of the agent (the GAT's messages are then the only news of the others).
       shadowing: draw log-normal shadowing on the BS link every slot.
       monitoring_density_weight: weight the monitoring penalty by vehicle density.
     """
@@ -91,10 +104,12 @@ class EnvConfig(Validated):
     global_size: int = setting(5, lo=1, hi=4096)
     episode_slots: int = setting(100, lo=1, hi=1_000_000)
     reward: str = setting("mos", choices=REWARDS)
+    credit: str = setting("team", choices=CREDITS)
     activation: str = setting("always", choices=ACTIVATIONS)
     los_model: str = setting("liu", choices=LOS_MODELS)
     bs_model: str = setting("psd", choices=BS_MODELS)
     association: str = setting("max-snr", choices=ASSOCIATIONS)
+    observe_others: bool = True
     shadowing: bool = False
     monitoring_density_weight: bool = False
 

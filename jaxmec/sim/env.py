@@ -131,12 +131,16 @@ class UAVMecEnv:
         cfg = self.config
         t = state.t + 1
         res = physics.simulate_slot(cfg, key, uav_cell, state.trace_seed, state.start_frame + t, params)
-        rew, penalty = reward.slot_reward(cfg, res, state.prev_total_mos, state.penalty, params)
+        team, penalty = reward.slot_reward(cfg, res, state.prev_total_mos, state.penalty, params)
+        rew = team
+        if cfg.credit == "difference":
+            rew = reward.difference_rewards(cfg, res, team, state.prev_total_mos, state.penalty, params)
         new_state = state.replace(uav_cell=uav_cell, t=t, prev_total_mos=res.metrics["total_mos"], penalty=penalty)
         obs = observation.observe(cfg, res, uav_cell, t, params)
         truncated = t >= cfg.episode_slots
         terminated = jnp.zeros((), bool)
-        return obs, new_state, rew.astype(jnp.float32), terminated, truncated, dict(res.metrics)
+        info = {**res.metrics, "team_reward": team.astype(jnp.float32)}
+        return obs, new_state, rew.astype(jnp.float32), terminated, truncated, info
 
     def step_env(self, key: Array, state: EnvState, actions: Array, params: EnvParams) -> StepResult:
         """One slot (``actions [N]`` int32) without the automatic reset."""
@@ -152,9 +156,10 @@ class UAVMecEnv:
           params: :class:`EnvParams`.
 
         Returns:
-          ``(obs, state, reward, terminated, truncated, info)``: ``reward`` is
-          the float32 team reward; ``info`` holds the metrics of
-          :data:`~jaxmec.sim.types.METRIC_NAMES` (of the slot just played) and ``final_obs``.
+          ``(obs, state, reward, terminated, truncated, info)``: ``reward`` is the float32 team
+          reward (``credit="team"``) or the ``[N]`` difference rewards (``credit="difference"``);
+          ``info`` holds the metrics of :data:`~jaxmec.sim.types.METRIC_NAMES` (of the slot just
+          played), ``team_reward`` (always the team's) and ``final_obs``.
         """
         k_step, k_reset = jax.random.split(key)
         obs_st, state_st, rew, terminated, truncated, info = self.step_env(k_step, state, actions, params)

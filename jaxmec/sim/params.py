@@ -36,6 +36,9 @@ class PhysicalParams(Validated):
     ``ah_a``, ``ah_b``, ``mu_los_db`` and ``mu_nlos_db`` default to ``None``: the
     ``los_preset`` (Al-Hourani et al.'s environment) sets them when given, else MODEL.md's
     values (urban S-curve, 3 / 23 dB excess losses); an explicit value always wins.
+    ``los_model="liu"`` uses the excess losses as linear ratios (``EnvParams.mu_los``/``mu_nlos``),
+    ``"al-hourani"`` the same dB values averaged in dB (``EnvParams.eta_los_db``/``eta_nlos_db``);
+    the ``3gpp-*`` models use neither (only ``carrier_hz``, the altitudes and the distances).
     ``altitudes_m`` defaults to 50, 100, 150, ... m (one per lattice level),
     ``bs_position_m`` to the trace's BS position, ``deployment_cells`` (``[N, 3]`` lattice
     cells of the ``fixed`` / ``qlearning`` deployments) to none.
@@ -58,12 +61,15 @@ class PhysicalParams(Validated):
     mu_nlos_db: float | None = None
     liu_b1: float = setting(0.36, **_NONNEG)
     liu_b2: float = setting(0.21, **_NONNEG)
-    liu_zeta_deg: float = 0.0
-    ah_a: float | None = None
-    ah_b: float | None = None
+    liu_zeta_deg: float = setting(0.0, lo=0.0, hi=90.0)
+    ah_a: float | None = setting(None, **_POS)
+    ah_b: float | None = setting(None, **_POS)
     los_preset: str | None = setting(None, choices=tuple(channel.AL_HOURANI_PRESETS))
     snr_threshold_db: float = 0.0
     coverage_radius_m: float = setting(300.0, **_POS)
+    #: Partial observation (``EnvConfig.observe_others=False``): an agent's global map shows only the
+    #: pooled cells whose centre lies within this horizontal distance (m).
+    sensing_range_m: float = setting(500.0, **_POS)
     mos_rtt_s: float = setting(0.1, **_POS)
     mos_file_size_bit: float = setting(8e6, **_POS)
     mos_mss_bit: float = setting(11680.0, **_POS)
@@ -126,6 +132,8 @@ class EnvParams:
     pathloss_exponent: Any  # alpha
     mu_los: Any  # excess loss LoS, linear power ratio
     mu_nlos: Any  # excess loss NLoS, linear power ratio
+    eta_los_db: Any  # the same LoS excess loss in dB (los_model="al-hourani" averages in dB)
+    eta_nlos_db: Any  # the same NLoS excess loss in dB
     liu_b1: Any
     liu_b2: Any
     liu_zeta_deg: Any  # deg
@@ -133,6 +141,7 @@ class EnvParams:
     ah_b: Any  # Al-Hourani S-curve b
     snr_threshold: Any  # gamma_th, linear
     coverage_radius_m: Any  # horizontal coverage radius of a UAV (m)
+    sensing_range_m: Any  # partial observation: global-map range of an agent (m)
     altitudes_m: Any  # [G_h] lattice altitude levels (m)
     mos_rtt_s: Any
     mos_file_size_bit: Any
@@ -176,6 +185,10 @@ def make_params(
         raise ConfigError(
             f"altitudes_m: expected {num_altitudes} levels (EnvConfig.num_altitudes), got {len(altitudes)}"
         )
+    if altitudes and min(altitudes) <= p.vehicle_height_m:
+        raise ConfigError(
+            f"altitudes_m: every level must be above vehicle_height_m ({p.vehicle_height_m} m), got {min(altitudes)} m"
+        )
     area = np.asarray(trace.area, np.float64)
     bs = p.bs_position_m if p.bs_position_m is not None else tuple(np.asarray(trace.bs_position, np.float64))
     for i, v in enumerate(bs):
@@ -202,6 +215,8 @@ def make_params(
         pathloss_exponent=f32(p.pathloss_exponent),
         mu_los=f32(channel.db_to_linear(los["mu_los_db"])),
         mu_nlos=f32(channel.db_to_linear(los["mu_nlos_db"])),
+        eta_los_db=f32(los["mu_los_db"]),
+        eta_nlos_db=f32(los["mu_nlos_db"]),
         liu_b1=f32(p.liu_b1),
         liu_b2=f32(p.liu_b2),
         liu_zeta_deg=f32(p.liu_zeta_deg),
@@ -209,6 +224,7 @@ def make_params(
         ah_b=f32(los["ah_b"]),
         snr_threshold=f32(channel.db_to_linear(p.snr_threshold_db)),
         coverage_radius_m=f32(p.coverage_radius_m),
+        sensing_range_m=f32(p.sensing_range_m),
         altitudes_m=f32(altitudes),
         mos_rtt_s=f32(p.mos_rtt_s),
         mos_file_size_bit=f32(p.mos_file_size_bit),

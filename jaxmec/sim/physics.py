@@ -5,14 +5,27 @@ everything the observation, the reward and the metrics need (a
 :class:`~jaxmec.sim.types.SlotResult`). It is a pure function of the static config, a PRNG
 key (log-normal shadowing only), the cells, the trace seed and frame, and the params; the
 env, the oracle and the deployment search all call it.
+
+Performance (XLA:CPU, docs/performance.md): the BS row ``[M]`` and the UAV rows ``[N, M]``
+are kept apart (a ``concatenate`` at the root of a fusion stops XLA:CPU from vectorising the
+whole channel computation, ~15 ns instead of ~1-2 ns per element); the association is an
+unrolled max / first-match over the ``N + 1`` rows (elementwise, no reduction over the small
+AP axis); the distances are kept squared where only a power of them is needed
+(``d^alpha = exp(alpha / 2 log d^2)``) and the elevation takes one division
+(``atan(min / max)``). The formulas are those of :mod:`jaxmec.sim.channel`;
+``tests/test_env.py`` checks the fused forms against the library functions.
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
 
 from jaxmec.sim import channel, lattice
+from jaxmec.sim.channel.geometry import NORM_EPS_M2
+from jaxmec.sim.channel.units import INV_LN2, LN10_OVER_10, RAD_TO_DEG
 from jaxmec.sim.config import EnvConfig
 from jaxmec.sim.params import EnvParams
 from jaxmec.sim.types import SlotResult
@@ -28,64 +41,230 @@ def active_uavs(cfg: EnvConfig, n_short: Array) -> Array:
     return jnp.ones((n,), bool)
 
 
+def _atan_sq(num2: Array, den2: Array) -> Array:
+    """``atan(sqrt(num2 / den2))`` (radians) from squares: the polynomial of
+    :func:`jaxmec.sim.channel.geometry.elevation_deg` on ``t^2 = min / max`` (``pi/2 - atan(t)`` above 1).
+
+    Written so that every expensive op (the division, the ``sqrt``) has a single user: XLA:CPU does not
+    fuse an expensive op into a consumer while it has other users, and each such boundary writes and
+    reads the whole ``[B, N, M]`` array (measured ~3x on this loop).
+    """
+    big = num2 > den2
+    t2 = jnp.minimum(num2, den2) * (1.0 / jnp.maximum(num2, den2))
+    poly = jnp.sqrt(t2) * (0.99997726 + t2 * (-0.33262347 + t2 * (0.19354346 + t2 * (-0.11643287
+                           + t2 * (0.05265332 + t2 * -0.01172120)))))
+    return jnp.where(big, 0.5 * math.pi, 0.0) + jnp.where(big, -1.0, 1.0) * poly
+
+
+def liu_snr(horiz2: Array, dh: Array, ok: Array, params: EnvParams, square_law: bool = False) -> Array:
+    """Linear SNR of the ``los_model="liu"`` UAV link where ``ok``, ``-1`` elsewhere, fused.
+
+    The value of ``snr_constant_psd(P, air_to_ground_gain(d3, los_probability_liu(elevation_deg(r, dh))), W, n0)``
+    from the squared horizontal distance ``horiz2`` and the height difference ``dh`` (broadcasting), with
+    no distance ``sqrt`` (``d^alpha = exp(alpha / 2 log max(d^2, 1))``; ``square_law``: ``alpha = 2`` exactly,
+    ``d^2``), the elevation from squares (:func:`_atan_sq`) and one division.
+    """
+    r2 = jnp.maximum(horiz2, 1e-6)  # r = max(horizontal, 1e-3 m)
+    theta = jnp.sign(dh) * _atan_sq(dh * dh, r2) * RAD_TO_DEG
+    x = theta - params.liu_zeta_deg
+    positive = x > 0.0
+    p_los = jnp.clip(params.liu_b1 * jnp.where(positive, jnp.exp(params.liu_b2 * jnp.log(jnp.where(positive, x, 1.0))),
+                                               0.0), 0.0, 1.0)
+    d2 = jnp.maximum(horiz2 + dh * dh + NORM_EPS_M2, 1.0)
+    d_alpha = d2 if square_law else jnp.exp((0.5 * params.pathloss_exponent) * jnp.log(d2))
+    denom = d_alpha * (p_los * params.mu_los + (1.0 - p_los) * params.mu_nlos)
+    k0 = channel.free_space_constant(params.carrier_hz)
+    # snr = P g / (n0 W) with g = 1 / (K0 d^alpha excess); -denom / denom = -1 exactly where not ok.
+    scale = params.uav_power_w / (k0 * params.uav_noise_psd_w_hz * params.uav_bandwidth_hz)
+    return jnp.where(ok, scale, -denom) / denom
+
+
+def bs_link(cfg: EnvConfig, key: Array, px: Array, py: Array, params: EnvParams) -> tuple[Array, Array]:
+    """``(gain [M], snr [M])`` of the BS link to vehicles at ``(px, py)``: ``channel.bs_channel_gain`` of the
+    3-D distance, written on ``d^2`` (``(d / 1 km)^-3.76 = exp(-1.88 log(max(d^2, 1) 1e-6))``)."""
+    dx = px - params.bs_position_m[0]
+    dy = py - params.bs_position_m[1]
+    dh = params.bs_height_m - params.vehicle_height_m
+    d2 = jnp.maximum(dx * dx + dy * dy + NORM_EPS_M2 + dh * dh + NORM_EPS_M2, 1.0)
+    gain = jnp.exp(-LN10_OVER_10 * 128.1 - 1.88 * jnp.log(d2 * 1e-6))
+    if cfg.shadowing:
+        shadow_db = params.shadowing_sigma_db * jax.random.normal(key, px.shape)
+        gain = gain * channel.db_to_linear(-shadow_db)
+    return gain, channel.snr_constant_psd(params.bs_power_w, gain, params.bs_bandwidth_hz, params.bs_noise_psd_w_hz)
+
+
+def uav_links(cfg: EnvConfig, uav: Array, px: Array, py: Array, ok: Array, params: EnvParams) -> tuple[Array, Array]:
+    """``(snr [N, M], squared horizontal distance [N, M])`` of the UAV links (AP axis first); ``snr`` is ``-1``
+    where ``ok [N, M]`` (a callable of the squared distance) is False."""
+    dx = px[None, :] - uav[:, None, 0]
+    dy = py[None, :] - uav[:, None, 1]
+    horiz2 = dx * dx + dy * dy + NORM_EPS_M2
+    dh = uav[:, None, 2] - params.vehicle_height_m
+    mask = ok(horiz2)
+    if cfg.los_model == "liu":
+        # alpha = 2 (the default) needs no pow: a branch on the (unbatched) parameter, folded when it is constant.
+        snr = jax.lax.cond(params.pathloss_exponent == 2.0,
+                           lambda: liu_snr(horiz2, dh, mask, params, square_law=True),
+                           lambda: liu_snr(horiz2, dh, mask, params))
+        return snr, horiz2
+    horiz = jnp.sqrt(horiz2)
+    d3 = channel.distance_3d(horiz, dh)
+    if cfg.los_model == "al-hourani":
+        g = channel.al_hourani_gain(d3, channel.elevation_deg(horiz, dh), params.ah_a, params.ah_b,
+                                    params.eta_los_db, params.eta_nlos_db, params.carrier_hz)
+    else:  # "3gpp-uma" | "3gpp-umi" | "3gpp-rma": the UAV is TR 36.777's aerial UE, h_UT its altitude
+        g = channel.tr36777_gain(horiz, d3, uav[:, None, 2], params.carrier_hz, cfg.los_model.removeprefix("3gpp-"))
+    snr = channel.snr_constant_psd(params.uav_power_w, g, params.uav_bandwidth_hz, params.uav_noise_psd_w_hz)
+    return jnp.where(mask, snr, -1.0), horiz2
+
+
 def simulate_slot(
     cfg: EnvConfig, key: Array, uav_cell: Array, seed: Array, frame: Array, params: EnvParams
 ) -> SlotResult:
     """Association, rates, MOS and metrics for UAVs at ``uav_cell [N, 3]`` in trace frame ``frame``."""
     tr = params.trace
     pos = tr.positions[seed, frame]  # [M, 2]
+    px, py = pos[:, 0], pos[:, 1]
     present = tr.present[seed, frame]  # [M]
     short = tr.block_density[seed, frame] > params.shortage_density  # [K]
     n_short = short.sum()
     uav = lattice.cell_positions_m(cfg, uav_cell, params)  # [N, 3]
     active = active_uavs(cfg, n_short)
 
-    # BS link [M].
-    bs_h = channel.horizontal_distance(pos[:, 0] - params.bs_position_m[0], pos[:, 1] - params.bs_position_m[1])
-    bs_d = channel.distance_3d(bs_h, params.bs_height_m - params.vehicle_height_m)
-    bs_gain = channel.bs_channel_gain(bs_d)
-    if cfg.shadowing:
-        shadow_db = params.shadowing_sigma_db * jax.random.normal(key, bs_d.shape)
-        bs_gain = bs_gain * channel.db_to_linear(-shadow_db)
-    bs_snr = channel.snr_constant_psd(params.bs_power_w, bs_gain, params.bs_bandwidth_hz, params.bs_noise_psd_w_hz)
-
-    # UAV links [N, M] (AP axis first).
-    horiz = channel.horizontal_distance(pos[None, :, 0] - uav[:, None, 0], pos[None, :, 1] - uav[:, None, 1])
-    dh = uav[:, None, 2] - params.vehicle_height_m
-    d3 = channel.distance_3d(horiz, dh)
-    theta = channel.elevation_deg(horiz, dh)
-    if cfg.los_model == "liu":
-        p_los = channel.los_probability_liu(theta, params.liu_b1, params.liu_b2, params.liu_zeta_deg)
-    else:
-        p_los = channel.los_probability_al_hourani(theta, params.ah_a, params.ah_b)
-    g = channel.air_to_ground_gain(d3, p_los, params.carrier_hz, params.pathloss_exponent, params.mu_los,
-                                   params.mu_nlos)
-    uav_snr = channel.snr_constant_psd(params.uav_power_w, g, params.uav_bandwidth_hz, params.uav_noise_psd_w_hz)
-    in_cov = (horiz <= params.coverage_radius_m) & active[:, None]
-
+    bs_gain, bs_snr = bs_link(cfg, key, px, py, params)  # [M]
+    # In coverage (horizontal distance <= radius, compared squared), active and present.
+    ok = lambda h2: (h2 <= params.coverage_radius_m**2) & active[:, None] & present[None, :]  # noqa: E731
+    masked_snr, horiz2 = uav_links(cfg, uav, px, py, ok, params)  # [N, M], -1 where not eligible
+    uav_ok = masked_snr > -1.0
+    assoc, load, mos = serve_rows(cfg, bs_snr, masked_snr, present, uav_ok, bs_gain, params)
+    metrics = metrics_from_load(mos, present, load)
+    metrics["short_blocks"] = n_short.astype(jnp.float32)
+    # snr / eligible stacked for the counterfactual passes (difference rewards); XLA drops them when unused.
+    # The unmasked SNR is a second (dead unless used) evaluation of the fused channel.
+    uav_snr, _ = uav_links(cfg, uav, px, py, lambda h2: jnp.ones(h2.shape, bool), params)
     snr = jnp.concatenate([bs_snr[None, :], uav_snr], axis=0)  # [N+1, M]
-    eligible = jnp.concatenate([jnp.ones((1, pos.shape[0]), bool), in_cov], axis=0) & present[None, :]
-    assoc = channel.associate_max_snr(snr, eligible, params.snr_threshold)
-    load = assoc.sum(-1)  # [N+1] vehicles per AP (absent vehicles are never associated)
-    # Rates only for the serving link of each vehicle: select SNR, bandwidth and load first,
-    # then one log per vehicle (instead of one per AP-vehicle pair).
-    on_bs = assoc[0]
-    on_uav = 1.0 - on_bs
-    sel_snr = (assoc * snr).sum(0)
-    sel_load = (assoc * load[:, None]).sum(0)
+    eligible = jnp.concatenate([present[None, :], uav_ok], axis=0)
+    return SlotResult(uav_xyz=uav, active=active, present=present, vehicle_xy=pos, mos=mos,
+                      association=assoc, load=load, short=short, metrics=metrics,
+                      snr=snr, eligible=eligible, bs_gain=bs_gain)
+
+
+def metrics_from_load(mos: Array, present: Array, load: Array) -> dict[str, Array]:
+    """The :class:`~jaxmec.sim.channel.SlotMetrics` fields (a dict) from the per-vehicle MOS, presence and the
+    per-AP load ``[N+1]`` (absent vehicles are never associated): ``channel.slot_metrics`` without its reduction
+    over the association."""
+    present_f = present.astype(jnp.float32)
+    n_present = present_f.sum(-1)
+    denom = jnp.maximum(n_present, 1.0)
+    total = (mos * present_f).sum(-1)
+    served_uav = load[..., 1:].sum(-1)
+    return dict(channel.SlotMetrics(
+        mean_mos=jnp.where(n_present > 0, total / denom, 1.0),
+        total_mos=total,
+        offloading_rate=served_uav / denom,
+        uavs_offloading=(load[..., 1:] > 0).astype(jnp.float32).sum(-1),
+        outage_share=(n_present - served_uav - load[..., 0]) / denom,
+    )._asdict())
+
+
+def mos_from_rate_fused(rate: Array, params: EnvParams) -> Array:
+    """``channel.mos_from_rate(rate, ...)`` with the slow-start term in closed form (two logs, no ``expm1``).
+
+    With ``z = r RTT / MSS`` the slow-start rounds are ``L = clip(min(log2(1 + z) - 1, L2), 0)``, so
+    ``2^L - 1`` is ``0`` (``z <= 1``), ``(z - 1) / 2`` (``L = L1``) or ``(FS / (2 MSS) - 1) / 2`` (``L = L2``).
+    """
+    r = jnp.maximum(rate, channel.MOS_FLOOR_RATE_BPS)
+    rtt, fs, mss = params.mos_rtt_s, params.mos_file_size_bit, params.mos_mss_bit
+    z = r * (rtt / mss)
+    z_cap = fs / (2.0 * mss)
+    l1 = jnp.log(1.0 + z) * INV_LN2 - 1.0  # log, not log1p: only z > 1 (l1 > 0) reaches the delay
+    l2 = jnp.log1p(z_cap) * INV_LN2 - 1.0
+    rounds = jnp.maximum(0.0, jnp.minimum(l1, l2))
+    pow_m1 = jnp.where(l1 <= 0.0, 0.0, jnp.where(l1 < l2, 0.5 * (z - 1.0), 0.5 * (z_cap - 1.0)))
+    # One division with one user (an expensive op with several users is a fusion boundary on XLA:CPU).
+    delay = 3.0 * rtt + rounds * rtt + (fs + rounds * mss - 2.0 * mss * pow_m1) / r
+    mos = jnp.clip(-params.mos_c1 * jnp.log(delay) + params.mos_c2, 1.0, 4.5)
+    return jnp.where(rate > 0.0, mos, 1.0)
+
+
+def ap_load(idx: Array, num_aps: int) -> Array:
+    """``[..., A]`` float32 vehicles per access point from the serving-AP index ``idx [..., M]`` (-1: none).
+
+    The counts of several APs are packed into one int32 per vehicle (``ceil(log2(M + 1))`` bits each) and
+    summed in one reduction per pack: XLA:CPU re-evaluates the (fused) association pass in every
+    reduction, so ``A`` separate counts cost ``A`` passes; packed, ``ceil(A / floor(31 / bits))``.
+    """
+    m = idx.shape[-1]
+    bits = max(m, 1).bit_length()
+    per = max(31 // bits, 1)
+    loads = []
+    for base in range(0, num_aps, per):
+        k = min(per, num_aps - base)
+        rel = idx - base
+        inside = (rel >= 0) & (rel < k)
+        packed = jnp.where(inside, jnp.left_shift(1, bits * jnp.where(inside, rel, 0)), 0).sum(-1)
+        loads += [jnp.right_shift(packed, bits * j) & ((1 << bits) - 1) for j in range(k)]
+    return jnp.stack(loads, -1).astype(jnp.float32)
+
+
+def serve_rows(
+    cfg: EnvConfig, bs_snr: Array, uav_snr: Array, bs_ok: Array, uav_ok: Array, bs_gain: Array, params: EnvParams
+) -> tuple[Array, Array, Array]:
+    """:func:`serve` on the BS row ``[M]`` and the UAV rows ``[N, M]`` kept apart.
+
+    The association is ``channel.associate_max_snr`` (max-SNR among eligible links above the threshold,
+    ties to the lowest AP index) as one running pass over the ``N + 1`` rows: a strictly greater SNR
+    takes the vehicle, so the first AP attaining the maximum keeps it. Rates only for each vehicle's
+    serving link (one ``log`` per vehicle).
+    """
+    th = params.snr_threshold
+    n = uav_snr.shape[0]
+    ok0 = bs_ok & (bs_snr >= th)
+    best = jnp.where(ok0, bs_snr, -1.0)
+    idx = jnp.where(ok0, 0, -1)
+    sel_snr = jnp.where(ok0, bs_snr, 0.0)
+    for i in range(n):
+        s_i = uav_snr[i]
+        take = uav_ok[i] & (s_i >= th) & (s_i > best)
+        best = jnp.where(take, s_i, best)
+        idx = jnp.where(take, i + 1, idx)
+        sel_snr = jnp.where(take, s_i, sel_snr)
+    assoc = (idx[..., None, :] == jnp.arange(n + 1)[:, None]).astype(jnp.float32)  # [N+1, M]
+    load = ap_load(idx, n + 1)  # [N+1] vehicles per AP (absent vehicles are never associated)
+    sel_load = jnp.zeros_like(sel_snr)
+    for i in range(n + 1):
+        sel_load = jnp.where(idx == i, load[..., i, None], sel_load)
+    on_bs = idx == 0
+    on_uav = idx > 0
     if cfg.bs_model == "psd":
-        bandwidth = on_bs * params.bs_bandwidth_hz + on_uav * params.uav_bandwidth_hz
+        bandwidth = jnp.where(on_bs, params.bs_bandwidth_hz, jnp.where(on_uav, params.uav_bandwidth_hz, 0.0))
         rate = channel.shared_rate(bandwidth, sel_snr, sel_load)
     else:
         bs_rate = channel.bs_rate_paper(bs_gain, params.bs_power_w, params.bs_bandwidth_hz,
-                                        params.bs_noise_psd_w_hz, load[0], params.bs_subchannels)
+                                        params.bs_noise_psd_w_hz, load[..., 0, None], params.bs_subchannels)
         uav_rate = channel.shared_rate(params.uav_bandwidth_hz, sel_snr, sel_load)
-        rate = on_bs * bs_rate + on_uav * uav_rate
-    served = assoc.sum(0)  # [M] 1 if any AP serves the vehicle
-    rate = rate * served
-    mos = channel.mos_from_rate(rate, params.mos_rtt_s, params.mos_file_size_bit, params.mos_mss_bit,
-                                params.mos_c1, params.mos_c2)
-    metrics = dict(channel.slot_metrics(mos, present, assoc)._asdict())
-    metrics["short_blocks"] = n_short.astype(jnp.float32)
-    return SlotResult(uav_xyz=uav, active=active, present=present, vehicle_xy=pos, mos=mos,
-                      association=assoc, load=load, short=short, metrics=metrics)
+        rate = jnp.where(on_bs, bs_rate, jnp.where(on_uav, uav_rate, 0.0))
+    return assoc, load, mos_from_rate_fused(rate, params)
+
+
+def serve(cfg: EnvConfig, snr: Array, eligible: Array, bs_gain: Array, params: EnvParams) -> tuple[Array, Array, Array]:
+    """``(association [N+1, M], load [N+1], mos [M])``: max-SNR association, shared rates and MOS.
+
+    ``snr``: ``[N+1, M]`` linear SNR (AP 0 = the BS); ``eligible``: ``[N+1, M]`` which AP may serve
+    which vehicle (present, in coverage, active); ``bs_gain``: ``[M]`` the BS link gain (``bs_model="paper"``).
+    """
+    return serve_rows(cfg, snr[0], snr[1:], eligible[0], eligible[1:], bs_gain, params)
+
+
+def total_mos_without_each_uav(cfg: EnvConfig, res: SlotResult, params: EnvParams) -> Array:
+    """``[N]``: the slot's total MOS recomputed with UAV ``i`` removed (its vehicles fall back to their
+    next-best access point), for the difference rewards. ``N`` more association/rate/MOS passes."""
+    n = cfg.num_uavs
+    present_f = res.present.astype(jnp.float32)
+    totals = []
+    for i in range(n):  # unrolled: elementwise passes over [M], no vmap over a drop mask
+        keep = jnp.arange(n)[:, None] != i
+        _, _, mos = serve_rows(cfg, res.snr[0], res.snr[1:], res.eligible[0], res.eligible[1:] & keep,
+                               res.bs_gain, params)
+        totals.append((mos * present_f).sum())
+    return jnp.stack(totals)

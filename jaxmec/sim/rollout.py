@@ -74,9 +74,9 @@ def slot_keys(key: Array, num_slots: int) -> tuple[Array, Array]:
 
 
 def episode_metrics(carry: Any, step: Step) -> tuple[Any, dict[str, Array]]:
-    """The default ``observe``: the slot's :data:`~jaxmec.sim.types.EPISODE_METRICS` and reward, ``[B]`` each."""
+    """The default ``observe``: the slot's :data:`~jaxmec.sim.types.EPISODE_METRICS` and team reward, ``[B]`` each."""
     out = {m: step.info[m] for m in EPISODE_METRICS}
-    out["reward"] = step.reward
+    out["reward"] = step.info["team_reward"]
     return carry, out
 
 

@@ -91,6 +91,9 @@ class SlotResult(struct.PyTreeNode):
       load: ``[N + 1]`` vehicles served per AP.
       short: ``[K]`` bool, blocks short of resources.
       metrics: dict of scalars, keys :data:`METRIC_NAMES`.
+      snr: ``[N + 1, M]`` linear SNR of every access point to every vehicle slot.
+      eligible: ``[N + 1, M]`` bool, the AP may serve the vehicle (present, in coverage, active).
+      bs_gain: ``[M]`` linear gain of the BS link.
     """
 
     uav_xyz: Any
@@ -102,3 +105,6 @@ class SlotResult(struct.PyTreeNode):
     load: Any
     short: Any
     metrics: Any
+    snr: Any
+    eligible: Any
+    bs_gain: Any

@@ -132,11 +132,12 @@ def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, prog
 
 
 def job_cost(job: Job) -> float:
-    """Relative training cost of a job (for scheduling only): PPO learners cost ~ N + 2.5 (the
-    per-agent network plus the env), Q-learning about a fifth of that. The paper run's timings
-    (docs/results/paper/jobs.json) roughly follow it: AC 68-93 s at N = 1, 323-363 s at N = 10;
-    Q-learning 69-71 s at N = 10."""
-    return (0.2 if job.algo == "qlearning" else 1.0) * (job.num_uavs + 2.5)
+    """Relative training cost of a job (for scheduling only): per env slot, PPO learners cost ~ N + 2.5
+    (the per-agent network plus the env), Q-learning about a fifth of that; times the job's slots. The
+    earlier paper run's timings (5000 episodes for every learner) roughly follow it: AC 68-93 s at N = 1,
+    323-363 s at N = 10; Q-learning 69-71 s at N = 10."""
+    per_slot = (0.2 if job.algo == "qlearning" else 1.0) * (job.num_uavs + 2.5)
+    return per_slot * job.config["total_steps"] / 500_000
 
 
 def one_device_flags(flags: str) -> str:
@@ -174,7 +175,7 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
 
     def announce(i: int, job: Job) -> None:
         print(f"jaxmec reproduce [{i}/{len(jobs)}] {job.name}: {table[job.name]['status']} -> done "
-              f"({profile.num_seeds} seeds, {profile.episodes} episodes each)", file=sys.stderr)
+              f"({profile.num_seeds} seeds, {profile.episodes_of(job.algo)} episodes each)", file=sys.stderr)
 
     interrupted = False
     args = (profile.eval_episodes, progress and workers == 1, profile.eval_sampled)

@@ -51,6 +51,9 @@ class Profile:
       uav_counts: the N of Fig. 9 / 10.
       num_seeds: training seeds per job (vmapped).
       episodes: training episodes per seed (``T`` slots each; the paper: 5000).
+      qlearning_episodes: Q-learning's training episodes per seed (``None``: ``episodes``). Tabular
+        Q-learning is ~5x cheaper per slot than PPO, so the ``paper`` profile gives it a tuned, larger
+        budget (docs/reproduce.md): a baseline is never held to a smaller budget than it can use.
       eval_episodes: evaluation episodes per replicate (held-out trace seed).
       reward_maps: maps of the reward-mode comparison (``paper`` vs ``mos``).
       overrides: TrainConfig overrides applied to every job (nested dict, as a TOML file).
@@ -65,6 +68,7 @@ class Profile:
     uav_counts: tuple[int, ...] = (1, 2, 4, 6, 8, 10)
     num_seeds: int = 6
     episodes: int = 5000
+    qlearning_episodes: int | None = None
     eval_episodes: int = 32
     reward_maps: tuple[str, ...] = MAPS
     overrides: tuple[tuple[str, Any], ...] = ()
@@ -85,6 +89,12 @@ class Profile:
         if unknown:
             raise ConfigError(f"profile {self.name}: reward_maps {unknown} are not among maps {list(self.maps)}")
 
+    def episodes_of(self, algo: str) -> int:
+        """Training episodes per seed of ``algo``'s jobs."""
+        if algo == "qlearning" and self.qlearning_episodes is not None:
+            return self.qlearning_episodes
+        return self.episodes
+
     def overrides_dict(self) -> dict[str, Any]:
         """``overrides`` as a nested dict (it is stored as pairs to stay hashable)."""
         out: dict[str, Any] = {}
@@ -101,20 +111,17 @@ class Profile:
         return d
 
 
-#: ``paper``: the paper's budget (5000 episodes of T = 100 slots per seed), 5 seeds, both maps, N in
-#: {1, 2, 4, 7, 10}. PPO (M-AGCDRL and AC) runs 1 epoch of 8 minibatches per update instead of the
-#: trainer's 3 x 2: the same learning at N = 5 (greedy 3.04 +- 0.07 vs 3.05 +- 0.07 mean MOS, sampled
-#: 3.16 vs 3.18) at 1.8-2x the speed (docs/reproduce.md), which is what fits the profile in well under
-#: 90 minutes on 2 cores with ``--workers 2``.
+#: ``paper``: the paper's budget (5000 episodes of T = 100 slots per seed) for the actor-critic learners,
+#: 5 seeds, both maps, N in {1, 2, 4, 7, 10}, the trainer's defaults (PPO 1 epoch x 8 minibatches,
+#: difference rewards, imitation warm-up; docs/training.md). Tabular Q-learning gets a tuned budget of
+#: 4x the episodes (``qlearning_episodes``): it is ~5x cheaper per slot and still improving at 5000
+#: episodes (docs/reproduce.md), so the baseline is not held to less than it can use.
 PAPER = Profile(
     name="paper",
     num_seeds=5,
     uav_counts=(1, 2, 4, 7, 10),
     eval_episodes=16,
-    overrides=(
-        ("ppo.update_epochs", 1),
-        ("ppo.num_minibatches", 8),
-    ),
+    qlearning_episodes=20000,
 )
 
 #: ``quick``: the whole pipeline on both maps in a few minutes on 2 cores (small budgets; it
@@ -193,7 +200,7 @@ def make_jobs(profile: Profile) -> list[Job]:
                 "algo": algo,
                 "scenario": scenario,
                 "num_seeds": profile.num_seeds,
-                "total_steps": profile.episodes * slots,
+                "total_steps": profile.episodes_of(algo) * slots,
                 "env": {"reward": reward, "num_uavs": n},
             },
             over,

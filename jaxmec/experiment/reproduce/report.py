@@ -86,7 +86,9 @@ def render_report(profile: Any, claims: list[dict], evals: list[dict], figures: 
         f"at the end {meta.get('load_end', '?')}.",
         f"* Versions: {meta.get('versions', '?')}.",
         f"* Wall time: {meta.get('wall', '?')}.",
-        f"* Budget: {profile.episodes} training episodes per seed, {profile.num_seeds} seeds per job (vmapped), "
+        f"* Budget: {profile.episodes} training episodes per seed"
+        + (f" ({profile.qlearning_episodes} for Q-learning, its tuned budget)" if profile.qlearning_episodes else "")
+        + f", {profile.num_seeds} seeds per job (vmapped), "
         f"N = {profile.curve_uavs} for the curves, N in {counts} for Fig. 9 / 10, maps {', '.join(maps)}; "
         f"evaluation: greedy policies on the held-out trace seed, {profile.eval_episodes} episodes per replicate "
         f"(a learner's replicate = one training seed).",

@@ -22,7 +22,7 @@ Cells are the Cartesian product of the grid, numbered ``c000, c001, ...`` in row
 the grid keys (the last key varies fastest). Every value is validated before anything is
 written or compiled: unknown grid keys, non-list or empty values, repeated values, and values
 that ``jaxmec train`` would refuse raise :class:`~jaxmec.errors.ConfigError` naming the file
-and the key (``[grid] num_uavs[1] = 'five': num_uavs: expected an integer...``); then every
+and the key (``[grid] env.num_uavs[1] = 'five': env.num_uavs: expected an integer...``); then every
 cell's env (``env_params`` are checked by ``make_params``), every group's model and its memory
 estimate are built (:func:`jaxmec.experiment.sweep.train.validate`).
 

@@ -1,7 +1,7 @@
 """The sweep file: TOML -> validated cells -> groups of cells that share one compiled program.
 
 Pure Python (no JAX): everything here is checked before anything is traced. See
-:mod:`jaxmec.sweep` for the file layout and docs/sweep.md for the rules.
+:mod:`jaxmec.experiment.sweep` for the file layout and docs/sweep.md for the rules.
 """
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ def group_cells(cells: typing.Sequence[Cell]) -> tuple[Group, ...]:
 
 
 def parse_spec(data: dict[str, Any], path: str | Path) -> SweepSpec:
-    """Validate a sweep file's dict (see :mod:`jaxmec.sweep`); errors name the file and key."""
+    """Validate a sweep file's dict (see :mod:`jaxmec.experiment.sweep`); errors name the file and key."""
     where = str(path)
     unknown = sorted(set(data) - set(TABLES))
     if unknown:
@@ -234,10 +234,18 @@ def warnings(spec: SweepSpec) -> list[str]:
     out = []
     al = ("env_params.los_preset", "env_params.ah_a", "env_params.ah_b")
     for key in spec.grid:
-        if key in al and any(c.cfg.env.los_model != "al-hourani" for c in spec.cells):
+        if key not in al:
+            continue
+        models = sorted({c.cfg.env.los_model for c in spec.cells} - {"al-hourani"})
+        if "liu" in models:
             out.append(
                 f"{spec.path}: [grid] {key}: cells with env.los_model = 'liu' use only the preset's excess "
                 f"losses (mu_los/mu_nlos), not its Al-Hourani S-curve; set [base.env] los_model = 'al-hourani'"
+            )
+        if any(m.startswith("3gpp-") for m in models):
+            out.append(
+                f"{spec.path}: [grid] {key}: cells with a 3GPP TR 36.777 los_model ignore the Al-Hourani preset "
+                f"and S-curve entirely; set [base.env] los_model = 'al-hourani' to sweep them"
             )
     return out
 

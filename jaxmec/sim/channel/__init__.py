@@ -11,9 +11,15 @@ Formulas and sources:
   ``PL_dB(d) = 128.1 + 37.6 log10(d / 1 km)``.
 * UAV -> vehicle (air-to-ground), Liu et al. (IEEE TVT 2019) / the paper's
   Eq. (4)-(6): ``P_LoS = b1 (theta_deg - zeta)^b2`` (clipped to [0, 1]) or
-  Al-Hourani et al. (IEEE WCL 2014) ``P_LoS = 1 / (1 + a exp(-b (theta_deg - a)))``;
-  ``g = 1 / (K0 d^alpha (P_LoS mu_LoS + P_NLoS mu_NLoS))``, ``K0 = (4 pi f_c / c)^2``,
-  excess losses as *linear power ratios*.
+  Al-Hourani et al. (IEEE WCL 2014) ``P_LoS = 1 / (1 + a exp(-b (theta_deg - a)))``.
+  Mean gain, ``liu``: ``g = 1 / (K0 d^alpha (P_LoS mu_LoS + P_NLoS mu_NLoS))``,
+  ``K0 = (4 pi f_c / c)^2``, excess losses as *linear power ratios*; ``al-hourani``: the
+  paper's own dB-averaged mean path loss
+  ``PL_dB = 20 log10(4 pi f_c d / c) + P_LoS eta_LoS + P_NLoS eta_NLoS``, ``g = 10^(-PL_dB/10)``,
+  and the elevation that maximises the coverage radius (``al_hourani``).
+* UAV -> vehicle, 3GPP TR 36.777 Annex B (UMa-AV / UMi-AV / RMa-AV): LoS probability and
+  LoS / NLoS path loss by UAV height and distance, mean gain
+  ``P_LoS 10^(-PL_LoS/10) + P_NLoS 10^(-PL_NLoS/10)`` (``tr36777``).
 * Rates: constant PSD with equal bandwidth share (FDMA),
   ``r = (W / K) log2(1 + P g / (n0 W))``; the paper's Eq. (2) form for the BS.
 * QoE: web-browsing MOS from rate, Rugelj et al. (IEEE TCOM 2014), as used by
@@ -36,6 +42,12 @@ from jaxmec.sim.channel.air_to_ground import (
     free_space_constant,
     los_probability_al_hourani,
     los_probability_liu,
+)
+from jaxmec.sim.channel.al_hourani import (
+    al_hourani_coverage_radius_m,
+    al_hourani_gain,
+    al_hourani_optimal_elevation_deg,
+    al_hourani_path_loss_db,
 )
 from jaxmec.sim.channel.association import (
     SlotMetrics,
@@ -65,6 +77,15 @@ from jaxmec.sim.channel.terrestrial import (
     bs_rate_paper,
     bs_snr,
 )
+from jaxmec.sim.channel.tr36777 import (
+    TR36777_HEIGHT_RANGE_M,
+    TR36777_MAX_HORIZONTAL_M,
+    TR36777_SCENARIOS,
+    tr36777_gain,
+    tr36777_los_path_loss_db,
+    tr36777_los_probability,
+    tr36777_nlos_path_loss_db,
+)
 from jaxmec.sim.channel.units import (
     INV_LN2,
     LN10_OVER_10,
@@ -88,7 +109,14 @@ __all__ = [
     "SPEED_OF_LIGHT_M_S",
     "SlotMetrics",
     "THERMAL_NOISE_DBM_HZ",
+    "TR36777_HEIGHT_RANGE_M",
+    "TR36777_MAX_HORIZONTAL_M",
+    "TR36777_SCENARIOS",
     "air_to_ground_gain",
+    "al_hourani_coverage_radius_m",
+    "al_hourani_gain",
+    "al_hourani_optimal_elevation_deg",
+    "al_hourani_path_loss_db",
     "apply_outage",
     "associate_max_snr",
     "bs_channel_gain",
@@ -111,4 +139,8 @@ __all__ = [
     "shared_rate",
     "slot_metrics",
     "snr_constant_psd",
+    "tr36777_gain",
+    "tr36777_los_path_loss_db",
+    "tr36777_los_probability",
+    "tr36777_nlos_path_loss_db",
 ]

@@ -76,6 +76,10 @@ def air_to_ground_gain(
     ``g = 1 / (K0 d^alpha (P_LoS mu_LoS + (1 - P_LoS) mu_NLoS))`` with
     ``mu_*`` the excess losses as linear power ratios (3 dB and 23 dB by
     default) and ``d`` the 3-D distance in metres (clamped to >= 1 m).
+
+    This linear mean (the inverse of the probability-weighted linear loss) is Liu et al.'s
+    (IEEE TVT 2019) form, used by ``los_model="liu"``. Al-Hourani et al. average the excess
+    losses in dB instead: :func:`jaxmec.sim.channel.al_hourani.al_hourani_gain`.
     """
     d = jnp.maximum(jnp.asarray(distance_m, jnp.float32), 1.0)
     p = jnp.asarray(p_los, jnp.float32)

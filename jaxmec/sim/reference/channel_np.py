@@ -192,6 +192,78 @@ def air_to_ground_gain(
     return 1.0 / (k0 * _f64(distance_m) ** _f64(pathloss_exponent) * mean_excess)
 
 
+def al_hourani_path_loss_db(distance_m, elevation_deg_, a, b, eta_los_db, eta_nlos_db, carrier_hz=2e9) -> np.ndarray:
+    """Al-Hourani et al. 2014 mean path loss (dB): ``FSPL(d) + P_LoS eta_LoS + P_NLoS eta_NLoS``, averaged in dB."""
+    fspl = 20.0 * np.log10(4.0 * math.pi * _f64(carrier_hz) * _f64(distance_m) / SPEED_OF_LIGHT_M_S)
+    p_los = los_probability_al_hourani(elevation_deg_, a, b)
+    return fspl + p_los * _f64(eta_los_db) + (1.0 - p_los) * _f64(eta_nlos_db)
+
+
+def al_hourani_gain(distance_m, elevation_deg_, a, b, eta_los_db, eta_nlos_db, carrier_hz=2e9) -> np.ndarray:
+    """Linear gain of the Al-Hourani mean path loss: ``10^(-PL_dB / 10)``."""
+    return 10.0 ** (-al_hourani_path_loss_db(distance_m, elevation_deg_, a, b, eta_los_db, eta_nlos_db,
+                                             carrier_hz) / 10.0)
+
+
+# 3GPP TR 36.777 Annex B (aerial UE = the UAV at height h; the vehicle antenna plays the BS).
+# Heights outside the TR's aerial range are clamped to it: UMa/UMi (22.5, 300] m, RMa (10, 300] m.
+TR36777_HEIGHT_RANGE_M = {"uma": (22.5, 300.0), "umi": (22.5, 300.0), "rma": (10.0, 300.0)}
+
+
+def _tr_height(h, scenario):
+    lo, hi = TR36777_HEIGHT_RANGE_M[scenario]
+    return np.clip(_f64(h), lo, hi)
+
+
+def tr36777_los_probability(horizontal_m, uav_height_m, scenario="uma") -> np.ndarray:
+    """TR 36.777 Table B-1: ``1`` if ``d_2D <= d1``, else ``d1/d_2D + exp(-d_2D/p1)(1 - d1/d_2D)``."""
+    h = _tr_height(uav_height_m, scenario)
+    d2d = _f64(horizontal_m)
+    if scenario == "uma":  # 22.5 < h <= 100 m; always LoS above 100 m
+        p1, d1, always = 4300.0 * np.log10(h) - 3800.0, np.maximum(460.0 * np.log10(h) - 700.0, 18.0), h > 100.0
+    elif scenario == "umi":  # 22.5 < h <= 300 m
+        p1, d1 = 233.98 * np.log10(h) - 0.95, np.maximum(294.05 * np.log10(h) - 432.94, 18.0)
+        always = np.zeros(h.shape, bool)
+    else:  # rma: 10 < h <= 40 m; always LoS above 40 m
+        p1 = np.maximum(15021.0 * np.log10(h) - 16053.0, 1000.0)
+        d1, always = np.maximum(1350.8 * np.log10(h) - 1602.0, 18.0), h > 40.0
+    safe_d2d = np.where(d2d > 0.0, d2d, 1.0)
+    p_far = d1 / safe_d2d + np.exp(-d2d / p1) * (1.0 - d1 / safe_d2d)
+    return np.where(always | (d2d <= d1), 1.0, p_far)
+
+
+def tr36777_los_path_loss_db(distance_m, uav_height_m, carrier_hz=2e9, scenario="uma") -> np.ndarray:
+    """TR 36.777 Table B-2 LoS path loss (dB); ``d_3D`` in metres, ``f_c`` in GHz inside the formulas."""
+    h, d, fc = _tr_height(uav_height_m, scenario), _f64(distance_m), _f64(carrier_hz) / 1e9
+    if scenario == "uma":
+        return 28.0 + 22.0 * np.log10(d) + 20.0 * np.log10(fc)
+    if scenario == "umi":
+        free_space = 20.0 * np.log10(40.0 * math.pi * d * fc / 3.0)
+        return np.maximum(free_space, 30.9 + (22.25 - 0.5 * np.log10(h)) * np.log10(d) + 20.0 * np.log10(fc))
+    return np.maximum(23.9 - 1.8 * np.log10(h), 20.0) * np.log10(d) + 20.0 * np.log10(40.0 * math.pi * fc / 3.0)
+
+
+def tr36777_nlos_path_loss_db(distance_m, uav_height_m, carrier_hz=2e9, scenario="uma") -> np.ndarray:
+    """TR 36.777 Table B-2 NLoS path loss (dB); UMa-AV's holds for 10 < h <= 100 m (h clamped to it)."""
+    h, d, fc = _tr_height(uav_height_m, scenario), _f64(distance_m), _f64(carrier_hz) / 1e9
+    fs_1m = 20.0 * np.log10(40.0 * math.pi * fc / 3.0)
+    if scenario == "uma":
+        h = np.clip(_f64(uav_height_m), 10.0, 100.0)
+        return -17.5 + (46.0 - 7.0 * np.log10(h)) * np.log10(d) + fs_1m
+    los = tr36777_los_path_loss_db(distance_m, uav_height_m, carrier_hz, scenario)
+    if scenario == "umi":
+        return np.maximum(los, 32.4 + (43.2 - 7.6 * np.log10(h)) * np.log10(d) + 20.0 * np.log10(fc))
+    return np.maximum(los, -12.0 + (35.0 - 5.3 * np.log10(h)) * np.log10(d) + fs_1m)
+
+
+def tr36777_gain(horizontal_m, distance_m, uav_height_m, carrier_hz=2e9, scenario="uma") -> np.ndarray:
+    """Mean gain over the LoS state: ``P_LoS 10^(-PL_LoS/10) + (1 - P_LoS) 10^(-PL_NLoS/10)``."""
+    p_los = tr36777_los_probability(horizontal_m, uav_height_m, scenario)
+    pl_los = tr36777_los_path_loss_db(distance_m, uav_height_m, carrier_hz, scenario)
+    pl_nlos = tr36777_nlos_path_loss_db(distance_m, uav_height_m, carrier_hz, scenario)
+    return p_los * 10.0 ** (-pl_los / 10.0) + (1.0 - p_los) * 10.0 ** (-pl_nlos / 10.0)
+
+
 # ----------------------------------------------------------------------------
 # SNR, rates, outage
 # ----------------------------------------------------------------------------

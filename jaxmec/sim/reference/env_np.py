@@ -77,8 +77,12 @@ class NumpyUAVMecEnv:
         return np.concatenate([np.array(chosen), np.full((self.cfg.num_uavs, 1), level)], axis=1)
 
     # ------------------------------------------------------------------ physics
-    def evaluate(self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray) -> dict[str, Any]:
-        """Association, MOS and metrics for ``cell [B, N, 3]`` at trace ``(seed [B], frame [B])``."""
+    def evaluate(self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray,
+                 drop: np.ndarray | None = None) -> dict[str, Any]:
+        """Association, MOS and metrics for ``cell [B, N, 3]`` at trace ``(seed [B], frame [B])``.
+
+        ``drop [B, N]`` bool: UAVs that serve nobody (the counterfactuals of the difference rewards).
+        """
         p, cfg = self.p, self.cfg
         pos = self.positions[seed, frame]  # [B, M, 2]
         present = self.present[seed, frame]  # [B, M]
@@ -104,10 +108,14 @@ class NumpyUAVMecEnv:
         theta = ch.elevation_deg(horiz, dh)
         if cfg.los_model == "liu":
             p_los = ch.los_probability_liu(theta, p["liu_b1"], p["liu_b2"], p["liu_zeta_deg"])
-        else:
-            p_los = ch.los_probability_al_hourani(theta, p["ah_a"], p["ah_b"])
-        g = ch.air_to_ground_gain(d3, p_los, p["carrier_hz"], p["pathloss_exponent"], p["mu_los"], p["mu_nlos"])
+            g = ch.air_to_ground_gain(d3, p_los, p["carrier_hz"], p["pathloss_exponent"], p["mu_los"], p["mu_nlos"])
+        elif cfg.los_model == "al-hourani":
+            g = ch.al_hourani_gain(d3, theta, p["ah_a"], p["ah_b"], p["eta_los_db"], p["eta_nlos_db"], p["carrier_hz"])
+        else:  # 3gpp-uma / 3gpp-umi / 3gpp-rma: h_UT is the UAV altitude
+            g = ch.tr36777_gain(horiz, d3, uav[:, :, None, 2], p["carrier_hz"], cfg.los_model.removeprefix("3gpp-"))
         uav_snr = ch.snr_constant_psd(p["uav_power_w"], g, p["uav_bandwidth_hz"], p["uav_noise_psd_w_hz"])
+        if drop is not None:
+            active = active & ~drop
         in_cov = (horiz <= p["coverage_radius_m"]) & active[:, :, None]
 
         snr = np.concatenate([bs_snr[:, None, :], uav_snr], axis=1)  # [B, N+1, M]
@@ -181,7 +189,24 @@ class NumpyUAVMecEnv:
                 ]
         nxt = cell[:, :, None, :] + self.deltas[None, None]
         mask = ((nxt >= 0) & (nxt <= self.lattice_max)).all(-1)
-        return dict(local=local, global_map=global_map, vector=vector, action_mask=mask, uav_positions_m=res["uav"])
+        return self._partial(dict(local=local, global_map=global_map, vector=vector, action_mask=mask,
+                                  uav_positions_m=res["uav"]), res)
+
+    def _partial(self, obs: dict[str, np.ndarray], res: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Partial observation (``observe_others=False``): no other-UAV channel; the global map within range."""
+        if self.cfg.observe_others:
+            return obs
+        g = self.cfg.global_size
+        c = (np.arange(g) + 0.5) / g
+        cx, cy = np.meshgrid(c * self.area[0], c * self.area[1], indexing="ij")  # [G, G]
+        uav = res["uav"]
+        dist = np.hypot(cx[None, None] - uav[:, :, 0, None, None], cy[None, None] - uav[:, :, 1, None, None])
+        seen = dist <= self.p["sensing_range_m"]  # [B, N, G, G]
+        local, glob = obs["local"].copy(), obs["global_map"].copy()
+        local[..., 2] = 0.0
+        glob[..., 2] = 0.0
+        glob[..., :2] *= seen[..., None]
+        return dict(obs, local=local, global_map=glob)
 
     def observe_vectorised(self, res: dict[str, Any], cell: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
         """The same observation as :meth:`observe` with NumPy array ops (what a NumPy user would write).
@@ -228,7 +253,8 @@ class NumpyUAVMecEnv:
                            served / n_present[:, None], shortage.astype(float)], axis=-1)
         nxt = cell[:, :, None, :] + self.deltas[None, None]
         mask = ((nxt >= 0) & (nxt <= self.lattice_max)).all(-1)
-        return dict(local=local, global_map=global_map, vector=vector, action_mask=mask, uav_positions_m=res["uav"])
+        return self._partial(dict(local=local, global_map=global_map, vector=vector, action_mask=mask,
+                                  uav_positions_m=res["uav"]), res)
 
     # ------------------------------------------------------------------- reward
     def _monitoring(self, penalty: np.ndarray, res: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -273,18 +299,36 @@ class NumpyUAVMecEnv:
     def _observe(self, res: dict[str, Any], cell: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
         return (self.observe_vectorised if self.vectorised_obs else self.observe)(res, cell, t)
 
+    def _team_reward(self, res: dict[str, Any], prev_total: np.ndarray, penalty: np.ndarray) -> tuple:
+        """``(reward [B], new penalty)`` of the configured team reward for a slot result."""
+        if self.cfg.reward == "paper":
+            return self._paper_reward(res["metrics"]["total_mos"], prev_total), penalty
+        if self.cfg.reward == "mos":
+            return res["metrics"]["mean_mos"], penalty
+        new, reward = self._monitoring(penalty, res)
+        return reward, new
+
     def step(self, state: dict, actions: np.ndarray) -> tuple[dict, dict, np.ndarray, np.ndarray, dict]:
-        """One slot for every env: ``(obs, state, reward [B], truncated [B], metrics)`` (no auto reset)."""
+        """One slot for every env: ``(obs, state, reward, truncated [B], metrics)`` (no auto reset).
+
+        ``reward`` is ``[B]`` (the team's; also ``metrics["team_reward"]``) or, with
+        ``credit="difference"``, ``[B, N]``: the team reward minus the team reward of the same slot
+        evaluated again with UAV ``i`` serving nobody.
+        """
         cell = np.clip(state["cell"] + self.deltas[np.asarray(actions, int)], 0, self.lattice_max)
         t = state["t"] + 1
-        res = self.evaluate(cell, state["seed"], state["frame"] + t)
-        total = res["metrics"]["total_mos"]
-        penalty = state["penalty"]
-        if self.cfg.reward == "paper":
-            reward = self._paper_reward(total, state["prev_total"])
-        elif self.cfg.reward == "mos":
-            reward = res["metrics"]["mean_mos"]
-        else:
-            penalty, reward = self._monitoring(penalty, res)
-        new_state = dict(state, cell=cell, t=t, prev_total=total, penalty=penalty)
-        return self._observe(res, cell, t), new_state, reward, t >= self.cfg.episode_slots, res["metrics"]
+        frame = state["frame"] + t
+        res = self.evaluate(cell, state["seed"], frame)
+        team, penalty = self._team_reward(res, state["prev_total"], state["penalty"])
+        reward = team
+        if self.cfg.credit == "difference":
+            n = self.cfg.num_uavs
+            reward = np.zeros((cell.shape[0], n))
+            for i in range(n):
+                drop = np.zeros((cell.shape[0], n), bool)
+                drop[:, i] = True
+                res_i = self.evaluate(cell, state["seed"], frame, drop)
+                reward[:, i] = team - self._team_reward(res_i, state["prev_total"], state["penalty"])[0]
+        new_state = dict(state, cell=cell, t=t, prev_total=res["metrics"]["total_mos"], penalty=penalty)
+        metrics = dict(res["metrics"], team_reward=team)
+        return self._observe(res, cell, t), new_state, reward, t >= self.cfg.episode_slots, metrics
