@@ -450,32 +450,36 @@ def test_qlearning_learns_on_synthetic_traffic():
     assert float(m["mean_mos"][-3:].mean()) > float(mr["mean_mos"].mean())
 
 
-def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path):
+@pytest.mark.parametrize("algo", ["qlearning", "om-qlearning", "random", "static", "greedy", "ac"])
+def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path, algo):
     """`jaxmec train --algo X` and `jaxmec eval` work for every registered algorithm; each writes its own metric
-    schema (the shared training metrics first, then its own, e.g. Q-learning's td_error) to metrics.csv."""
+    schema (the shared training metrics first, then its own, e.g. Q-learning's td_error) to metrics.csv.
+    (The reference rows of the evaluation are exercised once, with Q-learning.)"""
     import csv
 
     from jaxmec.commands import main
 
-    headers = {}
-    for algo in ("qlearning", "om-qlearning", "random", "static", "greedy", "ac"):
-        assert algo in registry.names()
-        out = tmp_path / algo
-        argv = ["train", "--algo", algo, "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "2",
-                "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
-                "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1"]
-        if algo == "ac":
-            argv += ["--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2"]
-        assert main(argv) == 0, algo
-        with (out / "metrics.csv").open() as f:
-            headers[algo] = next(csv.reader(f))
-        assert main(["eval", "--run", str(out), "--episodes", "2", "--replicates", "2", "--no-oracle"]) == 0, algo
-        res = json.loads((out / "eval.json").read_text())
-        assert np.isfinite(res["policies"]["trained"]["mean_mos"]["mean"]), algo
-    for algo, header in headers.items():
-        spec = registry.get(algo)
-        assert header[:3] == ["update", "seed", "env_steps"] and header[-2:] == ["sps", "wall_time_s"], algo
-        assert header[3:3 + len(TRAINING_METRICS)] == list(TRAINING_METRICS), algo
-        assert spec.name == algo
-    assert "td_error" in headers["qlearning"] and "model_entropy" in headers["om-qlearning"]
-    assert "policy_loss" in headers["ac"] and "policy_loss" not in headers["greedy"]
+    assert algo in registry.names()
+    out = tmp_path / algo
+    argv = ["train", "--algo", algo, "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "2",
+            "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
+            "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1"]
+    if algo == "ac":
+        argv += ["--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2"]
+    assert main(argv) == 0, algo
+    with (out / "metrics.csv").open() as f:
+        header = next(csv.reader(f))
+    refs = [] if algo == "qlearning" else ["--no-references"]
+    assert main(["eval", "--run", str(out), "--episodes", "2", "--replicates", "2", "--no-oracle", *refs]) == 0, algo
+    res = json.loads((out / "eval.json").read_text())
+    assert np.isfinite(res["policies"]["trained"]["mean_mos"]["mean"]), algo
+    assert ("random" in res["policies"]) == (algo == "qlearning")
+    spec = registry.get(algo)
+    assert header[:3] == ["update", "seed", "env_steps"] and header[-2:] == ["sps", "wall_time_s"], algo
+    assert header[3:3 + len(TRAINING_METRICS)] == list(TRAINING_METRICS), algo
+    assert spec.name == algo
+    own = {"qlearning": "td_error", "om-qlearning": "model_entropy", "ac": "policy_loss"}
+    if algo in own:
+        assert own[algo] in header
+    if algo == "greedy":
+        assert "policy_loss" not in header

@@ -219,8 +219,18 @@ def test_workers_get_one_device_and_the_longest_jobs_first():
 
 
 # ----------------------------------------------------------------------------- end to end
-def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch):
+#: The quick profile on one map: the same pipeline at about half the cost (CI runs this one; the
+#: two-map profile, with the Berlin figure, is a slow test).
+ONE_MAP = dataclasses.replace(QUICK, maps=("grid10",), reward_maps=("grid10",))
+
+
+@pytest.mark.parametrize("profile", [ONE_MAP, pytest.param(QUICK, marks=pytest.mark.slow)], ids=["one-map", "quick"])
+def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch, profile):
     from jaxmec.commands import main
+    from jaxmec.experiment.reproduce import run as reproduce_run
+
+    # Workers receive their jobs, so the profile is swapped in the parent process only.
+    monkeypatch.setitem(reproduce_run.PROFILES, "quick", profile)
 
     # The 2 worker processes (spawned) start JAX afresh: XLA's optimisation passes cost more than
     # they save on these tiny budgets, so they run unoptimised (the numbers are not checked). The
@@ -229,26 +239,29 @@ def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch):
     out = tmp_path / "quick"
     assert main(["reproduce", "--profile", "quick", "--out", str(out), "--no-progress", "--workers", "2"]) == 0
     jobs = json.loads((out / "jobs.json").read_text())["jobs"]
-    assert len(jobs) == len(make_jobs(QUICK)) and {e["status"] for e in jobs.values()} == {"done"}
+    assert len(jobs) == len(make_jobs(profile)) and {e["status"] for e in jobs.values()} == {"done"}
     for name in jobs:  # a sharded run records its layout; single-device runs do not
         assert "layout" not in json.loads((out / "runs" / name / "run.json").read_text()), name
     text = (out / "report.md").read_text()
     assert "quick profile" in text and "## The paper's claims" in text
     assert f"--out {out} --workers 2`" in text and "1 call of `jaxmec reproduce`" in text
     assert len([ln for ln in text.splitlines() if ln.startswith("| ") and " | grid10 | " in ln]) == 5
-    for png in ("fig6_grid10_reward.png", "fig7_berlin_reward.png", "fig10_mos_vs_n.png"):
+    pngs = ["fig6_grid10_reward.png", "fig10_mos_vs_n.png"]
+    pngs += ["fig7_berlin_reward.png"] if "berlin" in profile.maps else []
+    for png in pngs:
         assert (out / "figures" / png).stat().st_size > 1000
     evals = read_csv(out / "eval.csv", EVAL_FIELDS)
     methods = {(r["map"], r["method"]) for r in evals}
-    for map_ in MAPS:
+    for map_ in profile.maps:
         for m in ("magcdrl", "ac", "qlearning", "random", "static", "greedy", "oracle", "bs_only"):
             assert (map_, m) in methods, (map_, m)
+    assert {r["map"] for r in evals} == set(profile.maps)
     assert all(np.isfinite(r["mean_mos"]) for r in evals)
     curves = read_csv(out / "curves.csv", CURVE_FIELDS)
     assert {r["algo"] for r in curves} == {"magcdrl", "ac", "qlearning"}
 
     # Resume: a job that lost its evaluation is evaluated again, nothing is retrained.
-    victim = "berlin-ac-n1-mos"
+    victim = f"{profile.maps[-1]}-ac-n1-mos"
     (out / "runs" / victim / "eval.json").unlink()
     ckpt_before = sorted(p.name for p in (out / "runs" / victim).rglob("*"))
     mtimes = {n: (out / "runs" / n / "metrics.jsonl").stat().st_mtime_ns for n in jobs}
