@@ -31,7 +31,7 @@ def _module_name(path: Path) -> str:
 def test_import_contracts_hold() -> None:
     """The import-linter contracts of pyproject.toml (layers, faces never imported inside, no cycles)."""
     exe = shutil.which("lint-imports") or str(Path(sys.executable).with_name("lint-imports"))
-    res = subprocess.run([exe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    res = subprocess.run([exe], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
     assert "3 kept, 0 broken" in res.stdout
 

@@ -57,5 +57,5 @@ def test_train_help_quotes_the_config_defaults() -> None:
 
 def test_help_starts_without_jax() -> None:
     code = "import sys; from jaxmec.commands import build_parser; build_parser(); print('jax' in sys.modules)"
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and res.stdout.strip() == "False", res.stderr

@@ -44,7 +44,7 @@ TINY = [
 ]
 #: Every metric except the timings.
 SKIP_COLS = ("sps", "wall_time_s")
-TIMEOUT_S = 240.0
+TIMEOUT_S = 600.0  # a hang guard, not a timing check (pytest-xdist shares the cores)
 #: 2 devices reassociate the cross-device sums (measured max abs difference ~2e-6).
 ATOL = 2e-5
 

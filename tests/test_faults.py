@@ -46,7 +46,7 @@ LEARNING_COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "ent
 KILLS = 3
 #: Seed of the kill times (override to stress-test: JAXMEC_TEST_KILL_SEED=1 pytest tests/test_faults.py).
 KILL_SEED = int(os.environ.get("JAXMEC_TEST_KILL_SEED", "7"))
-TIMEOUT_S = 120.0
+TIMEOUT_S = 600.0  # a hang guard, not a timing check: under pytest-xdist the 2 cores are shared
 
 
 # ----------------------------------------------------------------------------- helpers
