@@ -140,9 +140,8 @@ def simulate_slot(
     metrics = metrics_from_load(mos, present, load)
     metrics["short_blocks"] = n_short.astype(jnp.float32)
     # snr / eligible stacked for the counterfactual passes (difference rewards); XLA drops them when unused.
-    # The unmasked SNR is a second (dead unless used) evaluation of the fused channel.
-    uav_snr, _ = uav_links(cfg, uav, px, py, lambda h2: jnp.ones(h2.shape, bool), params)
-    snr = jnp.concatenate([bs_snr[None, :], uav_snr], axis=0)  # [N+1, M]
+    # The UAV rows are the masked SNR already computed (-1 where not eligible, which `eligible` masks anyway).
+    snr = jnp.concatenate([bs_snr[None, :], masked_snr], axis=0)  # [N+1, M]
     eligible = jnp.concatenate([present[None, :], uav_ok], axis=0)
     return SlotResult(uav_xyz=uav, active=active, present=present, vehicle_xy=pos, mos=mos,
                       association=assoc, load=load, short=short, metrics=metrics,

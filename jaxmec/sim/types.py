@@ -91,7 +91,7 @@ class SlotResult(struct.PyTreeNode):
       load: ``[N + 1]`` vehicles served per AP.
       short: ``[K]`` bool, blocks short of resources.
       metrics: dict of scalars, keys :data:`METRIC_NAMES`.
-      snr: ``[N + 1, M]`` linear SNR of every access point to every vehicle slot.
+      snr: ``[N + 1, M]`` linear SNR of every access point to every vehicle slot (UAV rows ``-1`` where not eligible).
       eligible: ``[N + 1, M]`` bool, the AP may serve the vehicle (present, in coverage, active).
       bs_gain: ``[M]`` linear gain of the BS link.
     """
