@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from jaxmec.commands import HelpFormatter
+from jaxmec.commands import HelpFormatter, add_backend_flags
+from jaxmec.commands.train import add_logger_flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--workers", type=int, default=1,
                    help="jobs run at once in worker processes, each on one CPU device, longest first "
-                        "(one per core: 2 on a 2-core machine)")
+                        "(one per core: 2 on a 2-core machine); not with --backend ray")
+    add_logger_flag(p, "every job's training and evaluation (in OUT/runs/<job>/)")
+    add_backend_flags(p, "job")
     p.set_defaults(func=_cmd_reproduce)
 
 
@@ -43,7 +46,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         print(plan(args.profile))
         return 0
     status = reproduce(args.profile, args.out, overwrite=args.overwrite, report_only=args.report_only,
-                       progress=not args.no_progress, workers=args.workers)
+                       progress=not args.no_progress, workers=args.workers, backend=args.backend,
+                       ray_address=args.ray_address, logger=args.logger)
     if status["interrupted"]:
         print("jaxmec reproduce: interrupted; rerun the same command to continue (finished jobs are kept)",
               file=sys.stderr)

@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from jaxmec.commands import HelpFormatter
+from jaxmec.commands import HelpFormatter, add_backend_flags
+from jaxmec.commands.train import add_logger_flag
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -16,12 +17,15 @@ def _cmd(args: argparse.Namespace) -> int:
     summary = run_sweep(
         args.config, args.out, overwrite=args.overwrite, resume=args.resume, dry_run=args.dry_run,
         evaluate=not args.no_eval, progress=not args.no_progress, memory_limit=args.memory_limit,
+        backend=args.backend, ray_address=args.ray_address, logger=args.logger,
     )
     if summary.get("dry_run"):
         return 0
     if summary.get("interrupted"):
         print(f"jaxmec: sweep interrupted by {summary['interrupted']}; checkpoints written; continue with: "
-              f"jaxmec sweep {args.config} --out {args.out} --resume", file=sys.stderr)
+              f"jaxmec sweep {args.config} --out {args.out} --resume"
+              + (f" --backend {args.backend}" if args.backend != "local" else "")
+              + (f" --logger {args.logger}" if args.logger != "none" else ""), file=sys.stderr)
         return 128 + int(summary["signal"])
     if summary["failed"]:
         print(f"jaxmec: sweep finished with failed cell(s): {', '.join(summary['failed'])} "
@@ -54,4 +58,6 @@ def register(subparsers: Any) -> None:
         "--memory-limit", default=None, metavar="BYTES",
         help="refuse groups whose estimated memory exceeds this (e.g. 8G, none); default as jaxmec train",
     )
+    add_logger_flag(p, "every cell (in its run folder)")
+    add_backend_flags(p, "compiled group (training, then its evaluation)")
     p.set_defaults(func=_cmd)

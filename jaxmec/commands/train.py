@@ -20,6 +20,19 @@ TRAIN_FLAGS: dict[str, str] = {
     "algo": "algo", "scenario": "scenario", "uavs": "env.num_uavs", "envs": "ppo.num_envs",
     "seeds": "num_seeds", "total_steps": "total_steps", "seed": "seed",
 }
+#: The choices of ``--logger`` (:data:`jaxmec.experiment.trackers.LOGGERS`; not imported here, so that
+#: ``jaxmec --help`` starts without JAX; tests/test_trackers.py checks that they agree).
+LOGGERS: tuple[str, ...] = ("none", "tensorboard", "wandb")
+
+
+def add_logger_flag(p: argparse.ArgumentParser, what: str = "the training", default: str | None = "none") -> None:
+    """Add ``--logger`` (the experiment tracker, docs/training.md "Experiment trackers") to ``p``."""
+    p.add_argument(
+        "--logger", default=default, choices=LOGGERS,
+        help=f"experiment tracker of {what}: tensorboard = event files in RUN/logs/tensorboard/seed_<s>/ "
+        "(pip install 'jaxmec[tensorboard]'), wandb = Weights & Biases offline runs in RUN/logs/wandb/ "
+        "(pip install 'jaxmec[wandb]'; $WANDB_MODE overrides offline); one curve per training seed",
+    )
 
 
 def train_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -49,7 +62,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = train_config(merge(base, train_overrides(args)))
     summary = train(cfg, args.out, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress,
                     stop_after=args.stop_after_updates, memory_limit=args.memory_limit,
-                    num_devices=args.devices, shard=args.shard)
+                    num_devices=args.devices, shard=args.shard, logger=args.logger)
     if devices.is_primary():
         print(json.dumps(summary))
     if summary.get("interrupted"):
@@ -64,9 +77,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    from jaxmec.errors import ConfigError
+    from jaxmec.experiment import trackers
     from jaxmec.experiment.evaluate import evaluate_run, format_table
     from jaxmec.experiment.files import atomic_write_text
 
+    loggers = [] if args.no_log else trackers.recorded_loggers(args.run)
+    for logger in loggers:  # a missing package is reported before the evaluation runs
+        try:
+            trackers.check_logger(logger)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc}; the run logged its training to {logger}: install it, or pass --no-log "
+                              "to evaluate without logging") from exc
     result = evaluate_run(args.run, episodes=args.episodes, replicates=args.replicates, seed=args.seed,
                           references=not args.no_references, oracle_rows=not args.no_oracle, step=args.step)
     text = json.dumps(result, indent=2)
@@ -76,6 +98,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         print(text)
     print(f"wrote {out}", file=sys.stderr)
+    if loggers:
+        trackers.log_eval_to_run(args.run, result, loggers)
+        print(f"logged the evaluation to {', '.join(loggers)} ({Path(args.run) / trackers.LOG_DIR})", file=sys.stderr)
     return 0
 
 
@@ -123,6 +148,8 @@ def register(subparsers: Any) -> None:
         "$JAXMEC_MEMORY_LIMIT, else the accelerator's free memory or MemAvailable",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_logger_flag(p, "this run (not part of the config; --resume keeps the run's last logger unless given; "
+                    "default none)", default=None)
     g = p.add_argument_group("devices and hosts (docs/scaling.md)")
     g.add_argument("--devices", type=int, default=None, metavar="N",
                    help="use the first N of the devices JAX sees (default: all; 1 = no sharding)")
@@ -162,6 +189,8 @@ def register(subparsers: Any) -> None:
                    help="skip the oracle and BS-only rows (and the share of oracle gain)")
     e.add_argument("-o", "--output", help="JSON output (default RUN/eval.json)")
     e.add_argument("--json", action="store_true", help="also print the JSON")
+    e.add_argument("--no-log", action="store_true",
+                   help="do not log the evaluation to the run's experiment trackers (run.json's loggers)")
     e.set_defaults(func=_cmd_eval)
 
     r = subparsers.add_parser("render", help="draw one episode of a run (GIF animation or PNG summary)",

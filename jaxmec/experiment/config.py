@@ -48,6 +48,7 @@ from jaxmec.errors import ConfigError
 from jaxmec.experiment.files import atomic_write_text, read_json
 from jaxmec.sim.config import EnvConfig
 from jaxmec.sim.params import PhysicalParams
+from jaxmec.traces.scenarios import DEFAULT_HELD_OUT_SEEDS
 from jaxmec.validation import Validated, from_dict, setting, to_dict
 
 
@@ -86,7 +87,7 @@ class TrainConfig(Validated):
     #: Checkpoints kept on disk.
     keep_checkpoints: int = setting(2, lo=1, hi=1000)
     #: Trace seeds held out of training for ``jaxmec eval`` (if the bank has more than this).
-    eval_trace_seeds: int = setting(1, lo=0, hi=1000)
+    eval_trace_seeds: int = setting(DEFAULT_HELD_OUT_SEEDS, lo=0, hi=1000)
     #: The environment's static options (N = ``env.num_uavs``). Training defaults to per-agent difference
     #: rewards (``credit="difference"``, docs/training.md), for every algorithm; the env alone defaults to
     #: the team reward. ``--set env.credit=team`` trains on the shared team reward.

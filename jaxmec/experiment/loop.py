@@ -7,7 +7,8 @@ entries: run ``c``'s seed ``s`` is replica ``c * S + s``. One chunk is::
     jax.jit(jax.vmap(algo.make_chunk(k), in_axes=(0, params_axes), axis_name=SEED_AXIS))(state, env_params)
 
 (:func:`jit_chunk`, partitioned over a device mesh when the layout has one). Between chunks the
-loop appends one metrics row per (update, seed) to each run, watches for divergence (a
+loop appends one metrics row per (update, seed) to each run (and sends them to the run's
+experiment tracker, :mod:`jaxmec.experiment.trackers`), watches for divergence (a
 non-finite loss of ``algo.loss_names`` or parameter: that run stops, the others go on), updates
 the progress bar, rewrites the metrics files every few seconds, and saves an orbax checkpoint of
 each run's slice of the state every ``checkpoint_every`` updates (metrics first, so a checkpoint
@@ -32,7 +33,7 @@ import orbax.checkpoint as ocp
 from tqdm import tqdm
 
 from jaxmec.agents.base import SEED_AXIS, Algorithm
-from jaxmec.experiment import devices, guards, rundir
+from jaxmec.experiment import devices, guards, rundir, trackers
 from jaxmec.experiment.rundir import csv_columns
 
 #: ``"<label>:k<chunk>" -> times that chunk function was traced`` in this process (a Python side
@@ -45,13 +46,17 @@ METRICS_FLUSH_S: float = 5.0
 
 @dataclasses.dataclass
 class RunState:
-    """One run folder trained by the loop: its rows so far and how it stands."""
+    """One run folder trained by the loop: its rows so far, how it stands, its experiment tracker.
+
+    The loop sends each chunk's new rows to ``tracker`` and closes it when it ends (however it ends).
+    """
 
     out_dir: Path
     rows: list[dict[str, Any]]
     active: bool = True
     error: str | None = None
     status: str = "running"
+    tracker: trackers.Tracker = dataclasses.field(default_factory=trackers.NullTracker)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -266,7 +271,9 @@ def train_loop(
                     if bad is not None:
                         diverged(i, u, k, bad)
                         continue
-                    r.rows += _rows(m, algo.metric_names, u, k, algo.steps_per_update, sps, wall)
+                    new = _rows(m, algo.metric_names, u, k, algo.steps_per_update, sps, wall)
+                    r.rows += new
+                    r.tracker.log_rows(new)
                     watched[i] |= {n for n in algo.loss_names if np.isfinite(m[n]).any()}
                 u += k
                 last = [row for r in runs if r.active for row in r.rows[-num_seeds:]]
@@ -292,6 +299,8 @@ def train_loop(
         bar.close()
         for m in mngrs:
             m.close()
+        for r in runs:
+            r.tracker.close()
     signum = stop_sig()
     for r in runs:
         if r.active:

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from jaxmec.errors import ConfigError, TrainingError
-from jaxmec.experiment import devices, loop, rundir
-from jaxmec.experiment.config import TrainConfig
+from jaxmec.experiment import devices, loop, rundir, trackers
+from jaxmec.experiment.config import TrainConfig, config_dict
 from jaxmec.experiment.experiment import Experiment
 from jaxmec.experiment.memory import check_memory, estimate_memory
 
@@ -49,11 +49,15 @@ def train(
     memory_limit: str | int | None = None,
     num_devices: int | None = None,
     shard: str = "auto",
+    logger: str | None = None,
 ) -> dict[str, Any]:
     """Train (or continue) a run in ``out_dir``; returns a summary dict.
 
     ``num_devices``/``shard``: how many devices (default all of ``jax.devices()``) and which axes to
     shard (``auto``, ``env``, ``seed``, ``none``); see :mod:`jaxmec.experiment.devices`.
+    ``logger``: the experiment tracker (``none``, ``tensorboard``, ``wandb``; see
+    :mod:`jaxmec.experiment.trackers`), not part of the config: a resume may change it; None = the
+    run's last logger on ``resume`` (``run.json``), else ``none``.
     ``stop_after``: stop after this many updates *in this call* (a checkpoint is written there);
     ``--resume`` continues. ``memory_limit``: bytes (or ``"8G"``, ``"none"``), see
     :func:`jaxmec.experiment.memory.memory_limit`. The summary has ``interrupted`` = the signal's
@@ -63,6 +67,8 @@ def train(
     if stop_after is not None and stop_after < 1:
         raise ConfigError(f"--stop-after-updates: expected a positive integer, got {stop_after}")
     # Everything that can fail on bad input happens before anything is written.
+    logger = trackers.resolve_logger(logger, out_dir, resume)
+    trackers.check_logger(logger)
     cfg = rundir.check_run_dir(out_dir, cfg, resume, overwrite)
     exp = Experiment.build(cfg)
     check_memory(estimate_memory(exp.cfg, exp.env, exp.env_params, exp.algo, exp.abstract_state), memory_limit)
@@ -74,11 +80,11 @@ def train(
         rundir.create_run_dir(out_dir, exp.cfg, overwrite)
     devices.barrier("jaxmec-run-dir-created")
     with rundir.run_lock(out_dir) if primary else contextlib.nullcontext():
-        return _train_locked(exp, out_dir, resume, progress, stop_after, layout)
+        return _train_locked(exp, out_dir, resume, progress, stop_after, layout, logger)
 
 
 def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, stop_after: int | None,
-                  layout: devices.Layout) -> dict[str, Any]:
+                  layout: devices.Layout, logger: str = "none") -> dict[str, Any]:
     cfg, algo = exp.cfg, exp.algo
     primary = devices.is_primary()
     sharded = layout.mesh is not None
@@ -108,9 +114,13 @@ def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, 
     info = run_info(exp)
     if sharded:
         info["layout"] = layout.describe()
+    info.update(trackers.run_info_entries(logger, trackers.recorded_loggers(out_dir) if resume else ()))
+    tracker = trackers.open_tracker(logger if primary else "none", out_dir, cfg.num_seeds, config_dict(cfg),
+                                    resume_step=done * algo.steps_per_update if resume else None)
     result = loop.train_loop(
-        algo, [loop.RunState(out_dir, rows)], state, env_params, schedule_of(cfg, algo.num_updates, stop_after),
-        cfg.num_seeds, done, info, layout=layout, shardings=shardings, progress=progress)
+        algo, [loop.RunState(out_dir, rows, tracker=tracker)], state, env_params,
+        schedule_of(cfg, algo.num_updates, stop_after), cfg.num_seeds, done, info, layout=layout,
+        shardings=shardings, progress=progress)
     run = result.runs[0]
     if run.status == "failed":
         raise TrainingError(run.error or "training diverged")

@@ -10,6 +10,10 @@ from jaxmec.traces.io import load
 from jaxmec.traces.schema import TraceBank
 from jaxmec.traces.synthetic import make_synthetic_trace
 
+#: Trace seeds held out of training by default (the last ones of a bank): the trainer's
+#: ``TrainConfig.eval_trace_seeds`` and the adapters' training split use this one value.
+DEFAULT_HELD_OUT_SEEDS: int = 1
+
 #: Fields of a bank with a leading trace-seed axis.
 SEED_AXIS_FIELDS: tuple[str, ...] = ("positions", "present", "speeds", "vehicle_ids", "block_density", "overflow")
 

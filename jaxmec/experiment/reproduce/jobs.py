@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from jaxmec.errors import ConfigError
-from jaxmec.experiment import rundir
+from jaxmec.experiment import ray_backend, rundir, trackers
 from jaxmec.experiment.config import train_config
 from jaxmec.experiment.evaluate import evaluate_run
 from jaxmec.experiment.files import write_json
@@ -90,7 +90,7 @@ def run_dir(out: Path, job: Job) -> Path:
     return Path(out) / "runs" / job.name
 
 
-def _train(job: Job, rdir: Path, progress: bool) -> dict[str, Any]:
+def _train(job: Job, rdir: Path, progress: bool, logger: str = "none") -> dict[str, Any]:
     cfg = train_config(job.config)
     info = rdir / "run.json"
     if info.exists():
@@ -100,23 +100,25 @@ def _train(job: Job, rdir: Path, progress: bool) -> dict[str, Any]:
     resume = bool(rdir.is_dir() and rundir.checkpoint_steps(rdir))
     if resume:
         print(f"jaxmec reproduce: {job.name}: resuming from its last checkpoint", file=sys.stderr)
-    return train(cfg, rdir, resume=resume, overwrite=not resume, progress=progress)
+    return train(cfg, rdir, resume=resume, overwrite=not resume, progress=progress, logger=logger)
 
 
 def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, progress: bool,
-            sampled: bool = True) -> tuple[dict[str, Any], bool]:
+            sampled: bool = True, logger: str = "none") -> tuple[dict[str, Any], bool]:
     """Train (or continue) and evaluate one job; returns ``(updated entry, finished)``.
 
     It writes only inside the job's run folder (so it can run in a worker process); the
     caller records the entry in ``jobs.json``. ``finished`` is False when a signal stopped
-    the training (a checkpoint was written; the next call continues from it).
+    the training (a checkpoint was written; the next call continues from it). ``logger``: the
+    experiment tracker of the training (:mod:`jaxmec.experiment.trackers`); the evaluation is
+    logged to the trackers the run folder has logged to.
     """
     entry = dict(entry)
     rdir = run_dir(out, job)
     rdir.parent.mkdir(parents=True, exist_ok=True)
     if entry["status"] == "pending":
         t0 = time.perf_counter()
-        summary = _train(job, rdir, progress)
+        summary = _train(job, rdir, progress, logger)
         entry["train_s"] = (entry.get("train_s") or 0.0) + time.perf_counter() - t0
         if summary.get("interrupted"):
             return entry, False
@@ -126,6 +128,7 @@ def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, prog
         res = evaluate_run(rdir, episodes=eval_episodes, references=job.references, oracle_rows=job.references,
                            sampled=sampled)
         write_json(rdir / "eval.json", res)
+        trackers.log_eval_to_run(rdir, res)
         entry["eval_s"] = time.perf_counter() - t0
         entry["status"] = "done"
     return entry, True
@@ -147,16 +150,22 @@ def one_device_flags(flags: str) -> str:
 
 
 def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress: bool = True,
-            workers: int = 1) -> dict[str, Any]:
+            workers: int = 1, backend: str = "local", ray_address: str | None = None,
+            logger: str = "none") -> dict[str, Any]:
     """Run every job of ``profile`` not yet done in ``out``; returns ``{"done", "total", "interrupted", "wall_s"}``.
 
     ``workers > 1`` runs that many jobs at once in worker processes (``spawn``), longest jobs
     first, each on one CPU device: one job's compile and evaluation (mostly one core) overlap
     another's training, and two single-device jobs use 2 cores as well as one job sharded over
-    2 host devices does (docs/reproduce.md).
+    2 host devices does (docs/reproduce.md). ``backend="ray"`` runs each job as a Ray task instead
+    (the same :func:`run_job`, one CPU device and one Ray CPU each, longest first; on the cluster at
+    ``ray_address`` or ``$RAY_ADDRESS``, else a local instance): :mod:`jaxmec.experiment.ray_backend`.
+    ``logger``: each job's experiment tracker, in its run folder (not part of ``profile.json``).
     """
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"--workers: expected a positive integer, got {workers!r}")
+    ray_backend.check_backend(backend, ray_address, workers)
+    trackers.check_logger(logger)
     out = Path(out)
     table = prepare_out(out, profile, overwrite)
     jobs = make_jobs(profile)
@@ -169,7 +178,7 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
         if entry["status"] == "done":  # eval.json lost: evaluate again
             entry["status"] = "trained"
         todo.append((i, job))
-    if workers > 1:
+    if workers > 1 or backend == "ray":
         # Longest jobs first, so that no worker is left with one long job at the end.
         todo.sort(key=lambda ij: -job_cost(ij[1]))
 
@@ -178,8 +187,10 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
               f"({profile.num_seeds} seeds, {profile.episodes_of(job.algo)} episodes each)", file=sys.stderr)
 
     interrupted = False
-    args = (profile.eval_episodes, progress and workers == 1, profile.eval_sampled)
-    if workers == 1:
+    args = (profile.eval_episodes, progress and workers == 1 and backend == "local", profile.eval_sampled, logger)
+    if backend == "ray":
+        interrupted = _run_ray(todo, out, table, args, ray_address)
+    elif workers == 1:
         for i, job in todo:
             announce(i, job)
             table[job.name], finished = run_job(out, job, table[job.name], *args)
@@ -234,3 +245,31 @@ def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[
                         pass
             save_table(out, table)
     return interrupted
+
+
+def _run_ray(todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple,
+             ray_address: str | None) -> bool:
+    """``--backend ray``: each job of ``todo`` is one Ray task running :func:`run_job` with ``args``, on one CPU
+    device; each entry is recorded in ``jobs.json`` as its task returns. True if interrupted (Ctrl-C, or a
+    job stopped by a signal: it continues from its checkpoint on the next call)."""
+    stopped: list[str] = []
+    recorded: list[str] = []
+    where = out.absolute()  # the workers' working directory may be another
+    tasks = [ray_backend.Task(job.name, run_job, (where, job, table[job.name], *args)) for _, job in todo]
+
+    def record(task: ray_backend.Task, result: tuple[dict[str, Any], bool]) -> None:
+        table[task.name], finished = result
+        save_table(out, table)
+        recorded.append(task.name)
+        if not finished:
+            stopped.append(task.name)
+        e = table[task.name]
+        state = e["status"] if finished else "stopped (it continues from its checkpoint)"
+        print(f"jaxmec reproduce: {len(recorded)}/{len(todo)} {task.name}: {state} (training "
+              f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)", file=sys.stderr)
+
+    try:
+        outcome = ray_backend.run_tasks(tasks, record, ray_address, what="job")
+    finally:
+        save_table(out, table)  # an entry whose saving a Ctrl-C cut short
+    return outcome.interrupted or bool(stopped)

@@ -53,9 +53,12 @@ def plan(profile_name: str) -> str:
 
 
 def reproduce(profile_name: str, out: str | Path, overwrite: bool = False, report_only: bool = False,
-              progress: bool = True, workers: int = 1) -> dict[str, Any]:
+              progress: bool = True, workers: int = 1, backend: str = "local",
+              ray_address: str | None = None, logger: str = "none") -> dict[str, Any]:
     """Run (or continue) a reproduction and rebuild its outputs.
 
+    ``backend``/``ray_address``: where the jobs run (:func:`jaxmec.experiment.reproduce.jobs.run_all`).
+    ``logger``: each job's experiment tracker (:mod:`jaxmec.experiment.trackers`).
     Returns ``{"report", "done", "total", "interrupted"}``.
     """
     profile = PROFILES[profile_name]
@@ -69,7 +72,8 @@ def reproduce(profile_name: str, out: str | Path, overwrite: bool = False, repor
             raise ConfigError(f"--report-only: {out} holds no reproduction (no jobs.json)")
         status: dict[str, Any] = {"interrupted": False}
     else:
-        status = run_all(profile, out, overwrite=overwrite, progress=progress, workers=workers)
+        status = run_all(profile, out, overwrite=overwrite, progress=progress, workers=workers, backend=backend,
+                         ray_address=ray_address, logger=logger)
     table = json.loads((out / "jobs.json").read_text())["jobs"]
     train_s = sum(e.get("train_s") or 0.0 for e in table.values())
     eval_s = sum(e.get("eval_s") or 0.0 for e in table.values())
@@ -77,6 +81,8 @@ def reproduce(profile_name: str, out: str | Path, overwrite: bool = False, repor
     command = f"jaxmec reproduce --profile {profile.name} --out {shlex.quote(str(out))}"
     if workers > 1:
         command += f" --workers {workers}"
+    if backend != "local":
+        command += f" --backend {backend}" + (f" --ray-address {shlex.quote(ray_address)}" if ray_address else "")
     if not report_only:
         calls = record_call(out, {"command": command, "started_utc": started, "wall_s": time.perf_counter() - t0,
                                   "load_start": load_start, "load_end": load_average(), "jobs_done": done})

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmec.experiment import rundir
+from jaxmec.experiment import rundir, trackers
 from jaxmec.experiment.evaluate import make_episode_runner, replicate_table, summarise
 from jaxmec.experiment.files import atomic_write_text
 from jaxmec.experiment.loop import concat_replicas
@@ -42,7 +42,8 @@ def evaluate_group(
 ) -> dict[str, dict[str, Any]]:
     """Evaluate the group's cells (those in ``cell_ids``, default all); ``{cell id: summary}``.
 
-    Writes each cell's ``eval.json`` in the format of ``jaxmec eval`` (``policies.trained`` only).
+    Writes each cell's ``eval.json`` in the format of ``jaxmec eval`` (``policies.trained`` only) and logs it
+    to the cell's experiment trackers, as ``jaxmec eval`` does.
     """
     chosen = [i for i, c in enumerate(group.cells) if cell_ids is None or c.id in cell_ids]
     if not chosen:
@@ -70,5 +71,6 @@ def evaluate_group(
             "sweep": {"group": group.id, "cells_in_program": len(cells)},
         }
         atomic_write_text(out / c.dirname / "eval.json", json.dumps(res, indent=2) + "\n")
+        trackers.log_eval_to_run(out / c.dirname, res)  # to the cell's experiment trackers (run.json's loggers)
         out_sums[c.id] = summary(res)
     return out_sums

@@ -7,6 +7,7 @@ import io
 import json
 import math
 import shutil
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -14,9 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from jaxmec.errors import ConfigError, JaxmecError
-from jaxmec.experiment import rundir
+from jaxmec.experiment import ray_backend, rundir, trackers
 from jaxmec.experiment.files import atomic_write_text
 from jaxmec.experiment.sweep.evaluate import RESULT_METRICS, evaluate_group
+from jaxmec.experiment.sweep.remote import keep_status, run_group
 from jaxmec.experiment.sweep.spec import SweepSpec, format_plan, load_spec, warnings
 from jaxmec.experiment.sweep.train import train_group, validate
 
@@ -184,16 +186,23 @@ def run_sweep(
     progress: bool = True,
     memory_limit: str | int | None = None,
     log: Callable[[str], None] | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+    logger: str = "none",
 ) -> dict[str, Any]:
     """Run (or continue) a sweep; returns ``{"out", "cells", "trained", "skipped", "failed", ...}``.
 
     Everything is validated (every cell's config, env parameters, model and memory estimate)
     before anything is written or compiled. ``dry_run``: validate, print the plan, write nothing.
+    ``backend="ray"``: every group with work left is one Ray task (:func:`run_on_ray`).
+    ``logger``: every cell's experiment tracker, in its run folder (:mod:`jaxmec.experiment.trackers`).
     """
     log = log or (lambda s: print(s, file=sys.stderr))
     out = Path(out)
     if overwrite and resume:
         raise ConfigError("--overwrite and --resume: give at most one of them")
+    ray_backend.check_backend(backend, ray_address)
+    trackers.check_logger(logger)
     spec = load_spec(config)
     for w in warnings(spec):
         log(f"jaxmec sweep: warning: {w}")
@@ -214,6 +223,9 @@ def run_sweep(
         atomic_write_text(out / "sweep.toml", Path(config).read_text())
     summary: dict[str, Any] = {"out": str(out), "cells": len(spec.cells), "groups": len(spec.groups),
                                "trained": [], "skipped": [], "evaluated": [], "failed": []}
+    if backend == "ray":
+        with rundir.run_lock(out):
+            return run_on_ray(spec, out, jobs, summary, evaluate, ray_address, log, logger)
     banks: dict[str, Any] = {}
     with rundir.run_lock(out):
         for g in spec.groups:
@@ -234,7 +246,7 @@ def run_sweep(
                 cj.update(info)
                 jobs.save()
 
-            res = train_group(spec, g, out, on_cell, banks, progress=progress, log=log)
+            res = train_group(spec, g, out, on_cell, banks, progress=progress, log=log, logger=logger)
             gj.update(status=res["status"], wall_time_s=res["wall_time_s"], updates=res["updates"],
                       chunk_traces=res["traces"])
             jobs.save()
@@ -264,5 +276,73 @@ def run_sweep(
                     + ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(sums.items())))
         summary["failed"] = [c["id"] for c in jobs.data["cells"] if c["status"] == "failed"]
         csv_path, md_path = write_results(out, jobs)
+    log(f"jaxmec sweep: wrote {csv_path} and {md_path}")
+    return summary
+
+
+def run_on_ray(spec: SweepSpec, out: Path, jobs: JobFile, summary: dict[str, Any], evaluate: bool,
+               ray_address: str | None, log: Callable[[str], None], logger: str = "none") -> dict[str, Any]:
+    """``--backend ray``: each group with work left is one Ray task (:func:`~jaxmec.experiment.sweep.remote.run_group`:
+    ``train_group``, then ``evaluate_group`` unless ``--no-eval``), all queued at once; each task's cell updates,
+    group result and evaluations are applied to ``sweep.json`` as it returns, with the local driver's rules."""
+    tasks, groups, queued = [], {}, {}
+    for g in spec.groups:
+        statuses = {c.id: jobs.cell(c.id)["status"] for c in g.cells}
+        if all(s in FINISHED for s in statuses.values()):
+            log(f"jaxmec sweep: group {g.id}: skipped (finished: {', '.join(c.id for c in g.cells)})")
+            summary["skipped"] += [c.id for c in g.cells]
+            if not (evaluate and "trained" in statuses.values()):
+                continue
+        else:
+            log(f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program, one Ray task"
+                + (f" (varied: {', '.join(g.varying())})" if g.varying() else ""))
+            queued[g.id] = jobs.group(g.id)["status"]
+            jobs.group(g.id)["status"] = "running"
+        groups[f"group {g.id}"] = g
+        args = (spec, g.id, out.absolute(), statuses, FINISHED, evaluate, {"logger": logger})  # absolute: for any cwd
+        tasks.append(ray_backend.Task(f"group {g.id}", run_group, args))
+    jobs.save()
+    stopped: list[dict[str, Any]] = []
+
+    def record(task: ray_backend.Task, res: dict[str, Any]) -> None:
+        g = groups[task.name]
+        for line in res["log"]:
+            log(line)
+        for cid, info in res["cells"]:  # the local on_cell, in the same order
+            if not keep_status(jobs.cell(cid)["status"], info, FINISHED):
+                jobs.cell(cid).update(info)
+        r = res["train"]
+        if r is not None:
+            queued.pop(g.id, None)
+            jobs.group(g.id).update(status=r["status"], wall_time_s=r["wall_time_s"], updates=r["updates"],
+                                    chunk_traces=r["traces"])
+            if r["status"] == "interrupted":
+                stopped.append(r)
+                for c in g.cells:
+                    if jobs.cell(c.id)["status"] not in FINISHED:
+                        jobs.cell(c.id)["status"] = "interrupted"
+            else:
+                summary["trained"] += [c.id for c in g.cells]
+        for cid, ev in res["eval"].items():
+            jobs.cell(cid).update(eval=ev, eval_time_s=res["eval_time_s"], status="done")
+            summary["evaluated"].append(cid)
+        jobs.save()
+        if res["eval"]:
+            mos = ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(res["eval"].items()))
+            log(f"jaxmec sweep: group {g.id}: evaluated {len(res['eval'])} cell(s) in {res['eval_time_s']:.1f} s: "
+                f"eval MOS {mos}")
+
+    try:
+        outcome = ray_backend.run_tasks(tasks, record, ray_address, what="group", log=log)
+    finally:
+        for gid, status in queued.items():  # never came back (Ctrl-C before it started, or it failed)
+            jobs.group(gid)["status"] = status
+        summary["failed"] = [c["id"] for c in jobs.data["cells"] if c["status"] == "failed"]
+        jobs.save()
+        csv_path, md_path = write_results(out, jobs)
+    if outcome.interrupted or stopped:
+        first = stopped[0] if stopped else {"signal_name": "SIGINT", "signal": int(signal.SIGINT)}
+        summary.update(interrupted=first["signal_name"], signal=first["signal"])
+        return summary
     log(f"jaxmec sweep: wrote {csv_path} and {md_path}")
     return summary

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmec.errors import ConfigError, JaxmecError
-from jaxmec.experiment import loop, rundir
+from jaxmec.experiment import loop, rundir, trackers
 from jaxmec.experiment.config import config_dict, load_json
 from jaxmec.experiment.experiment import Experiment, make_env, resolve_deployment
 from jaxmec.experiment.memory import check_memory, estimate_memory
@@ -139,12 +139,14 @@ def train_group(
     banks: dict[str, Any],
     progress: bool = True,
     log: Callable[[str], None] = print,
+    logger: str = "none",
 ) -> dict[str, Any]:
     """Train (or continue) one group; returns ``{"status", "wall_time_s", "updates", "traces"}``.
 
     ``on_cell(cell, info)`` is called when a cell finishes or fails (``info``: ``status``,
     ``final_train_mos``, ``error``...). ``status`` is ``done``, or ``interrupted`` (SIGINT/SIGTERM;
-    checkpoints written; ``signal`` and ``signal_name`` are set).
+    checkpoints written; ``signal`` and ``signal_name`` are set). ``logger``: each cell logs to its
+    own experiment tracker in its run folder (:mod:`jaxmec.experiment.trackers`).
     """
     cells = group.cells
     gb = build_group(spec, group, banks)
@@ -162,9 +164,12 @@ def train_group(
         keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(c.cfg.seed), seeds) for c in cells])
         state = jax.jit(jax.vmap(algo.init, in_axes=(0, axes)))(keys, stacked)
     info = {**run_info(exp), "sweep": {"config": str(spec.path), "group": group.id, "cells_in_program": len(cells)}}
+    info.update(trackers.run_info_entries(logger, [x for d in dirs for x in trackers.recorded_loggers(d)]))
     prefix = f"{group.id}:"
     traces_before = sum(v for key, v in loop.TRACE_COUNTS.items() if key.startswith(prefix))
-    runs = [loop.RunState(d, r) for d, r in zip(dirs, rows, strict=True)]
+    resume_step = done * algo.steps_per_update if states else None
+    runs = [loop.RunState(d, r, tracker=trackers.open_tracker(logger, d, seeds, config_dict(c.cfg), resume_step))
+            for c, d, r in zip(cells, dirs, rows, strict=True)]
     result = loop.train_loop(algo, runs, state, stacked, schedule_of(exp.cfg, algo.num_updates), seeds, done, info,
                              params_axes=axes, progress=progress, desc=f"{group.id} ({len(cells)} cells)",
                              label=group.id)

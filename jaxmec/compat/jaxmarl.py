@@ -1,0 +1,213 @@
+"""jaxmec's environment as a JaxMARL ``MultiAgentEnv`` (``pip install 'jaxmec[jaxmarl]'``).
+
+```python
+from jaxmec.compat import jaxmarl as jm
+
+env = jm.make("grid10", num_uavs=5, credit="difference")   # any shipped map or bank .npz path
+obs, state = env.reset(key)                                 # obs: {"uav_0": [D] float32, ...}
+obs, state, rewards, dones, infos = env.step(key, state, {a: 0 for a in env.agents})
+avail = env.get_avail_actions(state)                        # {"uav_0": [A] bool, ...}
+```
+
+The adapter runs the same jitted :class:`~jaxmec.sim.env.UAVMecEnv` (one env, its
+:class:`~jaxmec.sim.params.EnvParams` held by the adapter, since JaxMARL's API has no params
+argument), so everything JaxMARL's IPPO / MAPPO scripts do with an env (``jax.vmap`` of
+``reset``/``step``, ``LogWrapper``, ``batchify``) works on a jaxmec map unchanged: replace
+``jaxmarl.make(NAME, **kwargs)`` by ``jaxmec.compat.jaxmarl.make(SCENARIO, **kwargs)``
+(docs/ecosystem.md).
+
+Conventions (JaxMARL's, where jaxmec's differ):
+
+* agents ``uav_0 .. uav_{N-1}``, one ``agent_classes`` group ``"uav"``;
+* observations are flat per agent, ``[D] = [L*L*4 + G*G*4 + 6]`` float32: the local window,
+  the global map and the vector features of :class:`~jaxmec.sim.types.Observation`, each
+  flattened row-major and concatenated (:meth:`JaxmecMARLEnv.split_obs` undoes it for a CNN);
+* rewards per agent: the team reward for every agent (``credit="team"``, the env's default), or
+  each UAV's difference reward (``credit="difference"``, what jaxmec's trainers use);
+* ``dones[agent] = dones["__all__"]`` = the episode's truncation after ``episode_slots``;
+  ``step`` auto-resets as JaxMARL's base class does (the same key split as
+  :meth:`UAVMecEnv.step`, so the adapter and the native env agree on the same keys);
+* ``infos``: jaxmec's slot metrics and ``team_reward``, each broadcast to ``[N]`` (JaxMARL's
+  baselines reshape every info leaf to ``[num_envs * N]``); no ``final_obs``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxmec.errors import ConfigError
+from jaxmec.sim import lattice
+from jaxmec.sim.config import EnvConfig
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import PHYSICAL_NAMES, EnvParams
+from jaxmec.sim.types import EnvState, Observation
+from jaxmec.traces.scenarios import DEFAULT_HELD_OUT_SEEDS, load_scenario, split_trace
+from jaxmec.traces.schema import TraceBank
+
+try:
+    from jaxmarl.environments.multi_agent_env import MultiAgentEnv
+    from jaxmarl.environments.spaces import Box, Discrete
+except ImportError as exc:  # the optional extra is missing: say how to install it
+    raise ImportError(
+        f"jaxmec.compat.jaxmarl needs the optional package 'jaxmarl' ({exc}); "
+        "install it with: pip install 'jaxmec[jaxmarl]'"
+    ) from exc
+
+Array = jax.Array
+
+#: ``trace_seeds`` choices of :func:`make`: the trainer's training seeds, its held-out seeds, or every seed.
+TRACE_SPLITS: tuple[str, ...] = ("train", "held-out", "all")
+#: EnvConfig field names (keyword arguments of :func:`make` that set the static configuration).
+CONFIG_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EnvConfig))
+
+
+@struct.dataclass
+class JaxmecMARLState:
+    """The adapter's state: the native env state plus the observation it last returned.
+
+    Attributes:
+      env_state: the :class:`~jaxmec.sim.types.EnvState`.
+      obs: ``[N, D]`` float32 flat observations of the current slot (:meth:`JaxmecMARLEnv.get_obs`).
+      done: bool, the episode that led here has just ended (always False after a reset).
+      step: int32 slot within the episode (``env_state.t``).
+    """
+
+    env_state: EnvState
+    obs: Array
+    done: Array
+    step: Array
+
+
+def flat_observation(obs: Observation) -> Array:
+    """``[N, D]`` float32: each agent's local window, global map and vector features, flattened and concatenated."""
+    n = obs.vector.shape[-2]
+    parts = [obs.local.reshape(obs.local.shape[:-4] + (n, -1)),
+             obs.global_map.reshape(obs.global_map.shape[:-4] + (n, -1)), obs.vector]
+    return jnp.concatenate([p.astype(jnp.float32) for p in parts], axis=-1)
+
+
+class JaxmecMARLEnv(MultiAgentEnv):
+    """A JaxMARL ``MultiAgentEnv`` over one :class:`~jaxmec.sim.env.UAVMecEnv` and its params.
+
+    Build it with :func:`make`; see the module docstring for the conventions.
+    """
+
+    def __init__(self, env: UAVMecEnv, params: EnvParams, scenario: str = "custom") -> None:
+        super().__init__(num_agents=env.num_agents)
+        self.env = env
+        self.params = params
+        self.scenario = scenario
+        self.agents = [f"uav_{i}" for i in range(env.num_agents)]
+        cfg = env.config
+        self.local_shape = (cfg.window_size, cfg.window_size, 4)
+        self.global_shape = (cfg.global_size, cfg.global_size, 4)
+        self.vector_size = 6
+        self.obs_size = int(np.prod(self.local_shape) + np.prod(self.global_shape) + self.vector_size)
+        self.observation_spaces = {a: Box(0.0, np.inf, (self.obs_size,), jnp.float32) for a in self.agents}
+        self.action_spaces = {a: Discrete(env.num_actions) for a in self.agents}
+
+    # ------------------------------------------------------------------ JaxMARL API
+    @partial(jax.jit, static_argnums=(0,))
+    def reset(self, key: Array) -> tuple[dict[str, Array], JaxmecMARLState]:
+        """A new episode (a trace seed, a start frame and the deployment drawn from ``key``)."""
+        obs, env_state = self.env.reset(key, self.params)
+        flat = flat_observation(obs)
+        state = JaxmecMARLState(env_state=env_state, obs=flat, done=jnp.zeros((), bool), step=env_state.t)
+        return self._by_agent(flat), state
+
+    @partial(jax.jit, static_argnums=(0,))
+    def step_env(
+        self, key: Array, state: JaxmecMARLState, actions: dict[str, Array]
+    ) -> tuple[dict[str, Array], JaxmecMARLState, dict[str, Array], dict[str, Array], dict[str, Any]]:
+        """One slot without the automatic reset (JaxMARL's ``step`` adds it)."""
+        # ``[N]``; JaxMARL's baselines pass each agent's action as ``[]`` or ``[1]``.
+        acts = jnp.stack([jnp.asarray(actions[a], jnp.int32).reshape(()) for a in self.agents])
+        obs, env_state, reward, terminated, truncated, info = self.env.step_env(key, state.env_state, acts, self.params)
+        done = terminated | truncated
+        flat = flat_observation(obs)
+        n = self.num_agents
+        per_agent = jnp.broadcast_to(reward, (n,)).astype(jnp.float32)
+        rewards = {a: per_agent[i] for i, a in enumerate(self.agents)}
+        dones = {**{a: done for a in self.agents}, "__all__": done}
+        infos = {k: jnp.broadcast_to(jnp.asarray(v, jnp.float32), (n,)) for k, v in info.items()}
+        new_state = JaxmecMARLState(env_state=env_state, obs=flat, done=done, step=env_state.t)
+        return self._by_agent(flat), new_state, rewards, dones, infos
+
+    def get_obs(self, state: JaxmecMARLState) -> dict[str, Array]:
+        """The observations of ``state`` (stored in it: a jaxmec observation needs the slot's physics)."""
+        return self._by_agent(state.obs)
+
+    @partial(jax.jit, static_argnums=(0,))
+    def get_avail_actions(self, state: JaxmecMARLState) -> dict[str, Array]:
+        """``{agent: [A] bool}``: False for moves that would leave the lattice (the observation's action mask)."""
+        mask = lattice.action_mask(self.env.config, state.env_state.uav_cell)
+        return {a: mask[i] for i, a in enumerate(self.agents)}
+
+    @property
+    def name(self) -> str:
+        return f"jaxmec-{self.scenario}"
+
+    @property
+    def agent_classes(self) -> dict[str, list[str]]:
+        return {"uav": list(self.agents)}
+
+    # ------------------------------------------------------------------ helpers
+    def split_obs(self, flat: Array) -> tuple[Array, Array, Array]:
+        """``(local [..., L, L, 4], global_map [..., G, G, 4], vector [..., 6])`` of flat observations ``[..., D]``."""
+        nl, ng = int(np.prod(self.local_shape)), int(np.prod(self.global_shape))
+        lead = flat.shape[:-1]
+        return (flat[..., :nl].reshape(lead + self.local_shape),
+                flat[..., nl:nl + ng].reshape(lead + self.global_shape), flat[..., nl + ng:])
+
+    def _by_agent(self, x: Array) -> dict[str, Array]:
+        return {a: x[i] for i, a in enumerate(self.agents)}
+
+
+def make(
+    scenario: str | TraceBank = "grid10", trace_seeds: str = "train", held_out: int = DEFAULT_HELD_OUT_SEEDS,
+    **env_kwargs: Any,
+) -> JaxmecMARLEnv:
+    """A JaxMARL env on a jaxmec map.
+
+    Args:
+      scenario: a shipped trace name (``grid10``, ``berlin``), a bank ``.npz`` path, ``synthetic[:SEED]``,
+        or a :class:`~jaxmec.traces.TraceBank`.
+      trace_seeds: ``train`` (the bank without its last ``held_out`` trace seeds: the seeds jaxmec's
+        trainer learns on), ``held-out`` (those last seeds: jaxmec's evaluation seeds) or ``all``.
+      held_out: how many trace seeds the split holds out (jaxmec's default, ``eval_trace_seeds``).
+      env_kwargs: :class:`~jaxmec.sim.config.EnvConfig` fields (``num_uavs``, ``credit``,
+        ``episode_slots``, ``observe_others``, ...) and :class:`~jaxmec.sim.params.PhysicalParams`
+        fields (``uav_power_w``, ``los_preset``, ...), validated with jaxmec's errors.
+
+    Raises:
+      ConfigError: an unknown keyword, a bad value (naming the field) or a bad ``trace_seeds``.
+      TraceError: a missing or malformed trace bank.
+    """
+    if trace_seeds not in TRACE_SPLITS:
+        raise ConfigError(f"trace_seeds: expected one of {', '.join(TRACE_SPLITS)}, got {trace_seeds!r}")
+    if not isinstance(held_out, int) or isinstance(held_out, bool) or held_out < 0:
+        raise ConfigError(f"held_out: expected a non-negative integer, got {held_out!r}")
+    unknown = sorted(set(env_kwargs) - set(CONFIG_NAMES) - set(PHYSICAL_NAMES))
+    if unknown:
+        raise ConfigError(
+            f"jaxmec.compat.jaxmarl.make: unknown keyword(s) {', '.join(unknown)}; expected EnvConfig fields "
+            f"({', '.join(CONFIG_NAMES)}) or PhysicalParams fields ({', '.join(PHYSICAL_NAMES)})"
+        )
+    config = EnvConfig(**{k: v for k, v in env_kwargs.items() if k in CONFIG_NAMES})
+    physical = {k: v for k, v in env_kwargs.items() if k in PHYSICAL_NAMES and k not in CONFIG_NAMES}
+    bank = scenario if isinstance(scenario, TraceBank) else load_scenario(str(scenario))
+    train_bank, eval_bank = split_trace(bank, held_out)
+    bank = {"train": train_bank, "held-out": eval_bank, "all": bank}[trace_seeds]
+    env = UAVMecEnv(config, bank)
+    params = env.default_params(**physical)
+    if config.deployment in ("fixed", "qlearning"):
+        env.check_params(params)
+    name = scenario if isinstance(scenario, str) else "custom"
+    return JaxmecMARLEnv(env, jax.device_put(params), scenario=name)

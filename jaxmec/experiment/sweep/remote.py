@@ -1,0 +1,68 @@
+"""One sweep group as one Ray task (``jaxmec sweep --backend ray``; :mod:`jaxmec.experiment.ray_backend`).
+
+The task runs the local driver's code for its group: :func:`~jaxmec.experiment.sweep.train.train_group`
+(the one compiled program of the group, resumed from the newest checkpoint its cells share), then,
+unless ``--no-eval``, :func:`~jaxmec.experiment.sweep.evaluate.evaluate_group` on its trained cells. It
+writes only in the group's cell folders and returns everything the local driver would have written
+to ``sweep.json`` (the cells' ``on_cell`` updates in order, the group's result, the evaluations) and
+its log lines; the driver (:mod:`jaxmec.experiment.sweep.run`) applies them as each task returns.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from jaxmec.experiment.sweep.evaluate import evaluate_group
+from jaxmec.experiment.sweep.spec import SweepSpec
+from jaxmec.experiment.sweep.train import train_group
+
+
+def keep_status(old: str, info: dict[str, Any], finished: tuple[str, ...]) -> bool:
+    """Whether a cell keeps its status ``old`` on the update ``info``: the local driver's ``on_cell`` rule (a
+    cell finished before, whose final checkpoint a rerun of its group only reloads, keeps its results)."""
+    return old in finished and info["status"] == "trained"
+
+
+def run_group(
+    spec: SweepSpec,
+    group_id: str,
+    out: Path,
+    statuses: dict[str, str],
+    finished: tuple[str, ...],
+    evaluate: bool,
+    train_kwargs: dict[str, Any] | None = None,
+    eval_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train (if any of its cells is not in ``finished``) and evaluate (``evaluate``) group ``group_id``.
+
+    ``statuses``: the cells' statuses in ``sweep.json`` when the task was queued. ``train_kwargs`` /
+    ``eval_kwargs`` go to ``train_group`` / ``evaluate_group`` unchanged. Returns ``{"train": train_group's
+    result or None (not trained), "cells": [(cell id, info)] (the on_cell calls, in order), "eval": {cell id:
+    summary}, "eval_time_s": seconds or None, "log": [lines]}``; an interrupted group is not evaluated.
+    """
+    group = next(g for g in spec.groups if g.id == group_id)
+    status = dict(statuses)
+    lines: list[str] = []
+    updates: list[tuple[str, dict[str, Any]]] = []
+    banks: dict[str, Any] = {}
+
+    def on_cell(cell: Any, info: dict[str, Any]) -> None:
+        updates.append((cell.id, info))
+        if not keep_status(status[cell.id], info, finished):
+            status[cell.id] = info["status"]
+
+    trained = None
+    if not all(status[c.id] in finished for c in group.cells):
+        trained = train_group(spec, group, out, on_cell, banks, progress=False, log=lines.append,
+                              **(train_kwargs or {}))
+    evals: dict[str, Any] = {}
+    eval_time = None
+    todo = {c.id for c in group.cells if status[c.id] == "trained"}
+    if evaluate and todo and (trained is None or trained["status"] != "interrupted"):
+        t0 = time.perf_counter()
+        evals = evaluate_group(spec, group, out, banks, spec.options["eval_episodes"], spec.options["eval_seed"],
+                               todo, **(eval_kwargs or {}))
+        eval_time = time.perf_counter() - t0
+    return {"train": trained, "cells": updates, "eval": evals, "eval_time_s": eval_time, "log": lines}
