@@ -118,12 +118,34 @@ def _assert_same_rows(a: list[dict], b: list[dict]) -> None:
             np.testing.assert_allclose(rb[col], ra[col], rtol=1e-5, atol=1e-6, err_msg=col)
 
 
+def _number_or_text(v: str) -> float | str:
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
 def _results_without_times(out: Path) -> tuple[list[dict], list[str]]:
-    """results.csv rows and results.md lines without the wall-time columns (the rest must be identical)."""
+    """results.csv rows (numbers as floats) and results.md lines without the wall-time columns."""
     with (out / "results.csv").open() as f:
-        rows = [{k: v for k, v in r.items() if k not in WALL_COLUMNS} for r in csv.DictReader(f)]
+        rows = [{k: _number_or_text(v) for k, v in r.items() if k not in WALL_COLUMNS} for r in csv.DictReader(f)]
     md = [ln.rsplit("|", 3)[0] if ln.startswith("| c") else ln for ln in (out / "results.md").read_text().splitlines()]
     return rows, md
+
+
+def _assert_same_results(got: Path, want: Path) -> None:
+    """The same tables; the CSV's numbers to float32 precision (a Ray worker and this pytest process may
+    compile with different XLA options, e.g. another test's flags in the same xdist worker: last-ulp
+    differences), everything else exactly."""
+    (rows_a, md_a), (rows_b, md_b) = _results_without_times(got), _results_without_times(want)
+    assert md_a == md_b
+    assert [list(r) for r in rows_a] == [list(r) for r in rows_b]
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        for k, va in ra.items():
+            if isinstance(va, float) and isinstance(rb[k], float):
+                assert va == pytest.approx(rb[k], rel=1e-5, abs=1e-6, nan_ok=True), (ra["cell"], k)
+            else:
+                assert va == rb[k], (ra["cell"], k)
 
 
 def _mtimes(root: Path) -> dict[Path, int]:
@@ -242,7 +264,7 @@ def test_sweep_on_ray_equals_local_and_resumes(ray_cluster: Any, tmp_path: Path,
             np.testing.assert_allclose([cb["eval"][m]["mean"], cb["eval"][m]["ci95"]], [s["mean"], s["ci95"]],
                                        rtol=1e-5, atol=1e-6, err_msg=m)
         _assert_same_rows(_rows(local / ca["dir"]), _rows(on_ray / cb["dir"]))
-    assert _results_without_times(on_ray) == _results_without_times(local)
+    _assert_same_results(on_ray, local)
 
     # --resume recomputes nothing: no task is even queued.
     before = _mtimes(on_ray / "cells")
@@ -275,7 +297,7 @@ def test_sweep_on_ray_equals_local_and_resumes(ray_cluster: Any, tmp_path: Path,
         _assert_same_rows(ref_rows[c["id"]], _rows(on_ray / c["dir"]))
         assert sorted(p.name for p in (on_ray / c["dir"] / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "3"]
     assert _mtimes(on_ray / jobs["cells"][3]["dir"]) == untouched
-    assert _results_without_times(on_ray) == _results_without_times(local)
+    _assert_same_results(on_ray, local)
 
 
 # ----------------------------------------------------------------------------- reproduce
