@@ -1,4 +1,4 @@
-"""Environment throughput: jitted/vmapped JAX env vs NumPy reference vs live SUMO coupling.
+"""Environment throughput: jitted/vmapped JAX env vs a batched NumPy env vs live SUMO coupling.
 
 Measures env-steps per second (one env-step = one slot of one env with all N
 UAVs acting, full observations, random actions) for:
@@ -8,17 +8,22 @@ UAVs acting, full observations, random actions) for:
   ``--batches``; also the compile time and the process's peak RSS;
 * ``jax-vmap-step``: the same with plain ``jax.vmap(env.step)`` (reset
   computed every slot, gymnax style) at B = 4096;
-* ``numpy``: the NumPy reference env (``jaxmec.sim.reference.env_np``, vectorised
-  observations), batched over B envs, from a Python loop;
+* ``numpy-batched``: the fair NumPy baseline (``benchmarks/numpy_env.py``): the same step
+  (physics, full observations, ``mos`` reward, automatic reset) batched over B envs in float32
+  NumPy, no per-env Python loop; one call = reset + 100 slots with random actions (the last slot
+  resets again), as the JAX rollout; B in ``--numpy-batches``;
+* ``numpy-reference``: the NumPy *reference* env (``jaxmec.sim.reference.env_np``, exactness code
+  for the tests, float64, vectorised observations), batched over B envs, from a Python loop;
 * ``live-sumo``: what research code does today: libsumo steps SUMO every slot
-  (10 x 1 s steps), positions are read through the API, then the NumPy step.
+  (10 x 1 s steps), positions are read through the API, then the NumPy reference step.
 
 Usage::
 
     python benchmarks/env_throughput.py                 # full run, writes benchmarks/results/env_throughput.json
     python benchmarks/env_throughput.py --quick         # small batches, a smoke test
 
-All figures come from this process on this machine; compare ratios within
+``x_vs_best_numpy`` is every row's throughput over the best ``numpy-batched`` row (not the slow
+reference). All figures come from this process on this machine; compare ratios within
 one run (machines are noisy, +-20% across processes).
 """
 
@@ -35,6 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, peak_rss_mib, print_table, timed, write_json  # noqa: E402
+from numpy_env import BatchedNumpyEnv  # noqa: E402
 
 from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
 from jaxmec.sim.reference.env_np import NumpyUAVMecEnv  # noqa: E402
@@ -99,6 +105,30 @@ def bench_jax_vmap_step(env, params, b, repeats) -> dict:
             "seconds_per_call": round(med, 4)}
 
 
+def bench_numpy_batched(env, params, b, repeats) -> dict:
+    """The fair NumPy baseline: reset + SLOTS slots (resets included as they happen), every observation field
+    reduced each slot as in the JAX rollout; median of ``repeats``."""
+    npe = BatchedNumpyEnv(env.config, params)
+    rng = np.random.default_rng(0)
+
+    def rollout() -> float:
+        # Every observation field is reduced, as the JAX rollout does (the same consumer on both sides).
+        _, state = npe.reset(rng, b)
+        acc = 0.0
+        for _ in range(SLOTS):
+            acts = rng.integers(0, env.num_actions, (b, env.num_agents))
+            obs, state, r, _, info = npe.step(state, acts, rng)
+            acc += float(r.sum() + info["mean_mos"].sum() + obs["local"].sum() + obs["global_map"].sum()
+                         + obs["vector"].sum())
+        return acc
+
+    rollout()  # warm-up: allocates the reused buffers
+    med, _ = timed(rollout, repeats)
+    print(f"  numpy-batched B={b}: {b * SLOTS / med:,.0f} env-steps/s", flush=True)
+    return {"pipeline": "numpy-batched", "B": b, "env_steps_per_s": round(b * SLOTS / med),
+            "seconds_per_call": round(med, 4), "slots_timed": SLOTS}
+
+
 def bench_numpy(env, params, b, slots) -> dict:
     ref = NumpyUAVMecEnv(env.config, params, vectorised_obs=True)
     rng = np.random.default_rng(0)
@@ -114,8 +144,8 @@ def bench_numpy(env, params, b, slots) -> dict:
             frames = rng.integers(0, env.num_frames - SLOTS, b)
             _, state = ref.reset_to(cells, seeds, frames)
     el = time.perf_counter() - t0
-    print(f"  numpy B={b}: {b * slots / el:,.0f} env-steps/s", flush=True)
-    return {"pipeline": "numpy", "B": b, "env_steps_per_s": round(b * slots / el), "slots_timed": slots}
+    print(f"  numpy-reference B={b}: {b * slots / el:,.0f} env-steps/s", flush=True)
+    return {"pipeline": "numpy-reference", "B": b, "env_steps_per_s": round(b * slots / el), "slots_timed": slots}
 
 
 def bench_live_sumo(env_config: EnvConfig, slots: int) -> dict:
@@ -184,13 +214,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slots", type=int, default=100, help="vehicle slots M (the trace is cut to its first M)")
     ap.add_argument("--uavs", type=int, default=5, help="number of UAVs N")
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096, 16384], help="vmapped envs B")
-    ap.add_argument("--repeats", type=int, default=3, help="timed repeats per JAX figure (median)")
-    ap.add_argument("--quick", action="store_true", help="B in {1, 64, 256}, fewer slots: a smoke test")
+    ap.add_argument("--numpy-batches", type=int, nargs="+", default=[64, 1024, 4096],
+                    help="envs B of the numpy-batched rows")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats per JAX / numpy-batched figure (median)")
+    ap.add_argument("--quick", action="store_true",
+                    help="B in {1, 64, 256} (numpy-batched {64, 256}), fewer slots: a smoke test")
     ap.add_argument("--no-sumo", action="store_true", help="skip the live libsumo coupling")
     ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "env_throughput.json"))
     args = ap.parse_args(argv)
     if args.quick:
         args.batches = [1, 64, 256]
+        args.numpy_batches = [64, 256]
     bank = load(default_trace_path(args.trace))
     if args.slots < bank.num_slots:
         bank = slice_slots(bank, args.slots)
@@ -201,12 +235,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = bench_jax(env, params, args.batches, args.repeats)
     vb = 4096 if not args.quick else 256
     rows.append(bench_jax_vmap_step(env, params, vb, args.repeats))
+    rows += [bench_numpy_batched(env, params, b, args.repeats) for b in args.numpy_batches]
     rows.append(bench_numpy(env, params, 1, 20 if args.quick else 200))
     rows.append(bench_numpy(env, params, 64, 5 if args.quick else 20))
     rows.append(bench_numpy(env, params, 1024, 2 if args.quick else 5))
     if not args.no_sumo:
         rows.append(bench_live_sumo(config, 20 if args.quick else 100))
-    best_np = max(r["env_steps_per_s"] for r in rows if r["pipeline"] == "numpy")
+    best_np = max(r["env_steps_per_s"] for r in rows if r["pipeline"] == "numpy-batched")
     for r in rows:
         r["x_vs_best_numpy"] = round(r["env_steps_per_s"] / best_np, 2)
     print()
@@ -214,7 +249,10 @@ def main(argv: list[str] | None = None) -> int:
     payload = {"benchmark": "env_throughput", "machine": machine_info(),
                "setup": {"num_uavs": args.uavs, "num_slots_m": int(bank.num_slots), "trace": args.trace,
                          "slots_per_call": SLOTS, "observation": "full (local 11x11x4, global 5x5x4, vector 6)",
-                         "actions": "uniform random, drawn inside the scan"},
+                         "actions": "uniform random, drawn inside the scan (numpy: per slot)",
+                         "x_vs_best_numpy": "env_steps_per_s over the best numpy-batched row "
+                                            "(benchmarks/numpy_env.py), not the numpy-reference rows",
+                         "numpy_reference": "jaxmec.sim.reference.env_np, the float64 exactness code of the tests"},
                "rows": rows}
     out = write_json(args.output, payload)
     print(f"\nwrote {out}")

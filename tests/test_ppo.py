@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxmec.agents.base import SEED_AXIS
 from jaxmec.agents.ppo import METRIC_NAMES, action_log_prob
 from jaxmec.env import EnvConfig, UAVMecEnv
 from jaxmec.gat import ActorCritic, NetworkConfig
@@ -210,3 +211,25 @@ def test_trained_policy_is_deterministic(tiny) -> None:
     c = sampled(state.params, obs, es, params, jax.random.split(jax.random.PRNGKey(1), 16))
     d = sampled(state.params, obs, es, params, jax.random.split(jax.random.PRNGKey(2), 16))
     assert not np.array_equal(np.asarray(c), np.asarray(d))
+
+
+@pytest.mark.parametrize("seed_vmap", [False, True])
+def test_expert_runs_only_while_imitation_has_weight(tiny, seed_vmap) -> None:
+    """The expert labels states only while the imitation loss has weight: afterwards it is skipped (behind a
+    `lax.cond`, also under the seed vmap) and the imitation-loss metric is NaN."""
+    env, params, _, net = tiny
+    cfg = PPOConfig(num_envs=4, num_steps=5, update_epochs=1, num_minibatches=2, imitation_coef=1.0,
+                    imitation_share=0.5)
+    update = make_update_chunk(env, net, cfg, 4, 4)
+    state = jax.jit(make_init(env, net, cfg, 4))(jax.random.PRNGKey(0), params)
+    if seed_vmap:
+        states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
+        chunk = jax.jit(jax.vmap(make_update_chunk(env, net, cfg, 4, 4, seed_axis=SEED_AXIS), in_axes=(0, None),
+                                 axis_name=SEED_AXIS))
+        _, m = chunk(states, params)
+        il, w = np.asarray(m["imitation_loss"])[0], np.asarray(m["imitation_weight"])[0]
+    else:
+        _, m = jax.jit(update)(state, params)
+        il, w = np.asarray(m["imitation_loss"]), np.asarray(m["imitation_weight"])
+    assert (w[:2] > 0).all() and (w[2:] == 0).all(), w
+    assert np.isfinite(il[:2]).all() and np.isnan(il[2:]).all(), il

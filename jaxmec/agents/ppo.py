@@ -208,6 +208,12 @@ def make_update_step(
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
         params = state.params
+        imitation_weight = imitation_weight_at(cfg, state.update, num_updates)
+        # The expert runs only while its loss has weight, behind a real `lax.cond` (the same predicate for every
+        # seed, reduced over the seed vmap); afterwards its labels would be multiplied by 0.
+        need_expert = imitation_weight > 0.0
+        if seed_axis is not None:
+            need_expert = jax.lax.pmax(need_expert.astype(jnp.int32), seed_axis) > 0
 
         # ---------------- rollout ----------------
         def act(_: Any, obs: Any, es: Any, k_act: Array) -> tuple[Array, tuple[Array, Array, Array | None]]:
@@ -215,7 +221,10 @@ def make_update_step(
             action = jax.random.categorical(k_act, logits).astype(jnp.int32)
             expert_action = None
             if imitate:  # DAgger: the expert labels the states the learner visits
-                expert_action = jax.vmap(expert, in_axes=(None, 0, 0, None, None))(None, obs, es, env_params, k_act)
+                expert_action = jax.lax.cond(
+                    need_expert,
+                    lambda: jax.vmap(expert, in_axes=(None, 0, 0, None, None))(None, obs, es, env_params, k_act),
+                    lambda: jnp.zeros_like(action))
             return action, (action_log_prob(jax.nn.log_softmax(logits, axis=-1), action), value, expert_action)
 
         def observe(carry: tuple, step: rollout.Step) -> tuple[tuple, tuple]:
@@ -282,7 +291,6 @@ def make_update_step(
         # same for every seed, so under the seed vmap the slice stays a dynamic_slice (a per-seed
         # random order made it a gather copying every minibatch's observations).
         data = (traj.obs, traj.action, traj.log_prob, traj.value, adv, targets, traj.expert_action)
-        imitation_weight = imitation_weight_at(cfg, state.update, num_updates)
 
         def epoch(carry: tuple, e: Array) -> tuple[tuple, tuple]:
             order = (jnp.arange(cfg.num_minibatches) + e) % cfg.num_minibatches
@@ -309,7 +317,8 @@ def make_update_step(
             "approx_kl": jnp.mean(kl),
         }
         if imitate:
-            metrics["imitation_loss"] = jnp.mean(losses[4])
+            # NaN once the expert no longer runs (its labels are placeholders then).
+            metrics["imitation_loss"] = jnp.where(need_expert, jnp.mean(losses[4]), jnp.nan)
             metrics["imitation_weight"] = imitation_weight
         new_state = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=last_obs,
                                 ep_return=ep_ret, rng=rng, update=state.update + 1)

@@ -70,15 +70,16 @@ def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: A
         jnp.clip(jnp.floor(positions[:, 0] / area[0] * gx), 0, gx - 1),
         jnp.clip(jnp.floor(positions[:, 1] / area[1] * gy), 0, gy - 1),
     ], -1).astype(jnp.int32)  # [M, 2]
-    col_id = col[:, 0] * gy + col[:, 1]
-    onehot = (col_id[:, None] == jnp.arange(gx * gy)[None, :]).astype(jnp.float32)  # [M, G]
+    col_id = col[:, 0] * gy + col[:, 1]  # [M]
     cells = jnp.stack([jnp.arange(gx * gy) // gy, jnp.arange(gx * gy) % gy, jnp.zeros(gx * gy, jnp.int32)], -1)
     centres = lattice.cell_positions_m(cfg, cells, env_params)[:, :2]  # [G, 2]
     r2 = env_params.coverage_radius_m**2
 
     def pick(carry: tuple, _: None) -> tuple[tuple, None]:
         covered, assigned, target = carry
-        counts = ((present & ~covered).astype(jnp.float32)[:, None] * onehot).sum(0)  # [G]
+        # Uncovered vehicles per lattice column [G], by a scatter-add (a one-hot [M, G] reduction per pick cost
+        # ~20% of a training update on XLA:CPU); integer counts, so exact in any order.
+        counts = jnp.zeros((gx * gy,), jnp.float32).at[col_id].add((present & ~covered).astype(jnp.float32))
         g = lattice.first_max_index(counts, jnp.ones_like(counts, bool))
         tgt = jnp.stack([g // gy, g % gy]).astype(jnp.int32)
         d2 = ((uav_cell[:, :2] - tgt[None, :]) ** 2).sum(-1)

@@ -43,6 +43,23 @@ def raster_cells(cfg: EnvConfig, xy: Array, params: EnvParams) -> Array:
     return jnp.clip(jnp.floor(xy / params.trace.area * r + RASTER_BIN_EPS).astype(jnp.int32), 0, r - 1)
 
 
+def raster_words(num_slots: int, num_uavs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How the raster's three counts (vehicles, poor QoE, UAVs) are packed into int32 words.
+
+    Returns ``(word [3], shift [3], mask [3])``: channel ``c``'s count is
+    ``(words[..., word[c]] >> shift[c]) & mask[c]``. The counts of a cell are at most ``M``, ``M`` and ``N``,
+    so with ``b = bit_length(M)`` they share one word (``vehicles + poor << b + uavs << 2b``) when
+    ``2 b + bit_length(N) <= 31``; sums of packed words (pooling) then never carry between fields. Larger
+    ``M`` gets one word per count.
+    """
+    b = max(num_slots, 1).bit_length()
+    bu = max(num_uavs, 1).bit_length()
+    if 2 * b + bu <= 31:
+        return np.zeros(3, np.int32), np.array([0, b, 2 * b], np.int32), np.array([(1 << b) - 1] * 2 + [(1 << bu) - 1],
+                                                                                   np.int32)
+    return np.arange(3, dtype=np.int32), np.zeros(3, np.int32), np.full(3, (1 << 31) - 1, np.int32)
+
+
 def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: EnvParams) -> Observation:
     """The observation of every agent (agents on the leading axis) after a slot.
 
@@ -52,58 +69,67 @@ def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: 
     r, w, g = cfg.raster_size, cfg.window_size, cfg.global_size
     n = cfg.num_uavs
     m_slots = res.present.shape[0]
-    present_f = res.present.astype(jnp.float32)
-    poor_f = present_f * (res.mos < params.poor_mos).astype(jnp.float32)
-    # Raster [R*R, 3] (vehicles, poor QoE, UAVs) and its G x G average pooling [G*G, 3], both by ONE scatter-add
-    # of the M vehicles and the N UAVs into [R*R + G*G, 3] (one-hot counting is ~50x slower on XLA:CPU,
-    # separable one-hot matmuls ~15x: tiny batched dots; pooling the raster by a reduce or by summed slices
-    # is recomputed per agent and channel where the global map broadcasts it).
+    # The raster holds integer counts packed into int32 words (:func:`raster_words`), built by ONE scatter-add
+    # of the M vehicles and the N UAVs into [R*R, W] (one-hot counting is ~50x slower on XLA:CPU; a float
+    # [R*R, 3] scatter costs ~3x more); the G x G pooling sums packed words. The counts are unpacked and scaled
+    # where each map is written: one elementwise pass per output, no channel concatenation (a concatenate
+    # along the minor axis is a per-element branch on XLA:CPU).
+    word, shift, mask = raster_words(m_slots, n)
+    nw = int(word.max()) + 1
     k = r // g
+    present_i = res.present.astype(jnp.int32)
+    poor_i = present_i * (res.mos < params.poor_mos).astype(jnp.int32)
+    if nw == 1:
+        veh = (present_i + jnp.left_shift(poor_i, int(shift[1])))[:, None]  # [M, 1]
+        uav = jnp.full((n, 1), 1 << int(shift[2]), jnp.int32)
+    else:
+        veh = jnp.stack([present_i, poor_i, jnp.zeros_like(present_i)], -1)  # [M, 3]
+        uav = jnp.broadcast_to(jnp.array([0, 0, 1], jnp.int32), (n, 3))
     vc = raster_cells(cfg, res.vehicle_xy, params)  # [M, 2]
     uc = raster_cells(cfg, res.uav_xyz[:, :2], params)  # [N, 2]
-    ug = uc // k
+    cells = jnp.concatenate([vc[:, 0] * r + vc[:, 1], uc[:, 0] * r + uc[:, 1]])
+    raster = jnp.zeros((r * r, nw), jnp.int32).at[cells].add(jnp.concatenate([veh, uav], 0))  # [R*R, W]
+    pooled = raster.reshape(g, k, g, k, nw).sum((1, 3)).reshape(g * g, nw)  # [G*G, W]
+
+    # Per output channel (vehicles, poor QoE, other UAVs, own UAV): the word, shift, mask and scale of its count.
+    # The own-UAV channel reads nothing (mask 0); the own UAV (always at the window centre) moves from the
+    # "other UAVs" count to the "own UAV" channel by a constant adjustment.
+    others = 1.0 if cfg.observe_others else 0.0
+    ch_word = np.append(word, 0)
+    ch_shift = np.append(shift, 0).astype(np.int32)
+    ch_mask = np.append(mask, 0).astype(np.int32)
     scale = (r * r) / vehicle_slots(params, m_slots)
-    upd = jnp.concatenate([jnp.stack([present_f * scale, poor_f * scale, jnp.zeros_like(present_f)], -1),
-                           jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], jnp.float32), (n, 3))], 0)  # [M+N, 3]
-    vg = vc // k
-    cells = jnp.concatenate([vc[:, 0] * r + vc[:, 1], uc[:, 0] * r + uc[:, 1],
-                             r * r + vg[:, 0] * g + vg[:, 1], r * r + ug[:, 0] * g + ug[:, 1]])
-    both = jnp.zeros((r * r + g * g, 3), jnp.float32).at[cells].add(jnp.concatenate([upd, upd], 0))
-    raster = both[: r * r]
-    pooled = both[r * r:] * (1.0 / (k * k))
+    ch_scale = jnp.stack([jnp.asarray(scale, jnp.float32)] * 2 + [jnp.float32(others), jnp.float32(0.0)])
 
-    # Local window: one gather from the zero-padded raster (padded to 4 channels, the 4th zero), then the own
-    # UAV (always at the centre) moves from the "other UAVs" channel to the "own UAV" channel. Channels are
-    # never concatenated: a concatenate along the minor axis is a per-element branch on XLA:CPU (~5x slower).
+    def unpack(words: Array) -> Array:  # [..., W] int32 -> [..., 4] float32 counts, scaled
+        sel = words[..., ch_word] if nw > 1 else words
+        return (jnp.right_shift(sel, ch_shift) & ch_mask).astype(jnp.float32) * ch_scale
+
+    # Local window: one gather from the zero-padded packed raster, unpacked in the pass that writes it.
     p = w // 2
-    padded = jnp.pad(raster.reshape(r, r, 3), ((p, p), (p, p), (0, 1)))
-    win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1], 0), (w, w, 4)))(uc)  # [N,w,w,4]
+    padded = jnp.pad(raster.reshape(r, r, nw), ((p, p), (p, p), (0, 0)))
+    win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1], 0), (w, w, nw)))(uc)  # [N, w, w, W]
     own_adjust = np.zeros((w, w, 4), np.float32)
-    own_adjust[p, p, 2], own_adjust[p, p, 3] = -1.0, 1.0
-    if cfg.observe_others:
-        local = win + own_adjust
-    else:
-        no_others = np.array([1.0, 1.0, 0.0, 1.0], np.float32)
-        local = win * no_others + own_adjust * no_others
+    own_adjust[p, p, 2], own_adjust[p, p, 3] = -others, 1.0
+    local = unpack(win) + own_adjust
 
-    # Global map: the pooled raster; the own UAV is a one-hot of its pooled cell.
+    # Global map: the pooled raster (average: / k^2); the own UAV is a one-hot of its pooled cell.
+    ug = uc // k
     own_g = (ug[:, 0:1] * g + ug[:, 1:2] == jnp.arange(g * g)[None, :]).astype(jnp.float32) * (1.0 / (k * k))
-    # Channels 0-2 from the pooled raster (padded to 4), minus / plus the own UAV in channels 2 / 3.
-    pooled4 = jnp.pad(pooled, ((0, 0), (0, 1)))  # [G*G, 4]
-    global_map = (pooled4[None] + own_g[..., None] * np.array([0.0, 0.0, -1.0, 1.0], np.float32)).reshape(n, g, g, 4)
+    pooled4 = unpack(pooled) * (1.0 / (k * k))  # [G*G, 4]
+    global_map = (pooled4[None] + own_g[..., None] * np.array([0.0, 0.0, -others, 1.0], np.float32)).reshape(n, g, g, 4)
     if not cfg.observe_others:
         pc = (jnp.arange(g, dtype=jnp.float32) + 0.5) / g
         cx = pc[:, None] * params.trace.area[0]  # [G, 1] pooled-cell centres (m), x index first
         cy = pc[None, :] * params.trace.area[1]  # [1, G]
         d2 = (cx[None] - res.uav_xyz[:, None, None, 0]) ** 2 + (cy[None] - res.uav_xyz[:, None, None, 1]) ** 2
         seen = (d2 <= params.sensing_range_m**2).astype(jnp.float32)[..., None]  # [N, G, G, 1]
-        keep = jnp.array([1.0, 1.0, 0.0, 1.0], jnp.float32)  # vehicles, poor QoE, (no others), own UAV
-        global_map = global_map * keep * (seen * np.array([1.0, 1.0, 1.0, 0.0], np.float32)
-                                          + np.array([0.0, 0.0, 0.0, 1.0], np.float32))
+        global_map = global_map * (seen * np.array([1.0, 1.0, 1.0, 0.0], np.float32)
+                                   + np.array([0.0, 0.0, 0.0, 1.0], np.float32))
 
     # Vector features.
     served = res.load[1:]  # [N]
-    n_present = jnp.maximum(present_f.sum(), 1.0)
+    n_present = jnp.maximum(res.present.astype(jnp.float32).sum(), 1.0)
     blocks = params.trace.block_centres  # [K, 2]
     # Explicit components: a reduction over a size-2 axis is very slow on XLA:CPU.
     dk2 = (blocks[None, :, 0] - res.uav_xyz[:, None, 0]) ** 2 + (blocks[None, :, 1] - res.uav_xyz[:, None, 1]) ** 2
