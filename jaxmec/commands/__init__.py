@@ -116,12 +116,39 @@ def configure_cpu_devices(argv: list[str] | None = None) -> int | None:
     return n
 
 
+#: Environment variable: the folder of the persistent XLA compilation cache the ``jaxmec`` command uses
+#: (default ``$XDG_CACHE_HOME/jaxmec/xla``, i.e. ``~/.cache/jaxmec/xla``); ``0`` / ``off`` turns it off.
+COMPILATION_CACHE_ENV = "JAXMEC_COMPILATION_CACHE"
+
+
+def configure_compilation_cache() -> str | None:
+    """Point JAX's persistent compilation cache at a folder before JAX starts; returns the folder set.
+
+    A ``jaxmec train`` of the default config spends ~20 s compiling (its init and training chunk; 111 s ->
+    28 s for a one-chunk run the second time, docs/performance.md); the cache makes every later run of
+    the same program (eval after train, a resumed or extended run, the reproduce workers, re-runs) skip
+    it. Entries are keyed by JAX on the program, the compile options, the XLA flags and the versions, so
+    a stale entry is never used. Nothing is changed when JAX is already running in this process, when
+    ``JAX_COMPILATION_CACHE_DIR`` is set, or with ``JAXMEC_COMPILATION_CACHE=0``.
+    """
+    if "jax" in sys.modules or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    raw = os.environ.get(COMPILATION_CACHE_ENV, "").strip()
+    if raw.lower() in {"0", "off", "false", "no"}:
+        return None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    path = raw or os.path.join(base, "jaxmec", "xla")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``jaxmec`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         configure_cpu_devices(argv)
+        configure_compilation_cache()
     except JaxmecError as exc:
         print(f"jaxmec: error: {exc}", file=sys.stderr)
         return 2
