@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from tiny_cli import tiny
 
 import jaxmec
 from jaxmec.commands import main
@@ -28,16 +29,7 @@ from jaxmec.sim.config import ACTION_SETS
 
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
-TINY = [
-    "--scenario", "synthetic", "--uavs", "3", "--envs", "4", "--seeds", "2",
-    "--total-steps", "40",  # 2 updates of 4 envs x 5 slots
-    "--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2",
-    "--set", "updates_per_chunk=2", "--set", "checkpoint_every=2",
-    "--set", "env.episode_slots=6",
-    "--set", "network.embed_dim=8", "--set", "network.local_features=8",
-    "--set", "network.gat_head_dim=4", "--set", "network.head_hidden=[8]",
-    "--no-progress",
-]
+TINY = tiny(40)
 
 
 def shared_tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:

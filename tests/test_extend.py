@@ -9,6 +9,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from tiny_cli import TINY_ARGS
 
 from jaxmec.commands import main
 from jaxmec.experiment.evaluate import load_run
@@ -16,15 +17,7 @@ from jaxmec.experiment.evaluate import load_run
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 #: 4 updates of 4 envs x 5 slots at 80 env slots per seed; 8 at 160.
-TINY = [
-    "--scenario", "synthetic", "--uavs", "3", "--envs", "4", "--seeds", "2",
-    "--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2",
-    "--set", "updates_per_chunk=2", "--set", "checkpoint_every=2",
-    "--set", "env.episode_slots=6",
-    "--set", "network.embed_dim=8", "--set", "network.local_features=8",
-    "--set", "network.gat_head_dim=4", "--set", "network.head_hidden=[8]",
-    "--no-progress",
-]
+TINY = TINY_ARGS  # each call adds its --total-steps
 COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl")
 
 

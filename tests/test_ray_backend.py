@@ -230,9 +230,8 @@ START_WAIT_S: float = 30.0
 LOOPS: tuple[str, ...] = ("loop0", "loop1", "loop2")
 
 
-# Slow (out of the default run) since 2026-12-16: in the full suite the queued stand-in loops still ran to their
-# limit after Ctrl-C (240 s); alone it passes. An open bug of the Ray backend's cancellation, see docs/scaling.md.
-@pytest.mark.slow
+# In the full suite queued stand-in loops used to run to their limit after Ctrl-C (Ray's cancellation race with
+# a worker that has not begun the task; docs/scaling.md): the stop flag of `run_unless_stopped` covers it.
 def test_ctrl_c_cancels_queued_tasks_and_stops_running_ones(ray_cluster: Any, tmp_path: Path) -> None:
     got: dict[str, Any] = {}
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from tiny_cli import tiny
 
 from jaxmec.commands import main
 from jaxmec.errors import ConfigError
@@ -18,16 +19,7 @@ from jaxmec.validation import parse_set
 # Identical programs (the straight and the resumed run) compile once.
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
-TINY = [
-    "--scenario", "synthetic", "--uavs", "3", "--envs", "4", "--seeds", "2",
-    "--total-steps", "80",  # 4 updates of 4 envs x 5 slots
-    "--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2",
-    "--set", "updates_per_chunk=2", "--set", "checkpoint_every=2",
-    "--set", "env.episode_slots=6",
-    "--set", "network.embed_dim=8", "--set", "network.local_features=8",
-    "--set", "network.gat_head_dim=4", "--set", "network.head_hidden=[8]",
-    "--no-progress",
-]
+TINY = tiny(80)
 LEARNING_COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl")
 
 

@@ -27,7 +27,12 @@ docs/scaling.md ("Ray") is the user's side; the design:
   and :class:`TaskFailures` is raised at the end. Ctrl-C cancels the queued tasks and interrupts the
   running ones (Ray delivers SIGINT to them, in the worker's main thread, which is where the
   training loop's :class:`~jaxmec.experiment.guards.StopOnSignal` listens): they write a checkpoint,
-  return as interrupted, and are recorded; a second Ctrl-C stops waiting for them.
+  return as interrupted, and are recorded; a second Ctrl-C stops waiting for them. Ray's ``cancel``
+  alone loses a race: a task already pushed to a worker that has not begun executing it (a cold worker
+  still starting) may miss both the cancellation and the signal and run to its end. So every task runs
+  through :func:`run_unless_stopped`, which first asks a stop flag (a zero-CPU Ray actor,
+  :class:`StopFlag`, set on Ctrl-C before the cancellations) and returns :class:`NotStarted` at once
+  when it is set.
 * **Retries.** A task whose worker process dies (node lost, out of memory) is retried
   :data:`MAX_RETRIES` time(s): it continues from its checkpoints, as a rerun would; a task that
   raises is not retried.
@@ -200,6 +205,34 @@ def failure_message(ray: Any, exc: BaseException) -> str:
     return f"{type(cause).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
+class StopFlag:
+    """A flag the driver sets on Ctrl-C and every task reads before it starts (run as a zero-CPU Ray actor)."""
+
+    def __init__(self) -> None:
+        self.stopped = False
+
+    def set(self) -> None:
+        """Raise the flag."""
+        self.stopped = True
+
+    def is_set(self) -> bool:
+        """Whether the driver was interrupted."""
+        return self.stopped
+
+
+@dataclasses.dataclass(frozen=True)
+class NotStarted:
+    """What a task returns when the driver was interrupted before it started."""
+
+
+def run_unless_stopped(flag: Any, fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)``, or :class:`NotStarted` if ``flag`` (a :class:`StopFlag` actor handle) is set (in a worker)."""
+    ray = extras.require("ray", "the Ray backend")
+    if ray.get(flag.is_set.remote()):
+        return NotStarted()
+    return fn(*args)
+
+
 def run_tasks(
     tasks: Sequence[Task],
     on_result: Callable[[Task, Any], None],
@@ -217,12 +250,11 @@ def run_tasks(
     if not tasks:
         return outcome
     with connect(ray_address) as ray:
-        remotes: dict[Any, Any] = {}
+        flag = ray.remote(num_cpus=0)(StopFlag).remote()
+        remote = ray.remote(run_unless_stopped)
         refs: dict[Any, Task] = {}
         for task in tasks:
-            if task.fn not in remotes:
-                remotes[task.fn] = ray.remote(task.fn)
-            refs[remotes[task.fn].options(**task_options(task)).remote(*task.args)] = task
+            refs[remote.options(**task_options(task)).remote(flag, task.fn, *task.args)] = task
         cpus = "/".join(str(n) for n in sorted({t.devices for t in tasks}))
         log(f"jaxmec: {len(tasks)} {what}(s) queued on Ray ({describe_cluster(ray)}), {cpus} CPU(s) each")
 
@@ -237,6 +269,9 @@ def run_tasks(
                 outcome.failures.append((task.name, failure_message(ray, exc)))
                 log(f"jaxmec: {what} {task.name} failed: {outcome.failures[-1][1]}")
                 return
+            if isinstance(result, NotStarted):
+                outcome.not_run.append(task.name)
+                return
             on_result(task, result)
             outcome.recorded.append(task.name)
 
@@ -250,6 +285,7 @@ def run_tasks(
             outcome.interrupted = True
             log(f"jaxmec: interrupted: cancelling the {what}s not started; the running ones write a checkpoint "
                 f"and stop (Ctrl-C again to stop waiting for them)")
+            ray.get(flag.set.remote())  # first: a task starting from now on returns at once
             for ref in pending:
                 ray.cancel(ref)
             t0 = time.perf_counter()
