@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "list; seeds vmapped in each job), then write OUT/curves.csv, OUT/eval.csv, OUT/claims.csv, "
             "OUT/figures/*.png and OUT/report.md. Rerunning with the same --out resumes: finished jobs are not "
             "recomputed. Profiles: quick (a few minutes; checks the pipeline, not the claims) and paper "
-            "(the paper's 5000 episodes per seed, 5 seeds, both maps; about 50 min on 2 cores with --workers 2)."
+            "(the paper's 5000 episodes per seed, 5 seeds, both maps; about 1-1.5 h on 2 cores with --workers 2)."
         ),
         formatter_class=HelpFormatter,
     )
