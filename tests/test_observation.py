@@ -7,21 +7,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from small_env import small_env, small_trace
 
-from jaxmec.env import EnvConfig, UAVMecEnv
 from jaxmec.sim import observation
-from jaxmec.traces.synthetic import make_synthetic_trace
 
 
 @pytest.fixture(scope="module")
 def trace():
-    return make_synthetic_trace(seed=3, num_seeds=3, num_frames=60, num_slots=80)
+    return small_trace()
 
 
-def _env(trace, **kw) -> tuple[UAVMecEnv, object]:
-    kw.setdefault("episode_slots", 20)
-    env = UAVMecEnv(EnvConfig(**kw), trace)
-    return env, env.default_params()
+_env = small_env
 
 
 def test_raster_words_pack_counts_when_they_fit():
