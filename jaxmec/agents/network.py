@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxmec.agents.attention import GATLayer, IntentionLayer, adjacency_matrix
 from jaxmec.agents.base import MASK_LOGIT
 from jaxmec.validation import Validated, setting
 
@@ -90,78 +91,11 @@ class NetworkConfig(Validated):
     #: can break symmetry: a deterministic (greedy) shared policy otherwise sends co-located
     #: UAVs, whose observations are identical, the same way forever.
     agent_id_bits: int = setting(6, lo=0, hi=16)
-
-
-def adjacency_matrix(
-    positions_m: Array, mode: str = "full", comm_range_m: float = 1000.0
-) -> Array:
-    """Boolean adjacency ``adj[..., i, j]`` = agent ``i`` receives from ``j``; no self-loops.
-
-    Args:
-      positions_m: ``[..., N, 3]`` UAV positions (m).
-      mode: ``"full"`` (all pairs ``i != j``) or ``"range"`` (3-D distance <= range).
-      comm_range_m: communication range (m) for ``mode="range"``.
-
-    Returns:
-      ``[..., N, N]`` bool.
-    """
-    n = positions_m.shape[-2]
-    not_self = ~jnp.eye(n, dtype=bool)
-    if mode == "full":
-        return jnp.broadcast_to(not_self, positions_m.shape[:-2] + (n, n))
-    if mode == "range":
-        diff = positions_m[..., :, None, :] - positions_m[..., None, :, :]
-        d2 = jnp.sum(diff * diff, axis=-1)
-        return (d2 <= comm_range_m * comm_range_m) & not_self
-    raise ValueError(f"adjacency mode must be 'full' or 'range', got {mode!r}")
-
-
-class GATLayer(nn.Module):
-    """Masked multi-head graph attention over the agent axis.
-
-    ``version="v1"`` (Velickovic et al., ICLR 2018):
-    ``e_ij^k = LeakyReLU(a_r^k . W^k x_i + a_l^k . W^k x_j)``;
-    ``version="v2"`` (GATv2, Brody et al., ICLR 2022):
-    ``e_ij^k = a^k . LeakyReLU(W_r^k x_i + W_l^k x_j)``.
-    Then ``alpha_ij = softmax_j(e_ij)`` over the neighbours ``adj[i, j]`` and
-    ``h_i = ELU(concat_k sum_j alpha_ij^k W_l^k x_j)``. An agent with no
-    neighbour gets ``h_i = 0`` (no NaN). Written with broadcasts and sums
-    rather than tiny batched matmuls, which XLA:CPU runs slowly.
-    """
-
-    heads: int
-    head_dim: int
-    version: Literal["v1", "v2"] = "v1"
-
-    @nn.compact
-    def __call__(self, x: Array, adj: Array) -> Array:
-        """``x [..., N, D]``, ``adj [..., N, N]`` bool -> ``h [..., N, heads * head_dim]``."""
-        h, f = self.heads, self.head_dim
-        n = x.shape[-2]
-        # Heads-first layout [..., H, N, F]: the softmax and the weighted sum then
-        # run over the minor axis (~3x faster on XLA:CPU than [..., N, N, H]).
-        heads_first = lambda y: jnp.swapaxes(y.reshape(y.shape[:-1] + (h, f)), -2, -3)  # noqa: E731
-        xl = heads_first(nn.Dense(h * f, name="W_l")(x))  # [..., H, N, F]
-        if self.version == "v2":
-            xr = heads_first(nn.Dense(h * f, name="W_r")(x))
-            a = self.param("attn", nn.initializers.lecun_normal(), (h, 1, 1, f))
-            s = nn.leaky_relu(xr[..., :, :, None, :] + xl[..., :, None, :, :], 0.2)
-            e = jnp.sum(s * a, axis=-1)  # [..., H, i, j]
-        else:
-            a_l = self.param("attn_l", nn.initializers.lecun_normal(), (h, 1, f))
-            a_r = self.param("attn_r", nn.initializers.lecun_normal(), (h, 1, f))
-            sl = jnp.sum(xl * a_l, axis=-1)  # [..., H, N]
-            sr = jnp.sum(xl * a_r, axis=-1)
-            e = nn.leaky_relu(sr[..., :, :, None] + sl[..., :, None, :], 0.2)  # [..., H, i, j]
-        mask = adj[..., None, :, :]  # [..., 1, i, j]
-        e = jnp.where(mask, e, MASK_LOGIT)
-        e = e - jax.lax.stop_gradient(jnp.max(e, axis=-1, keepdims=True))
-        w = jnp.where(mask, jnp.exp(e), 0.0)
-        denom = jnp.sum(w, axis=-1, keepdims=True)
-        alpha = w / jnp.maximum(denom, 1e-30)  # rows without neighbours: all 0
-        out = jnp.einsum("...hij,...hjf->...hif", alpha, xl)  # [..., H, N, F]
-        out = jnp.swapaxes(out, -2, -3).reshape(x.shape[:-2] + (n, h * f))
-        return nn.elu(out)
+    #: ``"parallel"``: every agent picks its move from the observations alone (the paper). ``"sequential"``
+    #: (autoregressive, as in the Multi-Agent Transformer): agent ``i`` picks after agents ``0..i-1`` and reads
+    #: their chosen moves through a causal attention layer (:class:`IntentionLayer`), so the graph carries
+    #: what no map can: the neighbours' intentions. Needs the GAT (``use_gat``); the critic stays ``V(s)``.
+    decoding: Literal["parallel", "sequential"] = "parallel"
 
 
 def _conv_stack(x: Array, channels: Sequence[int], stride: int, prefix: str) -> Array:
@@ -193,8 +127,17 @@ class ActorCritic(nn.Module):
         vector: Array,
         action_mask: Array,
         uav_positions_m: Array,
-    ) -> tuple[Array, Array]:
-        """Return ``(logits [..., N, A], value [..., N])``.
+        actions: Array | None = None,
+        decode: Literal["argmax", "sample"] | None = None,
+        key: Array | None = None,
+    ) -> tuple[Array, ...]:
+        """Return ``(logits [..., N, A], value [..., N])``, or with ``decode`` also the chosen ``actions [..., N]``.
+
+        With ``decoding="sequential"`` the logits of agent ``i`` are conditioned on the moves of agents
+        ``j < i``: on ``actions`` when given (teacher forcing: the PPO loss re-evaluating a rollout), else on
+        the moves ``decode`` picks agent after agent (``"argmax"`` or ``"sample"`` with ``key``). With
+        ``decoding="parallel"`` ``actions`` is ignored and ``decode`` picks from the logits at once
+        (``jax.random.categorical(key, logits)``, as :func:`jaxmec.agents.ppo.make_policy` does).
 
         Args:
           local: ``[..., N, L, L, C]`` local window.
@@ -217,12 +160,16 @@ class ActorCritic(nn.Module):
             vector = jnp.concatenate([vector, jnp.broadcast_to(bits.astype(vector.dtype),
                                                                vector.shape[:-1] + (cfg.agent_id_bits,))], -1)
         hc = nn.relu(nn.Dense(cfg.embed_dim, name="embed")(jnp.concatenate([fl, fg, vector], -1)))
+        if cfg.decoding == "sequential" and not cfg.use_gat:
+            raise ValueError("decoding='sequential' reads the earlier agents' moves through the GAT: needs use_gat")
         if cfg.use_gat:
             adj = adjacency_matrix(uav_positions_m, cfg.adjacency, cfg.comm_range_m)
             h = GATLayer(cfg.gat_heads, cfg.gat_head_dim, cfg.gat_version, name="gat")(hc, adj)
             z = jnp.concatenate([hc, h], -1)
         else:
             z = hc
+        if cfg.decoding == "sequential":
+            return self._sequential(cfg, hc, z, action_mask, adj, actions, decode, key)
         v = z
         if cfg.critic == "central":
             pooled = jnp.broadcast_to(jnp.mean(hc, axis=-2, keepdims=True), hc.shape)
@@ -247,13 +194,57 @@ class ActorCritic(nn.Module):
         for k, u in enumerate(hidden, start=first):
             v = nn.tanh(nn.Dense(u, name=f"critic{k}")(v))
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_out")(v)
-        return logits, value[..., 0]
+        if decode is None:
+            return logits, value[..., 0]
+        action = jnp.argmax(logits, axis=-1) if decode == "argmax" else jax.random.categorical(key, logits)
+        return logits, value[..., 0], action.astype(jnp.int32)
 
-    def apply_obs(self, params: Any, obs: Any) -> tuple[Array, Array]:
-        """``self.apply`` on an ``Observation`` (any leading axes)."""
+    def _sequential(self, cfg: NetworkConfig, hc: Array, z: Array, action_mask: Array, adj: Array,
+                    actions: Array | None, decode: str | None, key: Array | None) -> tuple[Array, ...]:
+        """The heads of ``decoding="sequential"`` (called from ``__call__``, whose submodules these are)."""
+        v = z
+        if cfg.critic == "central":
+            v = jnp.concatenate([z, jnp.broadcast_to(jnp.mean(hc, axis=-2, keepdims=True), hc.shape)], -1)
+        for k, u in enumerate(cfg.head_hidden):
+            v = nn.tanh(nn.Dense(u, name=f"critic{k}")(v))
+        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_out")(v)[..., 0]
+        intent = IntentionLayer(cfg.gat_heads, cfg.gat_head_dim, self.num_actions, name="intent")
+        layers = [nn.Dense(u, name=f"actor{k}") for k, u in enumerate(cfg.head_hidden)]
+        out = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="actor_out")
+
+        def actor(zi: Array, mi: Array, mask: Array) -> Array:
+            a = jnp.concatenate([zi, mi], -1)
+            for layer in layers:
+                a = nn.tanh(layer(a))
+            return jnp.where(mask, out(a), MASK_LOGIT)
+
+        if decode is None:  # teacher forcing (or init): every row conditioned on the given moves
+            acts = jnp.zeros(hc.shape[:-1], jnp.int32) if actions is None else actions
+            return actor(z, intent(hc, adj, acts), action_mask), value
+        n = hc.shape[-2]
+        keys = jax.random.split(key, n) if decode == "sample" else None
+        acts = jnp.zeros(hc.shape[:-1], jnp.int32)
+        rows = []
+        for i in range(n):  # N is static: unrolled, agent i reads the moves of agents 0..i-1
+            lg = actor(z[..., i, :], intent(hc, adj, acts)[..., i, :], action_mask[..., i, :])
+            a_i = jnp.argmax(lg, axis=-1) if decode == "argmax" else jax.random.categorical(keys[i], lg)
+            acts = acts.at[..., i].set(a_i.astype(jnp.int32))
+            rows.append(lg)
+        return jnp.stack(rows, -2), value, acts
+
+    def apply_obs(self, params: Any, obs: Any, actions: Array | None = None) -> tuple[Array, Array]:
+        """``self.apply`` on an ``Observation`` (any leading axes); ``actions`` condition sequential decoding."""
+        if self.config.decoding == "parallel":
+            actions = None
         return self.apply(
-            params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m
+            params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m, actions
         )
+
+    def decode_obs(self, params: Any, obs: Any, key: Array, deterministic: bool) -> tuple[Array, Array, Array]:
+        """``(logits, value, actions)``: the moves picked (argmax if ``deterministic``, else sampled with ``key``),
+        agent after agent under ``decoding="sequential"``; ``logits`` are those the moves were picked from."""
+        return self.apply(params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m,
+                          None, "argmax" if deterministic else "sample", key)
 
 
 def init_params(net: ActorCritic, key: Array, obs: Any) -> Any:
@@ -306,7 +297,12 @@ def forward_flops_per_agent(
             flops += num_agents * (2 * cfg.gat_heads + 2 * hf)  # pair scores, weighted sum
         z += hf
     critic_in = z + (cfg.embed_dim if cfg.critic == "central" else 0)
-    for d, out in ((z, num_actions), (critic_in, 1)):
+    actor_in = z
+    if cfg.decoding == "sequential":  # IntentionLayer: W, U (one-hot), scores, weighted sum; wider actor input
+        hf = cfg.gat_heads * cfg.gat_head_dim
+        flops += 2 * (cfg.embed_dim + num_actions) * hf + 4 * hf + num_agents * (2 * cfg.gat_heads + 2 * hf)
+        actor_in = z + hf
+    for d, out in ((actor_in, num_actions), (critic_in, 1)):
         for u in cfg.head_hidden:
             flops += 2 * d * u
             d = u

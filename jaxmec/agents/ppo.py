@@ -217,8 +217,7 @@ def make_update_step(
 
         # ---------------- rollout ----------------
         def act(_: Any, obs: Any, es: Any, k_act: Array) -> tuple[Array, tuple[Array, Array, Array | None]]:
-            logits, value = net.apply_obs(params, obs)  # [B, N, A], [B, N]
-            action = jax.random.categorical(k_act, logits).astype(jnp.int32)
+            logits, value, action = net.decode_obs(params, obs, k_act, deterministic=False)  # [B,N,A], [B,N], [B,N]
             expert_action = None
             if imitate:  # DAgger: the expert labels the states the learner visits
                 expert_action = jax.lax.cond(
@@ -264,7 +263,7 @@ def make_update_step(
         # ---------------- epochs x minibatches ----------------
         def loss_fn(p: Any, mb: tuple) -> tuple[Array, tuple]:
             obs, action, old_logp, old_v, a, tgt, expert_action = mb
-            logits, v = net.apply_obs(p, obs)
+            logits, v = net.apply_obs(p, obs, action)  # sequential decoding: given the rollout's moves j < i
             logp_all = jax.nn.log_softmax(logits, axis=-1)
             logp = action_log_prob(logp_all, action)
             if cfg.norm_adv:
@@ -363,16 +362,17 @@ def make_policy(net: ActorCritic, deterministic: bool = True) -> rollout.Policy:
     """The learned policy as a :data:`~jaxmec.sim.rollout.Policy`: argmax (``deterministic``) or sampled."""
 
     def policy(params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
-        logits, _ = net.apply_obs(params, obs)
-        if deterministic:
-            return jnp.argmax(logits, axis=-1).astype(jnp.int32)
-        return jax.random.categorical(key, logits).astype(jnp.int32)
+        return net.decode_obs(params, obs, key, deterministic)[2]
 
     return policy
 
 
 def build_network(num_actions: int, net_cfg: NetworkConfig, use_gat: bool) -> ActorCritic:
-    """The actor-critic for ``magcdrl`` (``use_gat=True``) or ``ac`` (``False``)."""
+    """The actor-critic for ``magcdrl`` (``use_gat=True``) or ``ac`` (``False``; ConfigError with sequential decoding,
+    whose moves reach the other agents only through graph attention)."""
+    if net_cfg.decoding == "sequential" and not use_gat:
+        raise ConfigError("network.decoding: 'sequential' sends the chosen moves through the graph attention, which "
+                          "--algo ac does not have; use --algo magcdrl or network.decoding=parallel")
     return ActorCritic(num_actions, dataclasses.replace(net_cfg, use_gat=use_gat))
 
 

@@ -1,0 +1,121 @@
+"""Graph attention over the agent axis: the paper's GAT layer, the causal layer of sequential decoding and the
+adjacency they attend over (the layers of :class:`jaxmec.agents.network.ActorCritic`)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from jaxmec.agents.base import MASK_LOGIT
+
+Array = jax.Array
+
+
+def adjacency_matrix(
+    positions_m: Array, mode: str = "full", comm_range_m: float = 1000.0
+) -> Array:
+    """Boolean adjacency ``adj[..., i, j]`` = agent ``i`` receives from ``j``; no self-loops.
+
+    Args:
+      positions_m: ``[..., N, 3]`` UAV positions (m).
+      mode: ``"full"`` (all pairs ``i != j``) or ``"range"`` (3-D distance <= range).
+      comm_range_m: communication range (m) for ``mode="range"``.
+
+    Returns:
+      ``[..., N, N]`` bool.
+    """
+    n = positions_m.shape[-2]
+    not_self = ~jnp.eye(n, dtype=bool)
+    if mode == "full":
+        return jnp.broadcast_to(not_self, positions_m.shape[:-2] + (n, n))
+    if mode == "range":
+        diff = positions_m[..., :, None, :] - positions_m[..., None, :, :]
+        d2 = jnp.sum(diff * diff, axis=-1)
+        return (d2 <= comm_range_m * comm_range_m) & not_self
+    raise ValueError(f"adjacency mode must be 'full' or 'range', got {mode!r}")
+
+
+class GATLayer(nn.Module):
+    """Masked multi-head graph attention over the agent axis.
+
+    ``version="v1"`` (Velickovic et al., ICLR 2018):
+    ``e_ij^k = LeakyReLU(a_r^k . W^k x_i + a_l^k . W^k x_j)``;
+    ``version="v2"`` (GATv2, Brody et al., ICLR 2022):
+    ``e_ij^k = a^k . LeakyReLU(W_r^k x_i + W_l^k x_j)``.
+    Then ``alpha_ij = softmax_j(e_ij)`` over the neighbours ``adj[i, j]`` and
+    ``h_i = ELU(concat_k sum_j alpha_ij^k W_l^k x_j)``. An agent with no
+    neighbour gets ``h_i = 0`` (no NaN). Written with broadcasts and sums
+    rather than tiny batched matmuls, which XLA:CPU runs slowly.
+    """
+
+    heads: int
+    head_dim: int
+    version: Literal["v1", "v2"] = "v1"
+
+    @nn.compact
+    def __call__(self, x: Array, adj: Array) -> Array:
+        """``x [..., N, D]``, ``adj [..., N, N]`` bool -> ``h [..., N, heads * head_dim]``."""
+        h, f = self.heads, self.head_dim
+        n = x.shape[-2]
+        # Heads-first layout [..., H, N, F]: the softmax and the weighted sum then
+        # run over the minor axis (~3x faster on XLA:CPU than [..., N, N, H]).
+        heads_first = lambda y: jnp.swapaxes(y.reshape(y.shape[:-1] + (h, f)), -2, -3)  # noqa: E731
+        xl = heads_first(nn.Dense(h * f, name="W_l")(x))  # [..., H, N, F]
+        if self.version == "v2":
+            xr = heads_first(nn.Dense(h * f, name="W_r")(x))
+            a = self.param("attn", nn.initializers.lecun_normal(), (h, 1, 1, f))
+            s = nn.leaky_relu(xr[..., :, :, None, :] + xl[..., :, None, :, :], 0.2)
+            e = jnp.sum(s * a, axis=-1)  # [..., H, i, j]
+        else:
+            a_l = self.param("attn_l", nn.initializers.lecun_normal(), (h, 1, f))
+            a_r = self.param("attn_r", nn.initializers.lecun_normal(), (h, 1, f))
+            sl = jnp.sum(xl * a_l, axis=-1)  # [..., H, N]
+            sr = jnp.sum(xl * a_r, axis=-1)
+            e = nn.leaky_relu(sr[..., :, :, None] + sl[..., :, None, :], 0.2)  # [..., H, i, j]
+        mask = adj[..., None, :, :]  # [..., 1, i, j]
+        e = jnp.where(mask, e, MASK_LOGIT)
+        e = e - jax.lax.stop_gradient(jnp.max(e, axis=-1, keepdims=True))
+        w = jnp.where(mask, jnp.exp(e), 0.0)
+        denom = jnp.sum(w, axis=-1, keepdims=True)
+        alpha = w / jnp.maximum(denom, 1e-30)  # rows without neighbours: all 0
+        out = jnp.einsum("...hij,...hjf->...hif", alpha, xl)  # [..., H, N, F]
+        out = jnp.swapaxes(out, -2, -3).reshape(x.shape[:-2] + (n, h * f))
+        return nn.elu(out)
+
+
+class IntentionLayer(nn.Module):
+    """Causal graph attention over the moves already chosen (``NetworkConfig.decoding="sequential"``).
+
+    Agent ``i`` reads only agents ``j < i`` (and ``adj[i, j]``), each message carrying ``j``'s features and
+    its chosen move: ``m_i = ELU(concat_k sum_{j<i} alpha_ij^k (W^k x_j + U^k onehot(a_j)))`` with GAT (v1)
+    scores on ``W^k x``, softmax over ``j < i``. ``m_0 = 0``. Row ``i`` does not depend on ``a_j`` for
+    ``j >= i``, so decoding agent after agent and re-evaluating all rows with the chosen moves (teacher
+    forcing, in the PPO loss) give the same logits.
+    """
+
+    heads: int
+    head_dim: int
+    num_actions: int
+
+    @nn.compact
+    def __call__(self, x: Array, adj: Array, actions: Array) -> Array:
+        """``x [..., N, D]``, ``adj [..., N, N]`` bool, ``actions [..., N]`` int -> ``m [..., N, heads * head_dim]``."""
+        h, f = self.heads, self.head_dim
+        n = x.shape[-2]
+        heads_first = lambda y: jnp.swapaxes(y.reshape(y.shape[:-1] + (h, f)), -2, -3)  # noqa: E731
+        wx = heads_first(nn.Dense(h * f, name="W")(x))  # [..., H, N, F]
+        ua = heads_first(nn.Dense(h * f, use_bias=False, name="U")(jax.nn.one_hot(actions, self.num_actions)))
+        a_l = self.param("attn_l", nn.initializers.lecun_normal(), (h, 1, f))
+        a_r = self.param("attn_r", nn.initializers.lecun_normal(), (h, 1, f))
+        e = nn.leaky_relu(jnp.sum(wx * a_r, -1)[..., :, :, None] + jnp.sum(wx * a_l, -1)[..., :, None, :], 0.2)
+        earlier = jnp.arange(n)[None, :] < jnp.arange(n)[:, None]  # [i, j]: j < i
+        mask = (adj & earlier)[..., None, :, :]  # [..., 1, i, j]
+        e = jnp.where(mask, e, MASK_LOGIT)
+        e = e - jax.lax.stop_gradient(jnp.max(e, axis=-1, keepdims=True))
+        w = jnp.where(mask, jnp.exp(e), 0.0)
+        alpha = w / jnp.maximum(jnp.sum(w, axis=-1, keepdims=True), 1e-30)  # agent 0: all 0
+        out = jnp.einsum("...hij,...hjf->...hif", alpha, wx + ua)
+        return nn.elu(jnp.swapaxes(out, -2, -3).reshape(x.shape[:-2] + (n, h * f)))
