@@ -2,20 +2,29 @@
 
 Usage::
 
-    python benchmarks/quality_vs_budget.py --scenario grid10 --uavs 5 --budget 800000 --points 8 \\
-        --label defaults --out benchmarks/results/quality_vs_budget_grid10_defaults.json [--set KEY=VALUE ...]
+    python benchmarks/quality_vs_budget.py run --scenario grid10 --uavs 5 \\
+        --budgets 100000,200000,400000,800000,1600000 --label defaults \\
+        --out benchmarks/results/quality_vs_budget_grid10_defaults.json [--set KEY=VALUE ...]
+    python benchmarks/quality_vs_budget.py plot benchmarks/results/quality_vs_budget_*.json \\
+        --out docs/results/budget/quality_vs_budget.png
+    python benchmarks/quality_vs_budget.py table benchmarks/results/quality_vs_budget_*.json
 
-One training run (``--seeds`` seeds, ``--budget`` env slots per seed, the training config's defaults plus
-``--set``) checkpoints ``--points`` times; every checkpoint is then evaluated as ``jaxmec eval`` does
-(held-out trace seeds, one replicate per training seed, 95% Student-t CIs) for the deterministic and the
-sampled policy. The learning rate anneals over the *whole* run, so an intermediate point is the policy
-at that share of a longer run, not a shorter run of its own (the last point is). The greedy heuristic,
-the oracle and BS only are evaluated once on the same episodes, for scale. Wall times are recorded.
+``run``: one whole training run per budget (``--seeds`` seeds, that many env slots per seed, the training
+config's defaults plus ``--set``). Each run is complete: its learning rate anneals and its imitation share
+ends within its own budget, so a point is what a user gets who asks for that budget (not a checkpoint of a
+longer run). Each run's final policy is evaluated as ``jaxmec eval`` does (held-out trace seeds, one
+replicate per training seed, 95% Student-t CIs, the same episodes for every point), deterministic and
+sampled. The greedy heuristic, the oracle, random and BS only are evaluated once on the same episodes, for
+scale. Training wall times (compile included) are recorded per point.
+
+``plot``: one figure per map with a curve per result file (deterministic solid, sampled dashed, 95% CI
+bars) and the greedy heuristic and oracle as horizontal lines. ``table``: the same as markdown tables.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -31,63 +40,136 @@ from _common import machine_info, write_json  # noqa: E402
 
 from jaxmec.experiment.config import config_dict, train_config  # noqa: E402
 from jaxmec.experiment.evaluate import evaluate_run  # noqa: E402
-from jaxmec.experiment.experiment import Experiment  # noqa: E402
-from jaxmec.experiment.rundir import checkpoint_steps  # noqa: E402
 from jaxmec.experiment.train import train  # noqa: E402
 from jaxmec.validation import merge, nest_dotted, parse_set  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="grid10", help="map (default grid10)")
-    ap.add_argument("--uavs", type=int, default=5, help="N (default 5)")
-    ap.add_argument("--seeds", type=int, default=4, help="training seeds (default 4)")
-    ap.add_argument("--budget", type=int, default=800_000, help="env slots per seed of the run (default 800000)")
-    ap.add_argument("--points", type=int, default=8, help="evaluated checkpoints (default 8)")
-    ap.add_argument("--episodes", type=int, default=32, help="evaluation episodes per replicate (default 32)")
-    ap.add_argument("--label", default="run", help="name of this configuration in the results")
-    ap.add_argument("--out", required=True, help="result JSON")
-    ap.add_argument("--keep", default=None, help="keep the run folder here (default: a temporary folder)")
-    ap.add_argument("--set", action="append", default=[], help="config overrides (KEY=VALUE, as jaxmec train)")
-    args = ap.parse_args()
+def budgets_of(text: str) -> list[int]:
+    """``"100000,200000"`` -> ``[100000, 200000]``; SystemExit naming the flag on anything else."""
+    try:
+        out = sorted({int(x) for x in text.split(",") if x.strip()})
+    except ValueError:
+        raise SystemExit(f"--budgets: expected comma-separated positive integers, got {text!r}") from None
+    if not out or out[0] < 1:
+        raise SystemExit(f"--budgets: expected comma-separated positive integers, got {text!r}")
+    return out
 
-    data = merge({"scenario": args.scenario, "num_seeds": args.seeds, "total_steps": args.budget},
-                 nest_dotted("env.num_uavs", args.uavs))
-    cfg0 = train_config(merge(data, parse_set(args.set)))
-    probe = train_config(config_dict(cfg0))
-    updates = Experiment.build(probe).algo.num_updates
-    every = max(1, updates // args.points)
-    chunk = next(c for c in range(min(probe.updates_per_chunk, every), 0, -1) if every % c == 0)
-    cfg = train_config(merge(config_dict(cfg0), {"checkpoint_every": every, "updates_per_chunk": chunk,
-                                                 "keep_checkpoints": args.points + 2}))
-    run = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="jaxmec-qvb-")) / "run"
-    t0 = time.perf_counter()
-    summary = train(cfg, run, overwrite=True, progress=False)
-    train_s = time.perf_counter() - t0
+
+def run(args: argparse.Namespace) -> None:
+    """Train and evaluate one run per budget; write the result JSON."""
+    base = merge({"scenario": args.scenario, "num_seeds": args.seeds}, nest_dotted("env.num_uavs", args.uavs))
+    overrides = parse_set(args.set)
+    root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="jaxmec-qvb-"))
     points: list[dict[str, Any]] = []
-    steps_per_update = summary["num_updates"] and args.budget // summary["num_updates"]
-    for step in checkpoint_steps(run):
+    last_run = None
+    for budget in budgets_of(args.budgets):
+        cfg = train_config(merge(merge(base, {"total_steps": budget}), overrides))
+        run_dir = root / f"budget_{budget}"
+        t0 = time.perf_counter()
+        summary = train(cfg, run_dir, overwrite=True, progress=False)
+        train_s = time.perf_counter() - t0
         t1 = time.perf_counter()
-        res = evaluate_run(run, episodes=args.episodes, references=False, oracle_rows=False, step=step)
-        pol = res["policies"]
+        pol = evaluate_run(run_dir, episodes=args.episodes, references=False, oracle_rows=False)["policies"]
         points.append({
-            "update": step, "env_steps_per_seed": step * steps_per_update,
+            "env_steps_per_seed": budget, "updates": summary["num_updates"], "train_wall_s": train_s,
+            "eval_s": time.perf_counter() - t1, "config": config_dict(cfg),
             "mean_mos": pol["trained"]["mean_mos"], "mean_mos_sampled": pol["trained_sampled"]["mean_mos"],
-            "eval_s": time.perf_counter() - t1,
         })
-        print(f"{args.label}: update {step:5d} ({step * steps_per_update:>9,} slots/seed): deterministic "
-              f"{pol['trained']['mean_mos']['mean']:.4f} +- {pol['trained']['mean_mos']['ci95']:.4f}, sampled "
-              f"{pol['trained_sampled']['mean_mos']['mean']:.4f} +- {pol['trained_sampled']['mean_mos']['ci95']:.4f}",
-              flush=True)
-    refs = evaluate_run(run, episodes=args.episodes, sampled=False)["policies"]
+        print(f"{args.label}: {budget:>9,} slots/seed ({summary['num_updates']} updates, {train_s:.0f} s): "
+              f"deterministic {pol['trained']['mean_mos']['mean']:.4f} +- {pol['trained']['mean_mos']['ci95']:.4f}"
+              f", sampled {pol['trained_sampled']['mean_mos']['mean']:.4f} +- "
+              f"{pol['trained_sampled']['mean_mos']['ci95']:.4f}", flush=True)
+        last_run = run_dir
+    refs = evaluate_run(last_run, episodes=args.episodes, sampled=False)["policies"]
     scale = {k: refs[k]["mean_mos"] for k in ("greedy", "oracle", "bs_only", "random")}
     write_json(args.out, {
-        "benchmark": "quality_vs_budget", "label": args.label, "command": " ".join(sys.argv),
-        "machine": machine_info(), "config": config_dict(cfg), "train_wall_s": train_s,
-        "updates": summary["num_updates"], "points": points, "references": scale,
+        "benchmark": "quality_vs_budget", "label": args.label, "scenario": args.scenario, "num_uavs": args.uavs,
+        "num_seeds": args.seeds, "episodes": args.episodes, "set": args.set, "command": " ".join(sys.argv),
+        "machine": machine_info(), "points": points, "references": scale,
     })
-    print(f"{args.label}: training {train_s:.0f} s; greedy heuristic {scale['greedy']['mean']:.4f}, oracle "
-          f"{scale['oracle']['mean']:.4f}, BS only {scale['bs_only']['mean']:.4f}; wrote {args.out}")
+    print(f"{args.label}: greedy heuristic {scale['greedy']['mean']:.4f}, oracle {scale['oracle']['mean']:.4f}, "
+          f"BS only {scale['bs_only']['mean']:.4f}; wrote {args.out}")
+
+
+def plot(args: argparse.Namespace) -> None:
+    """One panel per (map, N) of the given result files; writes ``--out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    results = [json.loads(Path(p).read_text()) for p in args.results]
+    panels = sorted({(r["scenario"], r["num_uavs"]) for r in results})
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), squeeze=False)
+    for ax, (scen, n) in zip(axes[0], panels, strict=True):
+        mine = [r for r in results if (r["scenario"], r["num_uavs"]) == (scen, n)]
+        for i, r in enumerate(mine):
+            x = [p["env_steps_per_seed"] for p in r["points"]]
+            for key, style in (("mean_mos", "-o"), ("mean_mos_sampled", "--s")):
+                y = [p[key]["mean"] for p in r["points"]]
+                e = [p[key]["ci95"] for p in r["points"]]
+                kind = "deterministic" if key == "mean_mos" else "sampled"
+                ax.errorbar(x, y, yerr=e, fmt=style, color=f"C{i}", capsize=3, label=f"{r['label']}, {kind}")
+        ref = mine[0]["references"]
+        for name, color in (("greedy", "grey"), ("oracle", "black")):
+            ax.axhline(ref[name]["mean"], color=color, linestyle=":", label=f"{name} ({ref[name]['mean']:.3f})")
+        ax.set_xscale("log")
+        ax.set_xlabel("training budget (env slots per seed)")
+        ax.set_ylabel("mean MOS (held-out traces, 95% CI)")
+        ax.set_title(f"{scen}, N = {n}")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=110)
+    print(f"wrote {args.out}")
+
+
+def table(args: argparse.Namespace) -> None:
+    """Markdown table of the given result files: one row per budget, a column pair per file."""
+    results = [json.loads(Path(p).read_text()) for p in args.results]
+    for scen, n in sorted({(r["scenario"], r["num_uavs"]) for r in results}):
+        mine = [r for r in results if (r["scenario"], r["num_uavs"]) == (scen, n)]
+        ref = mine[0]["references"]
+        lo, hi = ref["bs_only"]["mean"], ref["oracle"]["mean"]
+        print(f"\n{scen}, N = {n} (greedy heuristic {ref['greedy']['mean']:.3f}, oracle {hi:.3f}, BS only {lo:.3f})\n")
+        print("| env slots per seed | " + " | ".join(f"{r['label']}: deterministic (share) | sampled | train s"
+                                               for r in mine) + " |")
+        print("|---" * (1 + 3 * len(mine)) + "|")
+        budgets = sorted({p["env_steps_per_seed"] for r in mine for p in r["points"]})
+        for b in budgets:
+            cells = []
+            for r in mine:
+                p = next((q for q in r["points"] if q["env_steps_per_seed"] == b), None)
+                if p is None:
+                    cells += ["", "", ""]
+                    continue
+                d, s = p["mean_mos"], p["mean_mos_sampled"]
+                cells += [f"{d['mean']:.3f} +- {d['ci95']:.3f} ({(d['mean'] - lo) / (hi - lo):.2f})",
+                          f"{s['mean']:.3f} +- {s['ci95']:.3f}", f"{p['train_wall_s']:.0f}"]
+            print(f"| {b:,} | " + " | ".join(cells) + " |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="train and evaluate one run per budget")
+    r.add_argument("--scenario", default="grid10", help="map (default grid10)")
+    r.add_argument("--uavs", type=int, default=5, help="N (default 5)")
+    r.add_argument("--seeds", type=int, default=4, help="training seeds (default 4)")
+    r.add_argument("--budgets", default="100000,200000,400000,800000,1600000",
+                   help="env slots per seed, one run each (default 100000,...,1600000)")
+    r.add_argument("--episodes", type=int, default=32, help="evaluation episodes per replicate (default 32)")
+    r.add_argument("--label", default="run", help="name of this configuration in the results")
+    r.add_argument("--out", required=True, help="result JSON")
+    r.add_argument("--keep", default=None, help="keep the run folders under here (default: a temporary folder)")
+    r.add_argument("--set", action="append", default=[], help="config overrides (KEY=VALUE, as jaxmec train)")
+    p = sub.add_parser("plot", help="plot result files")
+    p.add_argument("results", nargs="+", help="result JSONs of `run`")
+    p.add_argument("--out", required=True, help="figure (.png)")
+    t = sub.add_parser("table", help="print result files as markdown tables")
+    t.add_argument("results", nargs="+", help="result JSONs of `run`")
+    args = ap.parse_args()
+    {"run": run, "plot": plot, "table": table}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -153,8 +153,9 @@ def test_eval_json(runs: dict[str, Path], capsys) -> None:
 @pytest.mark.slow
 def test_learning_bar(tmp_path: Path) -> None:
     """README command 1 (grid10, N = 5, 4 seeds, the default budget): the deterministic trained policy beats
-    the greedy heuristic (which reads the true vehicle positions), random and static by more than both 95%
-    CIs, and reaches the floor of 0.80 of the oracle's gain over BS only (docs/training.md)."""
+    the greedy heuristic (which reads the true vehicle positions), random, static and tabular Q-learning with
+    twice its env steps (where Q-learning's budget curve is flat) by more than both 95% CIs, and reaches the
+    floor of 0.80 of the oracle's gain over BS only (docs/training.md)."""
     out = tmp_path / "bar"
     t0 = time.perf_counter()
     assert main(["train", "--scenario", "grid10", "--out", str(out), "--no-progress"]) == 0
@@ -167,6 +168,11 @@ def test_learning_bar(tmp_path: Path) -> None:
         r = res[ref]["mean_mos"]
         assert best["mean"] - r["mean"] > best["ci95"] + r["ci95"], (ref, best, r)
     assert res["trained"]["share_of_oracle_gain"]["mean"] >= 0.80, res["trained"]["share_of_oracle_gain"]
+    q_run = tmp_path / "q"
+    assert main(["train", "--algo", "qlearning", "--scenario", "grid10", "--out", str(q_run), "--no-progress",
+                 "--total-steps", "1600000"]) == 0
+    q = evaluate_run(q_run, episodes=32, references=False, oracle_rows=False, sampled=False)["policies"]["trained"]
+    assert best["mean"] - q["mean_mos"]["mean"] > best["ci95"] + q["mean_mos"]["ci95"], (best, q["mean_mos"])
 
 
 def test_eval_and_render_fall_back_past_a_corrupt_checkpoint(

@@ -178,7 +178,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--uavs", type=int, help="N, number of UAVs (env.num_uavs; default 5)")
     p.add_argument("--envs", type=int, help="parallel envs per seed (ppo.num_envs; default 64)")
     p.add_argument("--seeds", type=int, help="independent training seeds, trained in parallel (default 4)")
-    p.add_argument("--total-steps", type=int, help="training budget in env slots per seed (default 400000); "
+    p.add_argument("--total-steps", type=int, help="training budget in env slots per seed (default 800000); "
                    "with --resume, a larger value extends the run, finished or not (docs/training.md)")
     p.add_argument("--seed", type=int, help="master PRNG seed (default 0)")
     p.add_argument("--out", required=True, help="run directory")

@@ -14,7 +14,7 @@ TOML layout (every key optional)::
     algo = "magcdrl"          # a registered algorithm (jaxmec.agents.registry)
     scenario = "grid10"       # shipped trace name, a .npz path, or "synthetic"; "grid10,berlin": several maps
     num_seeds = 4
-    total_steps = 400_000     # env slots per seed
+    total_steps = 800_000     # env slots per seed
     [env]                     # jaxmec.sim.config.EnvConfig
     num_uavs = 5
     reward = "mos"
@@ -77,8 +77,8 @@ class TrainConfig(Validated):
     #: Independent training seeds, trained in parallel (vmapped; on CPU sharded over the host devices
     #: ``jaxmec`` creates, one per core: 4 = 2 per device on 2 cores, see docs/scaling.md).
     num_seeds: int = setting(4, lo=1, hi=1024)
-    #: Training budget in env slots per seed.
-    total_steps: int = setting(400_000, lo=1)
+    #: Training budget in env slots per seed (800k: the knee of the budget curves, docs/training.md).
+    total_steps: int = setting(800_000, lo=1)
     #: Master PRNG seed.
     seed: int = setting(0, lo=0, hi=2**31 - 1)
     #: Updates per jitted call (the Python loop's granularity).
