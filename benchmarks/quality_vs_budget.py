@@ -17,6 +17,9 @@ replicate per training seed, 95% Student-t CIs, the same episodes for every poin
 sampled. The greedy heuristic, the oracle, random and BS only are evaluated once on the same episodes, for
 scale. Training wall times (compile included) are recorded per point.
 
+The result file is rewritten after every point, so an interrupted curve keeps what it finished;
+``run --resume`` with the same flags runs only the missing budgets.
+
 ``plot``: one figure per map with a curve per result file (deterministic solid, sampled dashed, 95% CI
 bars) and the greedy heuristic and oracle as horizontal lines. ``table``: the same as markdown tables.
 """
@@ -55,14 +58,55 @@ def budgets_of(text: str) -> list[int]:
     return out
 
 
+#: The fields of a result file that say which curve it is: ``run --resume`` refuses a file whose fields differ.
+CURVE_KEYS = ("label", "scenario", "num_uavs", "num_seeds", "episodes", "set")
+
+
+def resumed_points(out: Path, header: dict[str, Any]) -> list[dict[str, Any]]:
+    """The points already in ``out`` (for ``run --resume``); SystemExit naming the file and field on a mismatch."""
+    if not out.exists():
+        return []
+    try:
+        old = json.loads(out.read_text())
+        points = list(old["points"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"{out}: cannot resume from it ({e}); expected a result file of "
+                         "`quality_vs_budget.py run`") from None
+    for key in CURVE_KEYS:
+        if old.get(key) != header[key]:
+            raise SystemExit(f"{out}: cannot resume: its {key!r} is {old.get(key)!r}, this call's is "
+                             f"{header[key]!r} (use another --out, or the same flags)")
+    return points
+
+
 def run(args: argparse.Namespace) -> None:
-    """Train and evaluate one run per budget; write the result JSON."""
+    """Train and evaluate one run per budget; write the result JSON after every point.
+
+    The file is rewritten after each budget (``"complete": false`` and no ``references`` until the last),
+    so an interrupted curve keeps its finished points; ``--resume`` skips the budgets already in the file.
+    """
     base = merge({"scenario": args.scenario, "num_seeds": args.seeds}, nest_dotted("env.num_uavs", args.uavs))
     overrides = parse_set(args.set)
+    budgets = budgets_of(args.budgets)
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="jaxmec-qvb-"))
-    points: list[dict[str, Any]] = []
+    header: dict[str, Any] = {
+        "benchmark": "quality_vs_budget", "label": args.label, "scenario": args.scenario, "num_uavs": args.uavs,
+        "num_seeds": args.seeds, "episodes": args.episodes, "set": args.set,
+    }
+    out = Path(args.out)
+    points = resumed_points(out, header) if args.resume else []
+    done = {p["env_steps_per_seed"] for p in points}
+
+    def save(references: dict[str, Any] | None) -> None:
+        write_json(out, {**header, "command": " ".join(sys.argv), "machine": machine_info(),
+                         "points": sorted(points, key=lambda p: p["env_steps_per_seed"]),
+                         "complete": references is not None, "references": references})
+
     last_run = None
-    for budget in budgets_of(args.budgets):
+    for budget in budgets:
+        if budget in done:
+            print(f"{args.label}: {budget:>9,} slots/seed already in {out}, skipped (--resume)", flush=True)
+            continue
         cfg = train_config(merge(merge(base, {"total_steps": budget}), overrides))
         run_dir = root / f"budget_{budget}"
         t0 = time.perf_counter()
@@ -75,20 +119,37 @@ def run(args: argparse.Namespace) -> None:
             "eval_s": time.perf_counter() - t1, "config": config_dict(cfg),
             "mean_mos": pol["trained"]["mean_mos"], "mean_mos_sampled": pol["trained_sampled"]["mean_mos"],
         })
+        save(None)
         print(f"{args.label}: {budget:>9,} slots/seed ({summary['num_updates']} updates, {train_s:.0f} s): "
               f"deterministic {pol['trained']['mean_mos']['mean']:.4f} +- {pol['trained']['mean_mos']['ci95']:.4f}"
               f", sampled {pol['trained_sampled']['mean_mos']['mean']:.4f} +- "
               f"{pol['trained_sampled']['mean_mos']['ci95']:.4f}", flush=True)
         last_run = run_dir
+    if last_run is None:  # everything was resumed: the references need one trained run of this curve
+        cfg = train_config(merge(merge(base, {"total_steps": budgets[0]}), overrides))
+        last_run = root / "references"
+        train(cfg, last_run, overwrite=True, progress=False)
     refs = evaluate_run(last_run, episodes=args.episodes, sampled=False)["policies"]
     scale = {k: refs[k]["mean_mos"] for k in ("greedy", "oracle", "bs_only", "random")}
-    write_json(args.out, {
-        "benchmark": "quality_vs_budget", "label": args.label, "scenario": args.scenario, "num_uavs": args.uavs,
-        "num_seeds": args.seeds, "episodes": args.episodes, "set": args.set, "command": " ".join(sys.argv),
-        "machine": machine_info(), "points": points, "references": scale,
-    })
+    save(scale)
     print(f"{args.label}: greedy heuristic {scale['greedy']['mean']:.4f}, oracle {scale['oracle']['mean']:.4f}, "
-          f"BS only {scale['bs_only']['mean']:.4f}; wrote {args.out}")
+          f"BS only {scale['bs_only']['mean']:.4f}; wrote {out}")
+
+
+def load_results(paths: list[str]) -> list[dict[str, Any]]:
+    """The result files for ``plot`` / ``table``; SystemExit naming a file that is unreadable or incomplete."""
+    results = []
+    for path in paths:
+        try:
+            r = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"{path}: not a readable result file ({e})") from None
+        if not r.get("references"):
+            have = ", ".join(f"{p['env_steps_per_seed']:,}" for p in r.get("points", [])) or "none"
+            raise SystemExit(f"{path}: incomplete curve (points for budgets {have}, no references yet); "
+                             "finish it with `quality_vs_budget.py run --resume` and the same flags")
+        results.append(r)
+    return results
 
 
 def plot(args: argparse.Namespace) -> None:
@@ -98,7 +159,7 @@ def plot(args: argparse.Namespace) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    results = [json.loads(Path(p).read_text()) for p in args.results]
+    results = load_results(args.results)
     panels = sorted({(r["scenario"], r["num_uavs"]) for r in results})
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), squeeze=False)
     for ax, (scen, n) in zip(axes[0], panels, strict=True):
@@ -126,7 +187,7 @@ def plot(args: argparse.Namespace) -> None:
 
 def table(args: argparse.Namespace) -> None:
     """Markdown table of the given result files: one row per budget, a column pair per file."""
-    results = [json.loads(Path(p).read_text()) for p in args.results]
+    results = load_results(args.results)
     for scen, n in sorted({(r["scenario"], r["num_uavs"]) for r in results}):
         mine = [r for r in results if (r["scenario"], r["num_uavs"]) == (scen, n)]
         ref = mine[0]["references"]
@@ -163,6 +224,9 @@ def main() -> None:
     r.add_argument("--out", required=True, help="result JSON")
     r.add_argument("--keep", default=None, help="keep the run folders under here (default: a temporary folder)")
     r.add_argument("--set", action="append", default=[], help="config overrides (KEY=VALUE, as jaxmec train)")
+    r.add_argument("--resume", action="store_true",
+                   help="keep the points already in --out (same label, map, N, seeds, episodes, --set) and run "
+                        "only the missing budgets")
     p = sub.add_parser("plot", help="plot result files")
     p.add_argument("results", nargs="+", help="result JSONs of `run`")
     p.add_argument("--out", required=True, help="figure (.png)")

@@ -1,4 +1,5 @@
-"""Baselines: tabular Q-learning, opponent modelling, reference policies, oracle, deployment.
+"""Baselines: tabular Q-learning and opponent modelling, their shared interface; the reference policies,
+the oracle and deployment search are in test_oracle_and_references.py.
 
 Everything runs on tiny scenes: a *static* synthetic trace (vehicles that never move, all
 present) on a 4 x 4 x 1 lattice, where the best UAV positions can be found by brute force.
@@ -6,64 +7,22 @@ present) on a 4 x 4 x 1 lattice, where the best UAV positions can be found by br
 
 from __future__ import annotations
 
-import itertools
-import json
-
 import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from static_scene import brute_force_one_uav, static_env
 
 from jaxmec.agents import deployment_search as deployment
 from jaxmec.agents import om_qlearning as om
-from jaxmec.agents import oracle, registry, tabular
 from jaxmec.agents import qlearning as ql
 from jaxmec.agents import reference as policies
+from jaxmec.agents import registry, tabular
 from jaxmec.agents.base import TRAINING_METRICS
-from jaxmec.env import EnvConfig, UAVMecEnv
+from jaxmec.env import EnvConfig
 from jaxmec.errors import ConfigError
-from jaxmec.experiment.evaluate import add_oracle_references, evaluate_policies
-from jaxmec.sim import deployment as sim_deployment
-from jaxmec.sim import lattice, physics
-from jaxmec.sim.params import make_params
-from jaxmec.traces.schema import SCHEMA_VERSION, TraceBank
-from jaxmec.traces.synthetic import make_synthetic_trace
-
-AREA = 400.0
-
-
-def static_trace(num_frames: int = 40) -> TraceBank:
-    """One seed, vehicles at fixed positions every frame: a dense cluster, a smaller one, a few strays."""
-    rng = np.random.default_rng(0)
-    big = np.array([290.0, 110.0]) + rng.normal(0, 15, (10, 2))
-    small = np.array([80.0, 320.0]) + rng.normal(0, 15, (5, 2))
-    stray = rng.uniform(0, AREA, (3, 2))
-    xy = np.clip(np.concatenate([big, small, stray]), 1.0, AREA - 1.0).astype(np.float32)
-    m = xy.shape[0]
-    pos = np.broadcast_to(xy, (1, num_frames, m, 2)).copy()
-    present = np.ones((1, num_frames, m), bool)
-    return TraceBank(
-        positions=pos, present=present, speeds=np.zeros((1, num_frames, m), np.float32),
-        vehicle_ids=np.broadcast_to(np.arange(m, dtype=np.int32), (1, num_frames, m)).copy(),
-        block_density=np.zeros((1, num_frames, 1), np.float32),
-        block_centres=np.array([[AREA / 2, AREA / 2]], np.float32),
-        block_lane_length=np.array([400.0], np.float32), overflow=np.zeros((1,), np.int32),
-        area=np.array([AREA, AREA], np.float32), bs_position=np.array([AREA / 2, AREA / 2], np.float32),
-        road_segments=np.zeros((1, 2, 2), np.float32), dt_s=10.0,
-        meta_json=json.dumps({"schema_version": SCHEMA_VERSION, "scenario": "static-test"}),
-    )
-
-
-def static_env(n: int, **kw) -> tuple[UAVMecEnv, object]:
-    cfg = dict(num_uavs=n, lattice_xy=(4, 4), num_altitudes=1, raster_size=4, window_size=3, global_size=2,
-               episode_slots=12, reward="mos", deployment="random")
-    cfg.update(kw)
-    tr = static_trace()
-    env = UAVMecEnv(EnvConfig(**cfg), tr)
-    params = make_params(tr, num_altitudes=1, altitudes_m=(100.0,), bs_position_m=(10.0, 10.0),
-                         coverage_radius_m=150.0)
-    return env, params
+from jaxmec.sim import lattice
 
 
 @pytest.fixture(scope="module")
@@ -76,29 +35,9 @@ def scene2():
     return static_env(2)
 
 
-_TOTAL_FNS: dict = {}
-
-
-def _all_totals(env, params, cells_batch) -> np.ndarray:
-    """Total MOS ``[K]`` of frame 1 for each configuration ``cells_batch [K, N, 3]`` (one jitted vmap per env)."""
-    if id(env) not in _TOTAL_FNS:
-        def total(c, p):
-            return physics.simulate_slot(env.config, jax.random.PRNGKey(0), c, 0, 1, p).metrics["total_mos"]
-
-        _TOTAL_FNS[id(env)] = (env, jax.jit(jax.vmap(total, in_axes=(0, None))))
-    return np.asarray(_TOTAL_FNS[id(env)][1](jnp.asarray(cells_batch, jnp.int32), params))
-
-
-def _total(env, params, cells) -> float:
-    return float(_all_totals(env, params, np.asarray(cells)[None])[0])
-
-
 @pytest.fixture(scope="module")
 def brute1(scene1):
-    env, params = scene1
-    cand = lattice.all_cells(env.config.lattice)
-    totals = _all_totals(env, params, cand[:, None, :])
-    return cand, totals
+    return brute_force_one_uav(scene1)
 
 
 # ------------------------------------------------------------------------ helpers
@@ -282,204 +221,3 @@ def test_om_qlearning_frequencies_are_distributions(scene2, ran):
     np.testing.assert_allclose(ev, ev_ref, rtol=1e-4, atol=1e-5)
     assert om.opponents(3).tolist() == [[1, 2], [0, 2], [0, 1]]
     assert om.opponents(1).tolist() == [[0]]
-
-
-# ------------------------------------------------------------------------ reference policies
-def test_greedy_moves_toward_density(scene1):
-    env, params = scene1
-    pos, present = params.trace.positions[0, 0], params.trace.present[0, 0]
-    # The densest lattice column of the static scene holds the big cluster (around (290, 110) m).
-    target = jax.jit(lambda c: policies.greedy_targets(env.config, c, pos, present, params))(jnp.array([[0, 3, 0]]))
-    assert target.tolist() == [[2, 1]]
-
-    def walk(cell, _):
-        cell = lattice.move(env.config, cell, policies.greedy_actions(env.config, cell, target))
-        return cell, ((cell[0, :2] - target[0]) ** 2).sum()
-
-    _, dists = jax.jit(lambda c: jax.lax.scan(walk, c, None, length=5))(jnp.array([[0, 3, 0]]))
-    dists = np.asarray(dists).tolist()
-    assert dists[0] < 5 and dists[-1] == 0 and all(b <= a for a, b in zip(dists, dists[1:], strict=False))
-
-
-def test_greedy_two_uavs_split_the_clusters(scene2):
-    env, params = scene2
-    pos, present = params.trace.positions[0, 0], params.trace.present[0, 0]
-    # UAV 1 is nearer the big cluster: it takes it; UAV 0 takes the next densest uncovered cell.
-    tgt = jax.jit(lambda c: policies.greedy_targets(env.config, c, pos, present, params))(
-        jnp.array([[0, 3, 0], [3, 0, 0]]))
-    assert tgt[1].tolist() == [2, 1]
-    assert tgt[0].tolist() == [0, 3]
-
-
-# ------------------------------------------------------------------------ oracle
-def test_oracle_equals_brute_force_n1(scene1, brute1):
-    env, params = scene1
-    cand, totals = brute1
-    cells = jax.jit(lambda: oracle.oracle_cells(env.config, jax.random.PRNGKey(0), 0, 1, params))()
-    assert np.array_equal(np.asarray(cells[0]), cand[int(np.argmax(totals))])
-
-
-def test_oracle_n2_is_greedy_sequential_and_duplicates_are_inert(scene1, scene2, brute1):
-    env1, p1 = scene1
-    env2, p2 = scene2
-    cand, totals1 = brute1
-    # An exact duplicate UAV serves nobody (max-SNR ties go to the lowest index).
-    dup = _all_totals(env2, p2, np.stack([cand, cand], 1))
-    np.testing.assert_allclose(dup, totals1, rtol=1e-6)
-    first = cand[int(np.argmax(totals1))]
-    pairs = np.stack([np.broadcast_to(first, cand.shape), cand], 1)
-    second = cand[int(np.argmax(_all_totals(env2, p2, pairs)))]
-    cells = np.asarray(jax.jit(lambda: oracle.oracle_cells(env2.config, jax.random.PRNGKey(0), 0, 1, p2))())
-    assert np.array_equal(cells, np.stack([first, second]))
-    # Compared with every pair by brute force: close to the joint optimum, above BS only and any single UAV.
-    all_pairs = np.array([[a, b] for a, b in itertools.product(cand, cand)])
-    best_pair = _all_totals(env2, p2, all_pairs).max()
-    got = _total(env2, p2, cells)
-    assert got >= 0.97 * best_pair and got >= totals1.max()
-    bs_total = _total(env2, oracle.bs_only_params(p2), cells)
-    assert bs_total < got and _total(env2, oracle.bs_only_params(p2), [[3, 3, 0], [2, 1, 0]]) == bs_total
-
-
-def test_reference_rollouts_and_share_of_gain(scene2):
-    env, params = scene2
-    res = evaluate_policies(env, params, {"static": (policies.static_policy, [None, None])}, 3, 0)
-    add_oracle_references(env, params, res, 3, 0, 2)
-    assert set(res) == {"oracle", "bs_only", "static"}
-    mean = {k: v["mean_mos"]["mean"] for k, v in res.items()}
-    assert res["bs_only"]["offloading_rate"]["mean"] == 0.0 and res["bs_only"]["uavs_offloading"]["mean"] == 0.0
-    assert mean["oracle"] > mean["bs_only"]
-    assert mean["bs_only"] <= mean["static"] <= mean["oracle"] + 1e-4
-    assert res["oracle"]["share_of_oracle_gain"]["mean"] == pytest.approx(1.0)
-    assert res["bs_only"]["share_of_oracle_gain"]["mean"] == pytest.approx(0.0)
-    assert float(oracle.share_of_oracle_gain(3.0, 2.0, 4.0)) == pytest.approx(0.5)
-    # The oracle's cells each slot are those of oracle_cells for the frame just played.
-    from jaxmec.sim import rollout
-
-    _, es = rollout.reset_batch(env, params, jax.random.PRNGKey(5), 1)
-    cells, _ = jax.jit(oracle.oracle_placement(env.config, params))(None, None, es, jax.random.PRNGKey(0))
-    frame = int(es.start_frame[0]) + 1
-    ref = oracle.oracle_cells(env.config, jax.random.PRNGKey(0), int(es.trace_seed[0]), frame, params)
-    assert np.array_equal(np.asarray(cells[0]), np.asarray(ref))
-
-
-# ------------------------------------------------------------------------ deployment
-def test_qlearning_deployment_finds_the_best_cell(scene1, brute1):
-    env, params = scene1
-    cand, totals = brute1
-    cfg = deployment.DeploymentConfig(num_envs=8, num_iterations=10, episode_slots=8, action_set="planar9")
-    res = deployment.deployment_search(env, params, jax.random.PRNGKey(0), 0, 1, cfg)
-    assert np.array_equal(np.asarray(res.cells[0]), cand[int(np.argmax(totals))])
-    assert float(res.total_mos) == pytest.approx(totals.max(), rel=1e-6)
-    assert float(res.total_mos) >= float(res.initial_total_mos)
-    cells = deployment.qlearning_deployment(env, params, jax.random.PRNGKey(0), 0, 1, cfg)  # cached compile
-    assert cells.shape == (1, 3) and cells.dtype == jnp.int32
-    _, st = jax.jit(env.reset_to)(jax.random.PRNGKey(0), cells, 0, 1, params)
-    assert np.array_equal(np.asarray(st.uav_cell), np.asarray(cells))
-
-
-def test_fixed_deployment_starts_every_episode_at_the_given_cells(scene2):
-    _, tr_params = scene2
-    env, _ = static_env(2, deployment="fixed")
-    cells = [[0, 3, 0], [2, 1, 0]]
-    params = make_params(env.trace, num_altitudes=1, altitudes_m=(100.0,), bs_position_m=(10.0, 10.0),
-                         deployment_cells=cells)
-    env.check_params(params)
-    for k in range(3):
-        _, st = jax.jit(env.reset)(jax.random.PRNGKey(k), params)
-        assert np.asarray(st.uav_cell).tolist() == cells
-    with pytest.raises(ConfigError, match=r"deployment_cells.*\[2, 3\]"):
-        env.reset(jax.random.PRNGKey(0), tr_params)  # no cells given
-    with pytest.raises(ConfigError, match="leave the lattice"):
-        env.check_params(tr_params.replace(deployment_cells=jnp.asarray([[0, 4, 0], [0, 0, 0]], jnp.int32)))
-    with pytest.raises(ConfigError, match=r"deployment_cells\[0\]\[0\]: expected an integer"):
-        make_params(env.trace, num_altitudes=1, deployment_cells=[[0.5, 1, 0]])
-
-
-def test_qlearning_deployment_averaged_over_frames(scene2):
-    env, params = scene2
-    cfg = deployment.DeploymentConfig(num_envs=8, num_iterations=6, episode_slots=6, action_set="planar9",
-                                      num_frames=3)
-    qenv, _ = static_env(2, deployment="qlearning")
-    filled, res = deployment.fill_deployment_cells(qenv, params, jax.random.PRNGKey(0), cfg)
-    # The search starts from `margin` (the deployment being searched has no cells yet) ...
-    margin = sim_deployment.margin_deployment(qenv.config, params)
-    assert np.array_equal(np.asarray(res.initial_cells), np.asarray(margin))
-    # ... and keeps the best configuration it saw: at least the start, recomputed independently here.
-    totals = [_all_totals(env, params, np.asarray(c)[None]) for c in (res.cells, res.initial_cells)]
-    assert float(res.total_mos) == pytest.approx(float(totals[0][0]), rel=1e-5)  # static scene: all frames alike
-    assert float(res.total_mos) >= float(res.initial_total_mos) - 1e-5
-    _, st = jax.jit(qenv.reset)(jax.random.PRNGKey(3), filled)
-    assert np.array_equal(np.asarray(st.uav_cell), np.asarray(res.cells))
-
-
-def test_qlearning_deployment_through_the_cli(tmp_path):
-    """`--set env.deployment=qlearning`: the searched cells are saved in config.json and used by eval/resume."""
-    from jaxmec.commands import main
-    from jaxmec.experiment.config import load_json
-
-    out = tmp_path / "qdep"
-    argv = ["train", "--algo", "qlearning", "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "1",
-            "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
-            "--set", "env.deployment=qlearning", "--set", "baselines.deployment.num_iterations=2",
-            "--set", "baselines.deployment.num_envs=4", "--set", "baselines.deployment.num_frames=2",
-            "--set", "baselines.qlearning.epsilon=0.2", "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1",
-            "--stop-after-updates", "1"]
-    assert main(argv) == 0
-    cfg = load_json(out / "config.json")
-    cells = cfg.env_params.deployment_cells
-    assert np.asarray(cells).shape == (2, 3)
-    assert cfg.baselines.qlearning.epsilon == 0.2
-    run = json.loads((out / "run.json").read_text())
-    assert run["describe"]["config"]["epsilon"] == 0.2
-    resume = argv[:-2] + ["--resume"]  # drop --stop-after-updates 1
-    assert main(resume) == 0  # the saved cells do not count as a changed config
-    assert main(["eval", "--run", str(out), "--episodes", "2", "--replicates", "1", "--no-oracle"]) == 0
-    assert load_json(out / "config.json").env_params.deployment_cells == cells
-
-
-@pytest.mark.slow
-def test_qlearning_learns_on_synthetic_traffic():
-    """Moving traffic, N = 3, default lattice: Q-learning ends above random (slow: ~15 s)."""
-    tr = make_synthetic_trace(seed=2, num_seeds=2, num_frames=130, num_slots=60)
-    env = UAVMecEnv(EnvConfig(num_uavs=3, reward="mos"), tr)
-    params = env.default_params()
-    algo = ql.build(env, params, 10**6, ql.QLearningConfig(num_envs=256, lr=0.1))
-    _, m = jax.jit(algo.make_chunk(20))(algo.init(jax.random.PRNGKey(0), params), params)
-    rnd = policies.build(env, params, 10**6, policies.ReferenceConfig(256), "random")
-    _, mr = jax.jit(rnd.make_chunk(2))(rnd.init(jax.random.PRNGKey(1), params), params)
-    assert float(m["mean_mos"][-3:].mean()) > float(mr["mean_mos"].mean())
-
-
-@pytest.mark.parametrize("algo", ["qlearning", "om-qlearning", "random", "static", "greedy", "ac"])
-def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path, algo):
-    """`jaxmec train --algo X` and `jaxmec eval` work for every registered algorithm; each writes its own metric
-    schema (the shared training metrics first, then its own, e.g. Q-learning's td_error) to metrics.csv.
-    (The reference rows of the evaluation are exercised once, with Q-learning.)"""
-    import csv
-
-    from jaxmec.commands import main
-
-    assert algo in registry.names()
-    out = tmp_path / algo
-    argv = ["train", "--algo", algo, "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "2",
-            "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
-            "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1"]
-    if algo == "ac":
-        argv += ["--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2"]
-    assert main(argv) == 0, algo
-    with (out / "metrics.csv").open() as f:
-        header = next(csv.reader(f))
-    refs = [] if algo == "qlearning" else ["--no-references"]
-    assert main(["eval", "--run", str(out), "--episodes", "2", "--replicates", "2", "--no-oracle", *refs]) == 0, algo
-    res = json.loads((out / "eval.json").read_text())
-    assert np.isfinite(res["policies"]["trained"]["mean_mos"]["mean"]), algo
-    assert ("random" in res["policies"]) == (algo == "qlearning")
-    spec = registry.get(algo)
-    assert header[:3] == ["update", "seed", "env_steps"] and header[-2:] == ["sps", "wall_time_s"], algo
-    assert header[3:3 + len(TRAINING_METRICS)] == list(TRAINING_METRICS), algo
-    assert spec.name == algo
-    own = {"qlearning": "td_error", "om-qlearning": "model_entropy", "ac": "policy_loss"}
-    if algo in own:
-        assert own[algo] in header
-    if algo == "greedy":
-        assert "policy_loss" not in header

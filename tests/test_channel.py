@@ -2,10 +2,11 @@
 
 * MODEL.md check values (MOS, BS path loss, K0, Al-Hourani presets, noise);
 * JAX (float32) against the NumPy reference on random inputs: ``test_channel_reference.py``;
-* properties (hypothesis) and differentiability: ``test_channel_properties.py``
-  (both import the shared constants and helpers from here);
+* properties (hypothesis) and differentiability: ``test_channel_properties.py``;
 * jit / vmap / broadcasting invariance: ``test_channel_jit.py``;
 * max-SNR association and slot metrics on hand-made cases: ``test_channel_association.py``.
+
+The shared constants, the small scene and the helpers are in ``channel_cases.py``.
 """
 
 from __future__ import annotations
@@ -18,90 +19,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, settings
+from channel_cases import (
+    FUNCTIONS,
+    GAMMA_TH,
+    LOS_MODELS,
+    P_BS,
+    SLOT_FIELDS,
+    W_BS,
+    X_SUB,
+    as_f32,
+    assert_close,
+    case_rng,
+    scene_metrics,
+)
 
 from jaxmec import channel as C
 from jaxmec.sim.reference import channel_np as R
-
-# Deterministic, bounded hypothesis runs (no example database, no deadline:
-# the first call of each test pays a jit compile).
-_HYP = settings(
-    derandomize=True,
-    max_examples=60,
-    deadline=None,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow],
-)
-
-FUNCTIONS = [
-    "db_to_linear",
-    "linear_to_db",
-    "dbm_to_watt",
-    "noise_psd_w_per_hz",
-    "horizontal_distance",
-    "distance_3d",
-    "elevation_deg",
-    "bs_path_loss_db",
-    "bs_channel_gain",
-    "bs_snr",
-    "bs_rate_paper",
-    "los_probability_liu",
-    "los_probability_al_hourani",
-    "free_space_constant",
-    "air_to_ground_gain",
-    "snr_constant_psd",
-    "shared_rate",
-    "apply_outage",
-    "page_load_delay_s",
-    "mos_from_delay",
-    "mos_from_rate",
-    "associate_max_snr",
-    "slot_metrics",
-]
-PRESETS = list(R.AL_HOURANI_PRESETS)
-LOS_MODELS = ["liu", *PRESETS]
-SLOT_FIELDS = list(C.SlotMetrics._fields)
-
-# Scene constants (MODEL.md 1 and 3 defaults).
-H_VEH = 1.5
-H_BS = 25.0
-P_BS, W_BS, X_SUB, NF_BS = 40.0, 10e6, 50, 9.0
-P_U, W_U, NF_U = 1.0, 5e6, 7.0
-GAMMA_TH = 1.0  # 0 dB
-R_COV = 300.0
-
-
-def _np(x) -> np.ndarray:
-    return np.asarray(x, dtype=np.float64)
-
-
-def _close(got, want, rtol=1e-4, atol=0.0):
-    np.testing.assert_allclose(_np(got), _np(want), rtol=rtol, atol=atol)
-
-
-def _all_finite(tree) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
-
-
-def _metric(metrics, name):
-    return metrics[name] if isinstance(metrics, dict) else getattr(metrics, name)
-
-
-def _rng(tag: str) -> np.random.Generator:
-    return np.random.default_rng([20240611, *map(ord, tag)])
-
-
-def _f32(x) -> np.ndarray:
-    return np.asarray(x, dtype=np.float32)
-
-
-def _los(m, theta_deg, los_model):
-    """(P_LoS, mu_LoS, mu_NLoS) of a LoS model through module ``m`` (channel or reference)."""
-    if los_model == "liu":
-        return m.los_probability_liu(theta_deg), 10.0**0.3, 10.0**2.3
-    a, b, eta_los_db, eta_nlos_db = m.AL_HOURANI_PRESETS[los_model]
-    p = m.los_probability_al_hourani(theta_deg, a, b)
-    return p, m.db_to_linear(eta_los_db), m.db_to_linear(eta_nlos_db)
 
 
 # ----------------------------------------------------------------------------
@@ -160,7 +93,7 @@ def test_mos_saturates_and_floors(m):
     assert float(m.mos_from_delay(1e-6)) == 4.5
     assert float(m.mos_from_delay(1e6)) == 1.0
     assert float(m.mos_from_delay(1.0)) == 4.5  # ln 1 = 0 -> C2 = 4.67, clipped
-    _close(m.mos_from_delay(math.exp(1.0)), 4.6746 - 1.120, rtol=1e-6)
+    assert_close(m.mos_from_delay(math.exp(1.0)), 4.6746 - 1.120, rtol=1e-6)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
@@ -171,43 +104,43 @@ def test_page_load_delay_hand_computed(m):
     l2 = math.log2(fs / (2 * mss) + 1) - 1
     assert 0 < l1 < l2
     want = 3 * rtt + fs / r + l1 * (mss / r + rtt) - 2 * mss * (2**l1 - 1) / r
-    _close(m.page_load_delay_s(r), want, rtol=1e-5)
+    assert_close(m.page_load_delay_s(r), want, rtol=1e-5)
     # Far above the slow-start limit L = L2 and FS/r cancels the last term exactly.
     r = 1e12
-    _close(m.page_load_delay_s(r), 3 * rtt + l2 * (mss / r + rtt), rtol=1e-4)
+    assert_close(m.page_load_delay_s(r), 3 * rtt + l2 * (mss / r + rtt), rtol=1e-4)
     # Below MSS/RTT there is no slow-start round: d = 3 RTT + FS / r.
     r = 1e5
-    _close(m.page_load_delay_s(r), 3 * rtt + fs / r, rtol=1e-5)
+    assert_close(m.page_load_delay_s(r), 3 * rtt + fs / r, rtol=1e-5)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
 def test_bs_path_loss_check_values(m):
-    _close(m.bs_path_loss_db(1000.0), 128.1, rtol=1e-6)
-    _close(m.bs_path_loss_db(2000.0), 128.1 + 37.6 * math.log10(2.0), rtol=1e-6)
-    _close(m.bs_path_loss_db(100.0), 128.1 - 37.6, rtol=1e-6)
-    _close(m.bs_channel_gain(1000.0), 10.0**-12.81, rtol=1e-5)
-    _close(m.bs_channel_gain(100.0), 10.0 ** (-(128.1 - 37.6) / 10), rtol=1e-5)
+    assert_close(m.bs_path_loss_db(1000.0), 128.1, rtol=1e-6)
+    assert_close(m.bs_path_loss_db(2000.0), 128.1 + 37.6 * math.log10(2.0), rtol=1e-6)
+    assert_close(m.bs_path_loss_db(100.0), 128.1 - 37.6, rtol=1e-6)
+    assert_close(m.bs_channel_gain(1000.0), 10.0**-12.81, rtol=1e-5)
+    assert_close(m.bs_channel_gain(100.0), 10.0 ** (-(128.1 - 37.6) / 10), rtol=1e-5)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
 def test_free_space_constant_at_2ghz(m):
     k0 = (4 * math.pi * 2e9 / 299_792_458.0) ** 2
-    _close(m.free_space_constant(2e9), k0, rtol=1e-6)
+    assert_close(m.free_space_constant(2e9), k0, rtol=1e-6)
     assert abs(k0 - 7028.2) < 0.1
     # Free-space loss at 1 m, 2 GHz: 38.47 dB.
-    _close(m.linear_to_db(m.free_space_constant(2e9)), 38.468, rtol=1e-4)
+    assert_close(m.linear_to_db(m.free_space_constant(2e9)), 38.468, rtol=1e-4)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
 def test_units_and_noise(m):
-    _close(m.db_to_linear(3.0), 1.9952623, rtol=1e-6)  # power ratio, not amplitude
-    _close(m.db_to_linear(23.0), 199.52623, rtol=1e-6)
-    _close(m.linear_to_db(100.0), 20.0, rtol=1e-6)
-    _close(m.dbm_to_watt(46.0), 39.810717, rtol=1e-6)  # P_BS = 40 W ~ 46 dBm
-    _close(m.dbm_to_watt(30.0), 1.0, rtol=1e-6)
-    _close(m.noise_psd_w_per_hz(9.0), 10.0 ** (-16.5 - 3.0), rtol=1e-5)  # -165 dBm/Hz
-    _close(m.noise_psd_w_per_hz(7.0), 10.0 ** (-16.7 - 3.0), rtol=1e-5)
-    _close(m.noise_psd_w_per_hz(0.0, -170.0), 1e-20, rtol=1e-5)
+    assert_close(m.db_to_linear(3.0), 1.9952623, rtol=1e-6)  # power ratio, not amplitude
+    assert_close(m.db_to_linear(23.0), 199.52623, rtol=1e-6)
+    assert_close(m.linear_to_db(100.0), 20.0, rtol=1e-6)
+    assert_close(m.dbm_to_watt(46.0), 39.810717, rtol=1e-6)  # P_BS = 40 W ~ 46 dBm
+    assert_close(m.dbm_to_watt(30.0), 1.0, rtol=1e-6)
+    assert_close(m.noise_psd_w_per_hz(9.0), 10.0 ** (-16.5 - 3.0), rtol=1e-5)  # -165 dBm/Hz
+    assert_close(m.noise_psd_w_per_hz(7.0), 10.0 ** (-16.7 - 3.0), rtol=1e-5)
+    assert_close(m.noise_psd_w_per_hz(0.0, -170.0), 1e-20, rtol=1e-5)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
@@ -215,18 +148,18 @@ def test_air_to_ground_hand_computed(m):
     k0 = (4 * math.pi * 2e9 / 299_792_458.0) ** 2
     # Straight above at 100 m: theta = 90 deg, Liu P_LoS = 0.36 * 90^0.21.
     theta = m.elevation_deg(0.0, 100.0)
-    _close(theta, 90.0, rtol=1e-5)  # JAX: r >= 1 mm, atan polynomial
+    assert_close(theta, 90.0, rtol=1e-5)  # JAX: r >= 1 mm, atan polynomial
     p = m.los_probability_liu(theta)
-    _close(p, 0.36 * 90.0**0.21, rtol=1e-5)
+    assert_close(p, 0.36 * 90.0**0.21, rtol=1e-5)
     mu = float(p) * 10**0.3 + (1 - float(p)) * 10**2.3
-    _close(m.air_to_ground_gain(100.0, p), 1.0 / (k0 * 100.0**2 * mu), rtol=1e-5)
+    assert_close(m.air_to_ground_gain(100.0, p), 1.0 / (k0 * 100.0**2 * mu), rtol=1e-5)
     # 45 degrees, and the Liu clip at 1 (b1 = 1).
-    _close(m.elevation_deg(100.0, 100.0), 45.0, rtol=1e-5)
+    assert_close(m.elevation_deg(100.0, 100.0), 45.0, rtol=1e-5)
     assert float(m.los_probability_liu(45.0, 1.0, 0.5)) == 1.0
     assert float(m.los_probability_liu(3.0, 0.36, 0.21, 5.0)) == 0.0
     # Al-Hourani at theta = a gives 1 / (1 + a).
     for a, b, _, _ in R.AL_HOURANI_PRESETS.values():
-        _close(m.los_probability_al_hourani(a, a, b), 1.0 / (1.0 + a), rtol=1e-5)
+        assert_close(m.los_probability_al_hourani(a, a, b), 1.0 / (1.0 + a), rtol=1e-5)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
@@ -234,25 +167,25 @@ def test_bs_rates_hand_computed(m):
     n0 = 10.0 ** (-19.5)
     g = 1e-12
     snr = P_BS * g / (n0 * W_BS)
-    _close(m.bs_snr(1000.0, P_BS, W_BS, n0), P_BS * 10**-12.81 / (n0 * W_BS), rtol=1e-5)
-    _close(m.bs_snr(1000.0, P_BS, W_BS, n0, 8.0), P_BS * 10**-13.61 / (n0 * W_BS), rtol=1e-5)
-    _close(m.shared_rate(W_BS, snr, 4), W_BS / 4 * math.log2(1 + snr), rtol=1e-5)
-    _close(m.shared_rate(W_BS, snr, 0), W_BS * math.log2(1 + snr), rtol=1e-5)  # K >= 1
+    assert_close(m.bs_snr(1000.0, P_BS, W_BS, n0), P_BS * 10**-12.81 / (n0 * W_BS), rtol=1e-5)
+    assert_close(m.bs_snr(1000.0, P_BS, W_BS, n0, 8.0), P_BS * 10**-13.61 / (n0 * W_BS), rtol=1e-5)
+    assert_close(m.shared_rate(W_BS, snr, 4), W_BS / 4 * math.log2(1 + snr), rtol=1e-5)
+    assert_close(m.shared_rate(W_BS, snr, 0), W_BS * math.log2(1 + snr), rtol=1e-5)  # K >= 1
     # Eq. (2): K < X uses W/K as the noise bandwidth, K >= X uses W/X.
     k = 10
-    _close(
+    assert_close(
         m.bs_rate_paper(g, P_BS, W_BS, n0, k, X_SUB),
         W_BS / k * math.log2(1 + P_BS * g / (W_BS / k * n0)),
         rtol=1e-5,
     )
     k = 80
-    _close(
+    assert_close(
         m.bs_rate_paper(g, P_BS, W_BS, n0, k, X_SUB),
         W_BS / k * math.log2(1 + P_BS * g / (W_BS / X_SUB * n0)),
         rtol=1e-5,
     )
     k = X_SUB  # boundary: K = X takes the second branch (both coincide here)
-    _close(
+    assert_close(
         m.bs_rate_paper(g, P_BS, W_BS, n0, k, X_SUB),
         W_BS / k * math.log2(1 + P_BS * g / (W_BS / X_SUB * n0)),
         rtol=1e-5,
@@ -260,67 +193,12 @@ def test_bs_rates_hand_computed(m):
 
 
 
-# ----------------------------------------------------------------------------
-# A small scene through the whole chain (both implementations)
-# ----------------------------------------------------------------------------
-BS_XY = (1000.0, 1000.0)
-
-
-def scene_metrics(m, xp, uav_xyh, veh_xy, present, los_model="liu", p_uav=P_U, snr_th=GAMMA_TH):
-    """One BS (AP 0) plus UAVs (APs 1..N) serving M vehicles, via module ``m``.
-
-    ``uav_xyh`` is ``[N, 3]``, ``veh_xy`` is ``[M, 2]``, ``present`` ``[M]``.
-    Returns (metrics, per-vehicle MOS).
-    """
-    # UAV -> vehicle, [N, M].
-    horizontal = m.horizontal_distance(
-        uav_xyh[:, None, 0] - veh_xy[None, :, 0], uav_xyh[:, None, 1] - veh_xy[None, :, 1]
-    )
-    height = uav_xyh[:, None, 2] - H_VEH
-    d = m.distance_3d(horizontal, height)
-    theta = m.elevation_deg(horizontal, height)
-    p_los, mu_los, mu_nlos = _los(m, theta, los_model)
-    gain_u = m.air_to_ground_gain(d, p_los, 2e9, 2.0, mu_los, mu_nlos)
-    snr_u = m.snr_constant_psd(p_uav, gain_u, W_U, m.noise_psd_w_per_hz(NF_U))
-    # BS -> vehicle, [1, M].
-    horizontal_bs = m.horizontal_distance(veh_xy[:, 0] - BS_XY[0], veh_xy[:, 1] - BS_XY[1])
-    d_bs = m.distance_3d(horizontal_bs, H_BS - H_VEH)
-    snr_bs = m.bs_snr(d_bs, P_BS, W_BS, m.noise_psd_w_per_hz(NF_BS))[None, :]
-    snr = xp.concatenate([snr_bs, snr_u], axis=0)  # [1 + N, M]
-    eligible = xp.concatenate([present[None, :], present[None, :] & (horizontal <= R_COV)], 0)
-    assoc = m.associate_max_snr(snr, eligible, snr_th)
-    users = assoc.sum(-1, keepdims=True)
-    bandwidth = xp.asarray([W_BS] + [W_U] * uav_xyh.shape[0])[:, None]
-    rate_ap = m.apply_outage(m.shared_rate(bandwidth, snr, users), snr, snr_th)
-    rate = (assoc * rate_ap).sum(0)
-    mos = m.mos_from_rate(rate)
-    return m.slot_metrics(mos, present, assoc), mos
-
-
-def _scene_vehicles():
-    veh = np.array(
-        [
-            [700.0, 600.0],  # exactly under the UAV (default UAV below)
-            [720.0, 650.0],
-            [900.0, 500.0],
-            [1000.0, 1000.0],  # at the BS foot
-            [1100.0, 1020.0],
-            [4800.0, 4800.0],  # far from everything: outage, rate 0
-            [650.0, 590.0],
-            [10.0, 10.0],
-        ],
-        dtype=np.float32,
-    )
-    present = np.array([True, True, True, True, True, True, True, False])
-    return veh, present
-
-
 @pytest.mark.parametrize("los_model", LOS_MODELS)
 def test_random_scene_matches_reference(los_model):
-    rng = _rng("scene" + los_model)
-    veh = _f32(rng.uniform(0.0, 2000.0, (200, 2)))
+    rng = case_rng("scene" + los_model)
+    veh = as_f32(rng.uniform(0.0, 2000.0, (200, 2)))
     present = rng.random(200) < 0.8
-    uav = _f32(
+    uav = as_f32(
         np.column_stack(
             [rng.uniform(0, 2000, 5), rng.uniform(0, 2000, 5), [50.0, 100, 150, 200, 300]]
         )
@@ -331,7 +209,7 @@ def test_random_scene_matches_reference(los_model):
     want, mos_n = scene_metrics(
         R, np, uav.astype(np.float64), veh.astype(np.float64), present, los_model
     )
-    _close(mos_j, mos_n, rtol=1e-4, atol=1e-5)
+    assert_close(mos_j, mos_n, rtol=1e-4, atol=1e-5)
     for name in SLOT_FIELDS:
-        _close(getattr(got, name), want[name], rtol=1e-4, atol=1e-5)
+        assert_close(getattr(got, name), want[name], rtol=1e-4, atol=1e-5)
     assert 0 < want["offloading_rate"] < 1

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+from channel_cases import HYP_SETTINGS, assert_close
 from hypothesis import given
 from hypothesis import strategies as st
-from test_channel import _HYP, _close
 
 from jaxmec import channel as C
 from jaxmec.sim.reference import channel_np as R
@@ -27,7 +27,7 @@ def _brute_force_association(snr, eligible, threshold):
     return out
 
 
-@_HYP
+@HYP_SETTINGS
 @given(
     data=st.data(),
     aps=st.integers(1, 5),
@@ -117,8 +117,8 @@ def test_slot_metrics_hand_made():
     got_jax = C.slot_metrics(mos, present, assoc)
     got_np = R.slot_metrics(mos, present, assoc)
     for name, value in want.items():
-        _close(getattr(got_jax, name), value, rtol=1e-6)
-        _close(got_np[name], value, rtol=1e-12)
+        assert_close(getattr(got_jax, name), value, rtol=1e-6)
+        assert_close(got_np[name], value, rtol=1e-12)
     # Nobody present: mean MOS 1, everything else 0.
     empty = C.slot_metrics(mos, np.zeros(5, bool), assoc)
     assert float(empty.mean_mos) == 1.0

@@ -6,13 +6,13 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
-from test_channel import FUNCTIONS, _f32, _rng
+from channel_cases import FUNCTIONS, as_f32, case_rng
 
 from jaxmec import channel as C
 
 
 def _u(rng, shape, lo, hi):
-    return _f32(rng.uniform(lo, hi, shape))
+    return as_f32(rng.uniform(lo, hi, shape))
 
 
 # name -> args builder for a given leading batch shape.
@@ -38,8 +38,8 @@ ARG_BUILDERS = {
         _u(g, s, 10, 40),
         _u(g, s, 1e6, 2e7),
         _u(g, s, 1e-20, 1e-19),
-        _f32(g.integers(0, 100, s)),
-        _f32(g.integers(10, 60, s)),
+        as_f32(g.integers(0, 100, s)),
+        as_f32(g.integers(10, 60, s)),
     ),
     "los_probability_liu": lambda g, s: (
         _u(g, s, -5, 90),
@@ -70,22 +70,22 @@ ARG_BUILDERS = {
     "shared_rate": lambda g, s: (
         _u(g, s, 1e6, 1e7),
         _u(g, s, 0, 1e3),
-        _f32(g.integers(0, 20, s)),
+        as_f32(g.integers(0, 20, s)),
     ),
     "apply_outage": lambda g, s: (
         _u(g, s, 0, 1e8),
-        _f32(g.choice([0.5, 1.0, 2.0], s)),
-        _f32(g.choice([1.0, 2.0], s)),
+        as_f32(g.choice([0.5, 1.0, 2.0], s)),
+        as_f32(g.choice([1.0, 2.0], s)),
     ),
     "page_load_delay_s": lambda g, s: (
-        _f32(10 ** g.uniform(0, 9, s)),
+        as_f32(10 ** g.uniform(0, 9, s)),
         _u(g, s, 0.05, 0.2),
         _u(g, s, 1e6, 1e7),
         _u(g, s, 8000, 12000),
     ),
     "mos_from_delay": lambda g, s: (_u(g, s, 0.01, 100), _u(g, s, 1, 1.2), _u(g, s, 4, 5)),
     "mos_from_rate": lambda g, s: (
-        _f32(10 ** g.uniform(0, 9, s)),
+        as_f32(10 ** g.uniform(0, 9, s)),
         _u(g, s, 0.05, 0.2),
         _u(g, s, 1e6, 1e7),
         _u(g, s, 8000, 12000),
@@ -93,14 +93,14 @@ ARG_BUILDERS = {
         _u(g, s, 4, 5),
     ),
     "associate_max_snr": lambda g, s: (
-        _f32(g.choice([0.5, 1.0, 2.0, 4.0], (*s, 4, 7))),
+        as_f32(g.choice([0.5, 1.0, 2.0, 4.0], (*s, 4, 7))),
         g.random((*s, 4, 7)) < 0.7,
-        _f32(g.choice([0.0, 1.0], (*s, 1, 1))),
+        as_f32(g.choice([0.0, 1.0], (*s, 1, 1))),
     ),
     "slot_metrics": lambda g, s: (
         _u(g, (*s, 7), 1, 4.5),
         g.random((*s, 7)) < 0.7,
-        _f32(
+        as_f32(
             np.eye(4, 7)[g.integers(0, 4, (*s, 7))].swapaxes(-1, -2) * (g.random((*s, 1, 7)) < 0.8)
         ),
     ),
@@ -123,7 +123,7 @@ def _assert_tree_close(a, b, rtol=1e-5):
 @pytest.mark.parametrize("name", FUNCTIONS)
 def test_jit_vmap_broadcast(name):
     fn = getattr(C, name)
-    args = ARG_BUILDERS[name](_rng("jit" + name), (2, 3))  # two leading batch axes
+    args = ARG_BUILDERS[name](case_rng("jit" + name), (2, 3))  # two leading batch axes
     n_rest = len(args) - 1
 
     @jax.jit

@@ -10,11 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
-from test_channel import (
-    _HYP,
+from channel_cases import (
     GAMMA_TH,
+    HYP_SETTINGS,
     LOS_MODELS,
     NF_U,
     P_BS,
@@ -22,11 +20,13 @@ from test_channel import (
     W_BS,
     W_U,
     X_SUB,
-    _all_finite,
-    _los,
-    _scene_vehicles,
+    all_finite,
+    los_parameters,
     scene_metrics,
+    scene_vehicles,
 )
+from hypothesis import given
+from hypothesis import strategies as st
 
 from jaxmec import channel as C
 
@@ -54,7 +54,7 @@ def _p_los(theta, los_model):
     return float(_al_hourani(theta, a, b))
 
 
-@_HYP
+@HYP_SETTINGS
 @given(los_model=st.sampled_from(LOS_MODELS), t1=angles, t2=angles)
 def test_p_los_in_unit_interval_and_monotone(los_model, t1, t2):
     lo, hi = sorted((t1, t2))
@@ -64,7 +64,7 @@ def test_p_los_in_unit_interval_and_monotone(los_model, t1, t2):
     assert p_hi >= p_lo
 
 
-@_HYP
+@HYP_SETTINGS
 @given(
     b1=st.floats(0.05, 2.0),
     b2=st.floats(0.05, 1.0),
@@ -92,13 +92,13 @@ def test_p_los_monotone_on_dense_grid(los_model):
     assert np.all(np.diff(p) >= 0.0)
 
 
-@_HYP
+@HYP_SETTINGS
 @given(
     los_model=st.sampled_from(LOS_MODELS), theta=st.floats(0.0, 90.0), d1=distances, d2=distances
 )
 def test_air_to_ground_gain_decreasing_in_distance(los_model, theta, d1, d2):
     lo, hi = sorted((d1, d2))
-    p_los, mu_los, mu_nlos = _los(C, theta, los_model)
+    p_los, mu_los, mu_nlos = los_parameters(C, theta, los_model)
     g_lo = float(_a2g(lo, p_los, 2e9, 2.0, mu_los, mu_nlos))
     g_hi = float(_a2g(hi, p_los, 2e9, 2.0, mu_los, mu_nlos))
     assert 0.0 < g_hi <= g_lo
@@ -106,7 +106,7 @@ def test_air_to_ground_gain_decreasing_in_distance(los_model, theta, d1, d2):
         assert g_hi < g_lo
 
 
-@_HYP
+@HYP_SETTINGS
 @given(d1=distances, d2=distances)
 def test_bs_gain_decreasing_in_distance(d1, d2):
     lo, hi = sorted((d1, d2))
@@ -116,7 +116,7 @@ def test_bs_gain_decreasing_in_distance(d1, d2):
         assert g_hi < g_lo
 
 
-@_HYP
+@HYP_SETTINGS
 @given(r1=rates, r2=rates)
 def test_mos_in_range_and_monotone(r1, r2):
     lo, hi = sorted((r1, r2))
@@ -161,11 +161,11 @@ def test_no_nan_or_inf_at_edges():
         "mos_from_delay": [C.mos_from_delay(d) for d in (1e-30, 1e30)],
     }
     for name, value in checks.items():
-        assert _all_finite(value), name
+        assert all_finite(value), name
     assert float(C.mos_from_rate(np.inf)) == 4.5
 
 
-@_HYP
+@HYP_SETTINGS
 @given(
     dx=st.one_of(st.just(0.0), st.floats(-2000.0, 2000.0)),
     dy=st.one_of(st.just(0.0), st.floats(-2000.0, 2000.0)),
@@ -175,11 +175,11 @@ def test_no_nan_or_inf_at_edges():
 def test_air_to_ground_chain_finite(dx, dy, h, los_model):
     horizontal = C.horizontal_distance(dx, dy)
     theta = C.elevation_deg(horizontal, h)
-    p, mu_l, mu_n = _los(C, theta, los_model)
+    p, mu_l, mu_n = los_parameters(C, theta, los_model)
     g = _a2g(C.distance_3d(horizontal, h), p, 2e9, 2.0, mu_l, mu_n)
     snr = C.snr_constant_psd(P_U, g, W_U, C.noise_psd_w_per_hz(NF_U))
     mos = C.mos_from_rate(C.shared_rate(W_U, snr, 1))
-    assert _all_finite([horizontal, theta, p, g, snr, mos])
+    assert all_finite([horizontal, theta, p, g, snr, mos])
     assert 0.0 <= float(theta) <= 90.0
     assert 1.0 <= float(mos) <= 4.5
 
@@ -189,7 +189,7 @@ def test_air_to_ground_chain_finite(dx, dy, h, los_model):
 # ----------------------------------------------------------------------------
 @functools.cache
 def _scene_value_and_grad(los_model):
-    veh, present = _scene_vehicles()
+    veh, present = scene_vehicles()
 
     def total_mos(uav_xyh, p_uav, snr_th):
         metrics, _ = scene_metrics(C, jnp, uav_xyh[None, :], veh, present, los_model, p_uav, snr_th)
@@ -216,13 +216,13 @@ def _scene_grad(los_model, p_uav, snr_th):
 def test_grad_total_mos_finite(los_model, uav):
     value, grad = _scene_grad(los_model, P_U, GAMMA_TH)(jnp.asarray(uav, jnp.float32))
     assert np.isfinite(float(value))
-    assert _all_finite(grad)
+    assert all_finite(grad)
 
 
 def test_grad_total_mos_is_informative():
     # A UAV near (not above) a served cluster: moving it changes the total MOS.
     value, grad = _scene_grad("liu", P_U, GAMMA_TH)(jnp.asarray([760.0, 640.0, 100.0]))
-    assert np.isfinite(float(value)) and _all_finite(grad)
+    assert np.isfinite(float(value)) and all_finite(grad)
     assert float(jnp.abs(grad).sum()) > 0.0
 
 
@@ -232,13 +232,13 @@ def test_grad_total_mos_finite_when_rates_vanish(p_uav):
     for uav in [(700.0, 600.0, 100.0), (720.0, 650.0, 300.0)]:
         value, grad = _scene_grad("liu", p_uav, 0.0)(jnp.asarray(uav, jnp.float32))
         assert np.isfinite(float(value))
-        assert _all_finite(grad)
+        assert all_finite(grad)
 
 
-@_HYP
+@HYP_SETTINGS
 @given(
     xy=st.one_of(
-        st.sampled_from([tuple(v) for v in _scene_vehicles()[0].tolist()]),
+        st.sampled_from([tuple(v) for v in scene_vehicles()[0].tolist()]),
         st.tuples(st.floats(0.0, 2000.0), st.floats(0.0, 2000.0)),
     ),
     h=st.sampled_from([50.0, 100.0, 150.0, 200.0]) | st.floats(1.5, 300.0),
@@ -247,7 +247,7 @@ def test_grad_total_mos_finite_when_rates_vanish(p_uav):
 def test_grad_total_mos_finite_everywhere(xy, h, los_model):
     value, grad = _scene_grad(los_model, P_U, GAMMA_TH)(jnp.asarray([xy[0], xy[1], h], jnp.float32))
     assert np.isfinite(float(value))
-    assert _all_finite(grad)
+    assert all_finite(grad)
 
 
 # (function, args) at edge cases; the gradient w.r.t. every argument must be finite.
@@ -301,7 +301,7 @@ def test_grad_finite_at_edge_cases(case):
     fn = getattr(C, name)
     args = tuple(jnp.float32(a) for a in args)
     grads = jax.grad(lambda *a: jnp.sum(fn(*a)), argnums=tuple(range(len(args))))(*args)
-    assert _all_finite(grads), grads
+    assert all_finite(grads), grads
 
 
 @pytest.mark.xfail(
@@ -310,7 +310,7 @@ def test_grad_finite_at_edge_cases(case):
 )
 def test_grad_distance_3d_finite_at_zero_distance():
     grads = jax.grad(C.distance_3d, argnums=(0, 1))(jnp.float32(0.0), jnp.float32(0.0))
-    assert _all_finite(grads)
+    assert all_finite(grads)
 
 
 def test_grad_through_scene_geometry_above_vehicle():

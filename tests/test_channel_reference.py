@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_channel import (
+from channel_cases import (
     GAMMA_TH,
     H_BS,
     H_VEH,
@@ -18,11 +18,11 @@ from test_channel import (
     W_BS,
     W_U,
     X_SUB,
-    _close,
-    _f32,
-    _los,
-    _np,
-    _rng,
+    as_f32,
+    as_f64,
+    assert_close,
+    case_rng,
+    los_parameters,
 )
 
 from jaxmec import channel as C
@@ -40,34 +40,34 @@ def _geometry(rng, n=N_RANDOM):
     horizontal = rng.uniform(0.0, 2000.0, n)
     horizontal[:16] = 0.0
     height = rng.uniform(1.0, 300.0, n)
-    return _f32(horizontal), _f32(height)
+    return as_f32(horizontal), as_f32(height)
 
 
 def test_random_unit_conversions():
-    rng = _rng("units")
-    x_db = _f32(rng.uniform(-200.0, 60.0, N_RANDOM))
-    _close(C.db_to_linear(x_db), R.db_to_linear(x_db), rtol=2e-5)
-    _close(C.dbm_to_watt(x_db), R.dbm_to_watt(x_db), rtol=2e-5)
-    _close(C.noise_psd_w_per_hz(x_db / 20), R.noise_psd_w_per_hz(x_db / 20), rtol=2e-5)
-    lin = _f32(10.0 ** rng.uniform(-30.0, 30.0, N_RANDOM))
-    _close(C.linear_to_db(lin), R.linear_to_db(lin), rtol=1e-5, atol=1e-5)
+    rng = case_rng("units")
+    x_db = as_f32(rng.uniform(-200.0, 60.0, N_RANDOM))
+    assert_close(C.db_to_linear(x_db), R.db_to_linear(x_db), rtol=2e-5)
+    assert_close(C.dbm_to_watt(x_db), R.dbm_to_watt(x_db), rtol=2e-5)
+    assert_close(C.noise_psd_w_per_hz(x_db / 20), R.noise_psd_w_per_hz(x_db / 20), rtol=2e-5)
+    lin = as_f32(10.0 ** rng.uniform(-30.0, 30.0, N_RANDOM))
+    assert_close(C.linear_to_db(lin), R.linear_to_db(lin), rtol=1e-5, atol=1e-5)
 
 
 def test_random_geometry():
-    rng = _rng("geometry")
-    dx = _f32(rng.uniform(-2000.0, 2000.0, N_RANDOM))
-    dy = _f32(rng.uniform(-2000.0, 2000.0, N_RANDOM))
+    rng = case_rng("geometry")
+    dx = as_f32(rng.uniform(-2000.0, 2000.0, N_RANDOM))
+    dy = as_f32(rng.uniform(-2000.0, 2000.0, N_RANDOM))
     dx[:8] = 0.0
     dy[:4] = 0.0
     # The JAX norm is smoothed by 1e-6 m^2 (at most 1 mm of error).
-    _close(C.horizontal_distance(dx, dy), R.horizontal_distance(dx, dy), rtol=1e-6, atol=1.001e-3)
+    assert_close(C.horizontal_distance(dx, dy), R.horizontal_distance(dx, dy), rtol=1e-6, atol=1.001e-3)
     horizontal, height = _geometry(rng)
-    _close(C.distance_3d(horizontal, height), R.distance_3d(horizontal, height), rtol=1e-6)
+    assert_close(C.distance_3d(horizontal, height), R.distance_3d(horizontal, height), rtol=1e-6)
     # channel.elevation_deg documents an absolute error below 1.2e-4 degrees and floors
     # the horizontal distance at 1 mm (as horizontal_distance's smoothing does).
     elevation = C.elevation_deg(horizontal, height)
-    _close(elevation, R.elevation_deg(np.maximum(horizontal, 1e-3), height), rtol=1e-5, atol=1.5e-4)
-    _close(
+    assert_close(elevation, R.elevation_deg(np.maximum(horizontal, 1e-3), height), rtol=1e-5, atol=1.5e-4)
+    assert_close(
         elevation[horizontal > 0],
         R.elevation_deg(horizontal, height)[horizontal > 0],
         rtol=1e-5,
@@ -77,22 +77,22 @@ def test_random_geometry():
 
 @pytest.mark.parametrize("bs_model", ["psd", "paper"])
 def test_random_bs_link(bs_model):
-    rng = _rng("bs" + bs_model)
+    rng = case_rng("bs" + bs_model)
     horizontal = rng.uniform(0.0, 2000.0, N_RANDOM)
-    d = _f32(np.hypot(horizontal, H_BS - H_VEH))
-    shadow = _f32(rng.normal(0.0, 8.0, N_RANDOM))
-    k = _f32(rng.integers(0, 121, N_RANDOM))  # both K < X and K >= X
+    d = as_f32(np.hypot(horizontal, H_BS - H_VEH))
+    shadow = as_f32(rng.normal(0.0, 8.0, N_RANDOM))
+    k = as_f32(rng.integers(0, 121, N_RANDOM))  # both K < X and K >= X
     n0 = float(R.noise_psd_w_per_hz(NF_BS))
-    _close(C.bs_path_loss_db(d), R.bs_path_loss_db(d), rtol=1e-6)
-    _close(C.bs_channel_gain(d), R.bs_channel_gain(d), rtol=1e-4)
+    assert_close(C.bs_path_loss_db(d), R.bs_path_loss_db(d), rtol=1e-6)
+    assert_close(C.bs_channel_gain(d), R.bs_channel_gain(d), rtol=1e-4)
     snr_j = C.bs_snr(d, P_BS, W_BS, n0, shadow)
     snr_n = R.bs_snr(d, P_BS, W_BS, n0, shadow)
-    _close(snr_j, snr_n, rtol=1e-4)
+    assert_close(snr_j, snr_n, rtol=1e-4)
     if bs_model == "psd":
-        _close(C.shared_rate(W_BS, snr_j, k), R.shared_rate(W_BS, snr_n, k), rtol=1e-4)
+        assert_close(C.shared_rate(W_BS, snr_j, k), R.shared_rate(W_BS, snr_n, k), rtol=1e-4)
     else:
-        g = _f32(R.bs_channel_gain(d) * 10 ** (-shadow / 10))
-        _close(
+        g = as_f32(R.bs_channel_gain(d) * 10 ** (-shadow / 10))
+        assert_close(
             C.bs_rate_paper(g, P_BS, W_BS, n0, k, X_SUB),
             R.bs_rate_paper(g, P_BS, W_BS, n0, k, X_SUB),
             rtol=1e-4,
@@ -101,34 +101,34 @@ def test_random_bs_link(bs_model):
 
 @pytest.mark.parametrize("los_model", LOS_MODELS)
 def test_random_air_to_ground(los_model):
-    rng = _rng("a2g" + los_model)
+    rng = case_rng("a2g" + los_model)
     horizontal, height = _geometry(rng)
-    theta = _f32(R.elevation_deg(horizontal, height))
-    p_j, mu_l_j, mu_n_j = _los(C, theta, los_model)
-    p_n, mu_l_n, mu_n_n = _los(R, theta, los_model)
-    _close(p_j, p_n, rtol=1e-4, atol=1e-7)
-    d = _f32(R.distance_3d(horizontal, height))
-    p = _f32(p_n)
+    theta = as_f32(R.elevation_deg(horizontal, height))
+    p_j, mu_l_j, mu_n_j = los_parameters(C, theta, los_model)
+    p_n, mu_l_n, mu_n_n = los_parameters(R, theta, los_model)
+    assert_close(p_j, p_n, rtol=1e-4, atol=1e-7)
+    d = as_f32(R.distance_3d(horizontal, height))
+    p = as_f32(p_n)
     g_j = C.air_to_ground_gain(d, p, 2e9, 2.0, mu_l_j, mu_n_j)
     g_n = R.air_to_ground_gain(d, p, 2e9, 2.0, mu_l_n, mu_n_n)
-    _close(g_j, g_n, rtol=1e-4)
+    assert_close(g_j, g_n, rtol=1e-4)
     n0 = float(R.noise_psd_w_per_hz(NF_U))
-    g = _f32(g_n)
+    g = as_f32(g_n)
     snr_j = C.snr_constant_psd(P_U, g, W_U, n0)
     snr_n = R.snr_constant_psd(P_U, g, W_U, n0)
-    _close(snr_j, snr_n, rtol=1e-4)
-    k = _f32(rng.integers(0, 30, N_RANDOM))
-    _close(C.shared_rate(W_U, _f32(snr_n), k), R.shared_rate(W_U, _f32(snr_n), k), rtol=1e-4)
+    assert_close(snr_j, snr_n, rtol=1e-4)
+    k = as_f32(rng.integers(0, 30, N_RANDOM))
+    assert_close(C.shared_rate(W_U, as_f32(snr_n), k), R.shared_rate(W_U, as_f32(snr_n), k), rtol=1e-4)
 
 
 def test_random_liu_parameters():
-    rng = _rng("liu-params")
-    theta = _f32(rng.uniform(-10.0, 90.0, N_RANDOM))
-    b1 = _f32(rng.uniform(0.05, 1.0, N_RANDOM))
-    b2 = _f32(rng.uniform(0.05, 1.0, N_RANDOM))
-    zeta = _f32(rng.uniform(0.0, 20.0, N_RANDOM))
+    rng = case_rng("liu-params")
+    theta = as_f32(rng.uniform(-10.0, 90.0, N_RANDOM))
+    b1 = as_f32(rng.uniform(0.05, 1.0, N_RANDOM))
+    b2 = as_f32(rng.uniform(0.05, 1.0, N_RANDOM))
+    zeta = as_f32(rng.uniform(0.0, 20.0, N_RANDOM))
     theta[:32] = zeta[:32]  # theta = zeta exactly
-    _close(
+    assert_close(
         C.los_probability_liu(theta, b1, b2, zeta),
         R.los_probability_liu(theta, b1, b2, zeta),
         rtol=1e-4,
@@ -137,53 +137,53 @@ def test_random_liu_parameters():
 
 
 def test_random_air_to_ground_parameters():
-    rng = _rng("a2g-params")
-    d = _f32(rng.uniform(1.0, 3000.0, N_RANDOM))
-    p = _f32(rng.uniform(0.0, 1.0, N_RANDOM))
-    fc = _f32(rng.uniform(0.7e9, 6e9, N_RANDOM))
-    alpha = _f32(rng.uniform(2.0, 4.0, N_RANDOM))
-    mu_l = _f32(10 ** rng.uniform(0.0, 0.5, N_RANDOM))
-    mu_n = _f32(10 ** rng.uniform(1.0, 3.5, N_RANDOM))
-    _close(
+    rng = case_rng("a2g-params")
+    d = as_f32(rng.uniform(1.0, 3000.0, N_RANDOM))
+    p = as_f32(rng.uniform(0.0, 1.0, N_RANDOM))
+    fc = as_f32(rng.uniform(0.7e9, 6e9, N_RANDOM))
+    alpha = as_f32(rng.uniform(2.0, 4.0, N_RANDOM))
+    mu_l = as_f32(10 ** rng.uniform(0.0, 0.5, N_RANDOM))
+    mu_n = as_f32(10 ** rng.uniform(1.0, 3.5, N_RANDOM))
+    assert_close(
         C.air_to_ground_gain(d, p, fc, alpha, mu_l, mu_n),
         R.air_to_ground_gain(d, p, fc, alpha, mu_l, mu_n),
         rtol=2e-4,  # d^alpha with alpha up to 4 amplifies float32 rounding of log d
     )
-    _close(C.free_space_constant(fc), R.free_space_constant(fc), rtol=1e-5)
+    assert_close(C.free_space_constant(fc), R.free_space_constant(fc), rtol=1e-5)
 
 
 def test_random_outage():
-    rng = _rng("outage")
-    rate = _f32(rng.uniform(0.0, 1e9, N_RANDOM))
-    snr = _f32(10 ** rng.uniform(-3.0, 3.0, N_RANDOM))
+    rng = case_rng("outage")
+    rate = as_f32(rng.uniform(0.0, 1e9, N_RANDOM))
+    snr = as_f32(10 ** rng.uniform(-3.0, 3.0, N_RANDOM))
     snr[:64] = 1.0  # exactly at the threshold: carries
     snr[64:128] = np.nextafter(np.float32(1.0), np.float32(0.0))  # just below: outage
     np.testing.assert_array_equal(
-        _np(C.apply_outage(rate, snr, GAMMA_TH)), R.apply_outage(rate, snr, GAMMA_TH)
+        as_f64(C.apply_outage(rate, snr, GAMMA_TH)), R.apply_outage(rate, snr, GAMMA_TH)
     )
 
 
 def _random_rates(rng, n=N_RANDOM):
     rate = np.concatenate([10 ** rng.uniform(0.0, 9.0, n // 2), rng.uniform(0.0, 1e9, n - n // 2)])
     rate[:16] = 0.0
-    return _f32(rate)
+    return as_f32(rate)
 
 
 def test_random_qoe():
-    rng = _rng("qoe")
+    rng = case_rng("qoe")
     rate = _random_rates(rng)
     served = rate >= 1.0  # the JAX delay floors the rate at 1 bit/s
-    _close(C.page_load_delay_s(rate[served]), R.page_load_delay_s(rate[served]), rtol=1e-4)
-    _close(C.mos_from_rate(rate), R.mos_from_rate(rate), rtol=1e-4, atol=1e-6)
-    delay = _f32(10 ** rng.uniform(-2.0, 4.0, N_RANDOM))
-    _close(C.mos_from_delay(delay), R.mos_from_delay(delay), rtol=1e-5)
+    assert_close(C.page_load_delay_s(rate[served]), R.page_load_delay_s(rate[served]), rtol=1e-4)
+    assert_close(C.mos_from_rate(rate), R.mos_from_rate(rate), rtol=1e-4, atol=1e-6)
+    delay = as_f32(10 ** rng.uniform(-2.0, 4.0, N_RANDOM))
+    assert_close(C.mos_from_delay(delay), R.mos_from_delay(delay), rtol=1e-5)
     # Non-default web-page parameters.
-    rtt = _f32(rng.uniform(0.01, 0.5, N_RANDOM))
-    fs = _f32(10 ** rng.uniform(5.0, 8.0, N_RANDOM))
-    mss = _f32(rng.uniform(4000.0, 12000.0, N_RANDOM))
-    c1 = _f32(rng.uniform(0.5, 2.0, N_RANDOM))
-    c2 = _f32(rng.uniform(3.0, 6.0, N_RANDOM))
-    _close(
+    rtt = as_f32(rng.uniform(0.01, 0.5, N_RANDOM))
+    fs = as_f32(10 ** rng.uniform(5.0, 8.0, N_RANDOM))
+    mss = as_f32(rng.uniform(4000.0, 12000.0, N_RANDOM))
+    c1 = as_f32(rng.uniform(0.5, 2.0, N_RANDOM))
+    c2 = as_f32(rng.uniform(3.0, 6.0, N_RANDOM))
+    assert_close(
         C.mos_from_rate(rate, rtt, fs, mss, c1, c2),
         R.mos_from_rate(rate, rtt, fs, mss, c1, c2),
         rtol=1e-4,
@@ -193,7 +193,7 @@ def test_random_qoe():
 
 def _random_association_inputs(rng, batch=64, aps=6, vehicles=40):
     # Quantised SNRs create many exact ties; some values sit exactly at the threshold.
-    snr = _f32(rng.choice([0.0, 0.5, 1.0, 2.0, 4.0, 8.0], size=(batch, aps, vehicles)))
+    snr = as_f32(rng.choice([0.0, 0.5, 1.0, 2.0, 4.0, 8.0], size=(batch, aps, vehicles)))
     eligible = rng.random((batch, aps, vehicles)) < 0.6
     eligible[:, :, :5] = False  # all-ineligible columns
     eligible[:8] = True
@@ -201,26 +201,26 @@ def _random_association_inputs(rng, batch=64, aps=6, vehicles=40):
 
 
 def test_random_association():
-    rng = _rng("assoc")
+    rng = case_rng("assoc")
     snr, eligible = _random_association_inputs(rng)
-    got = _np(C.associate_max_snr(snr, eligible, GAMMA_TH))
+    got = as_f64(C.associate_max_snr(snr, eligible, GAMMA_TH))
     want = R.associate_max_snr(snr, eligible, GAMMA_TH)
     np.testing.assert_array_equal(got, want)
     # Continuous SNRs (no ties).
-    snr = _f32(10 ** rng.uniform(-2.0, 4.0, snr.shape))
-    got = _np(C.associate_max_snr(snr, eligible, GAMMA_TH))
+    snr = as_f32(10 ** rng.uniform(-2.0, 4.0, snr.shape))
+    got = as_f64(C.associate_max_snr(snr, eligible, GAMMA_TH))
     np.testing.assert_array_equal(got, R.associate_max_snr(snr, eligible, GAMMA_TH))
 
 
 def test_random_slot_metrics():
-    rng = _rng("slot")
+    rng = case_rng("slot")
     snr, eligible = _random_association_inputs(rng)
     present = rng.random((snr.shape[0], snr.shape[-1])) < 0.7
     present[:4] = False  # nobody present
     assoc = R.associate_max_snr(snr, eligible, GAMMA_TH)
-    mos = _f32(rng.uniform(1.0, 4.5, present.shape))
-    got = C.slot_metrics(mos, present, _f32(assoc))
+    mos = as_f32(rng.uniform(1.0, 4.5, present.shape))
+    got = C.slot_metrics(mos, present, as_f32(assoc))
     want = R.slot_metrics(mos, present, assoc)
     assert set(want) == set(SLOT_FIELDS)
     for name in SLOT_FIELDS:
-        _close(getattr(got, name), want[name], rtol=1e-5, atol=1e-6)
+        assert_close(getattr(got, name), want[name], rtol=1e-5, atol=1e-6)

@@ -5,13 +5,12 @@
 * 3GPP TR 36.777 Annex B (UMa-AV / UMi-AV / RMa-AV): LoS probability (Table B-1) and LoS / NLoS
   path loss (Table B-2) at hand-computed points, the arithmetic written out;
 * Liu et al. (IEEE TVT 2019) / the paper's Eq. (4)-(5): unchanged (b1 = 0.36, b2 = 0.21);
-* JAX (float32) against the NumPy reference, hypothesis properties, finite gradients at the
-  validity edges, and ConfigError at the configuration boundary.
+* JAX (float32) against the NumPy reference and ConfigError at the configuration boundary;
+  hypothesis properties and finite gradients at the validity edges: ``test_channel_sources_properties.py``.
 """
 
 from __future__ import annotations
 
-import functools
 import inspect
 import math
 
@@ -19,9 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
-from test_channel import _HYP, _all_finite, _close, _f32, _rng
+from channel_cases import as_f32, assert_close, case_rng
 
 from jaxmec import channel as C
 from jaxmec.errors import ConfigError
@@ -125,7 +122,7 @@ AL_HOURANI_POINTS = [
 def test_al_hourani_path_loss_hand_computed(m, preset, d, theta, carrier, want):
     params = C.AL_HOURANI_PRESETS[preset]
     assert abs(float(m.al_hourani_path_loss_db(d, theta, *params, carrier)) - want) < 2e-3
-    _close(m.al_hourani_gain(d, theta, *params, carrier), 10 ** (-want / 10), rtol=5e-4)
+    assert_close(m.al_hourani_gain(d, theta, *params, carrier), 10 ** (-want / 10), rtol=5e-4)
 
 
 def test_al_hourani_coverage_radius_inverts_the_path_loss():
@@ -133,7 +130,7 @@ def test_al_hourani_coverage_radius_inverts_the_path_loss():
     theta = np.array([5.0, 20.0, 42.44, 70.0], np.float32)
     radius = np.asarray(C.al_hourani_coverage_radius_m(110.0, theta, *params))
     d = radius / np.cos(np.radians(theta))
-    _close(C.al_hourani_path_loss_db(d, theta, *params), np.full(4, 110.0), rtol=1e-5)
+    assert_close(C.al_hourani_path_loss_db(d, theta, *params), np.full(4, 110.0), rtol=1e-5)
 
 
 # ----------------------------------------------------------------------------
@@ -207,7 +204,7 @@ def test_tr36777_path_loss_hand_computed(m, scenario, h, d2d, pl_los, pl_nlos):
     assert abs(float(m.tr36777_nlos_path_loss_db(d3d, h, 2e9, scenario)) - pl_nlos) < 2e-3
     p = float(R.tr36777_los_probability(d2d, h, scenario))
     want = p * 10 ** (-pl_los / 10) + (1 - p) * 10 ** (-pl_nlos / 10)
-    _close(m.tr36777_gain(d2d, d3d, h, 2e9, scenario), want, rtol=5e-4)
+    assert_close(m.tr36777_gain(d2d, d3d, h, 2e9, scenario), want, rtol=5e-4)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
@@ -219,40 +216,44 @@ def test_tr36777_branch_edges(m):
     assert abs(float(m.tr36777_los_path_loss_db(1000.0, 300.0, 2e9, "rma")) - 98.46237) < 2e-3
     # Heights are clamped to the aerial range: UMa-AV's P_LoS reads 5 m and 10 m as 22.5 m, its NLoS
     # formula (valid for 10 < h <= 100 m) reads 5 m as 10 m; UMi-AV reads 500 m as 300 m, RMa-AV 1 m as 10 m.
-    _close(m.tr36777_los_probability(300.0, 5.0, "uma"), m.tr36777_los_probability(300.0, 22.5, "uma"))
+    assert_close(m.tr36777_los_probability(300.0, 5.0, "uma"), m.tr36777_los_probability(300.0, 22.5, "uma"))
     for low, high, scenario in ((5.0, 10.0, "uma"), (500.0, 300.0, "umi"), (1.0, 10.0, "rma")):
-        _close(m.tr36777_los_probability(300.0, low, scenario), m.tr36777_los_probability(300.0, high, scenario))
-        _close(m.tr36777_gain(300.0, 320.0, low, 2e9, scenario), m.tr36777_gain(300.0, 320.0, high, 2e9, scenario))
+        assert_close(m.tr36777_los_probability(300.0, low, scenario),
+                     m.tr36777_los_probability(300.0, high, scenario))
+        assert_close(m.tr36777_gain(300.0, 320.0, low, 2e9, scenario),
+                     m.tr36777_gain(300.0, 320.0, high, 2e9, scenario))
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_tr36777_matches_reference_on_random_inputs(scenario):
-    rng = _rng("tr36777" + scenario)
+    rng = case_rng("tr36777" + scenario)
     n = 4096
-    h = _f32(rng.uniform(1.0, 400.0, n))  # beyond the range on both sides: clamped alike
-    d2d = _f32(rng.uniform(0.0, 5000.0, n))
+    h = as_f32(rng.uniform(1.0, 400.0, n))  # beyond the range on both sides: clamped alike
+    d2d = as_f32(rng.uniform(0.0, 5000.0, n))
     d2d[:16] = 0.0
-    d3d = _f32(np.hypot(d2d, h - H_VEH))
-    carrier = _f32(rng.uniform(0.7e9, 6e9, n))
-    _close(C.tr36777_los_probability(d2d, h, scenario), R.tr36777_los_probability(d2d, h, scenario),
-           rtol=1e-5, atol=1e-6)
-    _close(C.tr36777_los_path_loss_db(d3d, h, carrier, scenario), R.tr36777_los_path_loss_db(d3d, h, carrier, scenario),
-           rtol=1e-5)
-    _close(C.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario),
-           R.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario), rtol=1e-5)
-    _close(C.tr36777_gain(d2d, d3d, h, carrier, scenario), R.tr36777_gain(d2d, d3d, h, carrier, scenario), rtol=2e-4)
+    d3d = as_f32(np.hypot(d2d, h - H_VEH))
+    carrier = as_f32(rng.uniform(0.7e9, 6e9, n))
+    assert_close(C.tr36777_los_probability(d2d, h, scenario), R.tr36777_los_probability(d2d, h, scenario),
+                 rtol=1e-5, atol=1e-6)
+    assert_close(C.tr36777_los_path_loss_db(d3d, h, carrier, scenario),
+                 R.tr36777_los_path_loss_db(d3d, h, carrier, scenario), rtol=1e-5)
+    assert_close(C.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario),
+                 R.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario), rtol=1e-5)
+    assert_close(C.tr36777_gain(d2d, d3d, h, carrier, scenario), R.tr36777_gain(d2d, d3d, h, carrier, scenario),
+                 rtol=2e-4)
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_al_hourani_matches_reference_on_random_inputs(preset):
-    rng = _rng("al-hourani" + preset)
-    d = _f32(rng.uniform(1.0, 5000.0, 4096))
-    theta = _f32(rng.uniform(0.0, 90.0, 4096))
-    carrier = _f32(rng.uniform(0.7e9, 6e9, 4096))
+    rng = case_rng("al-hourani" + preset)
+    d = as_f32(rng.uniform(1.0, 5000.0, 4096))
+    theta = as_f32(rng.uniform(0.0, 90.0, 4096))
+    carrier = as_f32(rng.uniform(0.7e9, 6e9, 4096))
     params = C.AL_HOURANI_PRESETS[preset]
-    _close(C.al_hourani_path_loss_db(d, theta, *params, carrier), R.al_hourani_path_loss_db(d, theta, *params, carrier),
-           rtol=1e-6)
-    _close(C.al_hourani_gain(d, theta, *params, carrier), R.al_hourani_gain(d, theta, *params, carrier), rtol=1e-4)
+    assert_close(C.al_hourani_path_loss_db(d, theta, *params, carrier),
+                 R.al_hourani_path_loss_db(d, theta, *params, carrier), rtol=1e-6)
+    assert_close(C.al_hourani_gain(d, theta, *params, carrier), R.al_hourani_gain(d, theta, *params, carrier),
+                 rtol=1e-4)
 
 
 def test_scenario_name_is_checked():
@@ -267,10 +268,10 @@ def test_liu_defaults_are_the_published_parameters():
     p = PhysicalParams()
     assert (p.liu_b1, p.liu_b2, p.liu_zeta_deg) == (0.36, 0.21, 0.0)
     params = make_params(make_synthetic_trace(seed=0, num_seeds=1, num_frames=2, num_slots=4))
-    _close(params.mu_los, 10**0.3, rtol=1e-6)
-    _close(params.mu_nlos, 10**2.3, rtol=1e-6)
-    _close(params.eta_los_db, 3.0, rtol=1e-6)
-    _close(params.eta_nlos_db, 23.0, rtol=1e-6)
+    assert_close(params.mu_los, 10**0.3, rtol=1e-6)
+    assert_close(params.mu_nlos, 10**2.3, rtol=1e-6)
+    assert_close(params.eta_los_db, 3.0, rtol=1e-6)
+    assert_close(params.eta_nlos_db, 23.0, rtol=1e-6)
 
 
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
@@ -284,108 +285,7 @@ def test_liu_gain_unchanged(m, horizontal, height):
     want = 1.0 / (k0 * d**2 * (p * 10**0.3 + (1 - p) * 10**2.3))
     got = m.air_to_ground_gain(m.distance_3d(horizontal, height), m.los_probability_liu(m.elevation_deg(horizontal,
                                                                                                         height)))
-    _close(got, want, rtol=2e-4)
-
-
-# ----------------------------------------------------------------------------
-# Properties (hypothesis) and gradients
-# ----------------------------------------------------------------------------
-_tr_p = {s: jax.jit(functools.partial(C.tr36777_los_probability, scenario=s)) for s in SCENARIOS}
-_tr_g = {s: jax.jit(functools.partial(C.tr36777_gain, scenario=s)) for s in SCENARIOS}
-_ah_p = jax.jit(C.los_probability_al_hourani)
-_ah_pl = jax.jit(C.al_hourani_path_loss_db)
-
-
-@_HYP
-@given(preset=st.sampled_from(PRESETS), t1=st.floats(0.0, 90.0), t2=st.floats(0.0, 90.0))
-def test_al_hourani_p_los_monotone_in_elevation(preset, t1, t2):
-    lo, hi = sorted((t1, t2))
-    a, b, _, _ = C.AL_HOURANI_PRESETS[preset]
-    assert 0.0 <= float(_ah_p(lo, a, b)) <= float(_ah_p(hi, a, b)) <= 1.0
-
-
-@_HYP
-@given(scenario=st.sampled_from(SCENARIOS), h=st.floats(1.0, 400.0), t1=st.floats(0.5, 90.0),
-       t2=st.floats(0.5, 90.0))
-def test_tr36777_p_los_monotone_in_elevation(scenario, h, t1, t2):
-    # At a fixed UAV height a higher elevation is a shorter horizontal distance.
-    lo, hi = sorted((t1, t2))
-    far, near = (h - H_VEH) / math.tan(math.radians(lo)), (h - H_VEH) / math.tan(math.radians(hi))
-    assert 0.0 <= float(_tr_p[scenario](far, h)) <= float(_tr_p[scenario](near, h)) + 1e-6 <= 1.0 + 1e-6
-
-
-@_HYP
-@given(scenario=st.sampled_from(SCENARIOS), d2d=st.floats(0.0, 8000.0), h1=st.floats(1.0, 400.0),
-       h2=st.floats(1.0, 400.0))
-def test_tr36777_p_los_non_decreasing_in_height(scenario, d2d, h1, h2):
-    lo, hi = sorted((h1, h2))
-    assert float(_tr_p[scenario](d2d, lo)) <= float(_tr_p[scenario](d2d, hi)) + 1e-6
-
-
-@_HYP
-@given(model=st.sampled_from(["al-hourani/" + p for p in PRESETS] + SCENARIOS), h=st.floats(10.0, 300.0),
-       r1=st.floats(0.0, 5000.0), r2=st.floats(0.0, 5000.0))
-def test_path_loss_increasing_with_distance_at_fixed_height(model, h, r1, r2):
-    lo, hi = sorted((r1, r2))
-
-    def loss(r):
-        d3d = math.hypot(r, h - H_VEH)
-        if model.startswith("al-hourani/"):
-            theta = math.degrees(math.atan2(h - H_VEH, r))
-            return float(_ah_pl(d3d, theta, *C.AL_HOURANI_PRESETS[model.split("/")[1]]))
-        return -10.0 * math.log10(float(_tr_g[model](r, d3d, h)))
-
-    assert loss(hi) >= loss(lo) - 1e-3
-    if hi > lo + 50.0:
-        assert loss(hi) > loss(lo)
-
-
-GRAD_EDGES = [
-    # Al-Hourani: elevation at 0 and 90 deg, the 1 m distance clamp.
-    ("al_hourani_gain", (1.0, 0.0, 9.61, 0.16, 1.0, 20.0, 2e9)),
-    ("al_hourani_gain", (100.0, 90.0, 27.23, 0.08, 2.3, 34.0, 2e9)),
-    ("al_hourani_gain", (0.0, 45.0, 4.88, 0.43, 0.1, 21.0, 2e9)),
-    ("al_hourani_path_loss_db", (0.5, 90.0, 12.08, 0.11, 1.6, 23.0, 2e9)),
-    ("al_hourani_coverage_radius_m", (110.0, 0.0, 9.61, 0.16, 1.0, 20.0, 2e9)),
-    ("al_hourani_coverage_radius_m", (110.0, 90.0, 9.61, 0.16, 1.0, 20.0, 2e9)),
-]
-TR_GRAD_EDGES = [
-    # (d_2D, d_3D, h): heights at and beyond the TR's limits, d_2D = 0 and = d1 (UMa h = 50: 81.526 m).
-    (0.0, 0.0, 1.0),
-    (0.0, 20.0, 22.5),
-    (81.5262, 94.8, 50.0),
-    (500.0, 510.0, 10.0),
-    (500.0, 510.0, 40.0),
-    (500.0, 510.0, 100.0),
-    (500.0, 600.0, 300.0),
-    (500.0, 600.0, 400.0),
-    (1e4, 1e4, 150.0),
-]
-
-
-@pytest.mark.parametrize("case", GRAD_EDGES, ids=[f"{n}{i}" for i, (n, _) in enumerate(GRAD_EDGES)])
-def test_al_hourani_grad_finite_at_edges(case):
-    name, args = case
-    fn = getattr(C, name)
-    args = tuple(jnp.float32(a) for a in args)
-    grads = jax.grad(lambda *a: jnp.sum(fn(*a)), argnums=tuple(range(len(args))))(*args)
-    assert _all_finite(grads), grads
-
-
-@pytest.mark.parametrize("scenario", SCENARIOS)
-def test_tr36777_grad_finite_at_edges(scenario):
-    fns = {
-        "gain": lambda d2, d3, h: jnp.log(C.tr36777_gain(d2, d3, h, 2e9, scenario)),
-        "p_los": lambda d2, d3, h: C.tr36777_los_probability(d2, h, scenario),
-        "los": lambda d2, d3, h: C.tr36777_los_path_loss_db(d3, h, 2e9, scenario),
-        "nlos": lambda d2, d3, h: C.tr36777_nlos_path_loss_db(d3, h, 2e9, scenario),
-    }
-    for name, fn in fns.items():
-        grad = jax.jit(jax.grad(fn, argnums=(0, 1, 2)))
-        for point in TR_GRAD_EDGES:
-            g = grad(*(jnp.float32(x) for x in point))
-            assert _all_finite(g), (name, point, g)
-            assert np.isfinite(float(fn(*point))), (name, point)
+    assert_close(got, want, rtol=2e-4)
 
 
 # ----------------------------------------------------------------------------

@@ -2,14 +2,14 @@
 
 Every network here is generated in the test with SUMO's own tools (netgenerate ``--spider`` and
 ``--rand`` of two sizes, ``--grid``) or written as a small OpenStreetMap file; durations are
-short (10 min) so that the calibrations, builds and checks stay fast.
+short (10 min) so that the calibrations, builds and checks stay fast. The health detector (stuck
+vehicles, overflow, the gridlock measures, ``--strict``) is tested in test_traces_health.py.
 """
 
 from __future__ import annotations
 
 import bz2
 import gzip
-import json
 import math
 import re
 import shutil
@@ -18,41 +18,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from generated_nets import generated_nets, netgenerate
 
 from jaxmec.commands import main
 from jaxmec.errors import ConfigError, TraceError
 from jaxmec.traces import TraceBank, load
-from jaxmec.traces.build import LEGACY_CONFIG, BuildConfig, build, config_from_meta
+from jaxmec.traces.build import BuildConfig, build, config_from_meta
 from jaxmec.traces.calibrate import calibrate_period, default_target, next_period
-from jaxmec.traces.health import assess, longest_stops, problems
+from jaxmec.traces.health import assess, problems
 from jaxmec.traces.network import read_net
-from jaxmec.traces.sumo_tools import run_tool
 
 SHORT = {"duration_s": 600.0, "warmup_s": 120.0, "dt_s": 10.0}
 SHORT_ARGS = ["--duration", "600", "--warmup", "120", "--no-progress"]
-#: The deliberate jam: uniform demand, 8 min recorded.
-JAM = {"duration_s": 480.0, "warmup_s": 120.0, "hotspots": "none"}
-
-
-def _netgenerate(out: Path, *args: str) -> Path:
-    run_tool("netgenerate", [*args, "--seed", "0", "--no-warnings", "true", "--output-file", str(out)])
-    return out
 
 
 @pytest.fixture(scope="module")
 def nets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Generated networks: spider (~450 m), rand of two sizes (~450 m, ~800 m), a 3 x 3 grid."""
-    d = tmp_path_factory.mktemp("nets")
-    return {
-        "spider": _netgenerate(d / "spider.net.xml", "--spider", "--spider.arm-number", "5",
-                               "--spider.circle-number", "3", "--spider.space-radius", "80"),
-        "rand_small": _netgenerate(d / "rand_small.net.xml", "--rand", "--rand.iterations", "30",
-                                   "--rand.min-distance", "60", "--rand.max-distance", "120"),
-        "rand_large": _netgenerate(d / "rand_large.net.xml", "--rand", "--rand.iterations", "60",
-                                   "--rand.min-distance", "60", "--rand.max-distance", "120"),
-        "grid": _netgenerate(d / "grid.net.xml", "--grid", "--grid.number", "3",
-                             "--grid.length", "100"),
-    }
+    """The generated networks of :func:`generated_nets.generated_nets`."""
+    return generated_nets(tmp_path_factory.mktemp("nets"))
 
 
 def _osm_grid(n: int, highway: str = "residential") -> str:
@@ -222,7 +205,7 @@ def test_no_passenger_roads_keeps_a_clear_error(tmp_path: Path) -> None:
     osm.write_text(_osm_grid(3, highway="footway"))
     with pytest.raises(TraceError, match=r"paths\.osm has no roads that allow 'passenger'"):
         build(BuildConfig(scenario=None, osm=str(osm), **SHORT), progress=False)
-    net = _netgenerate(tmp_path / "walk.net.xml", "--grid", "--grid.number", "2",
+    net = netgenerate(tmp_path / "walk.net.xml", "--grid", "--grid.number", "2",
                        "--default.allow", "pedestrian")
     with pytest.raises(TraceError, match=r"walk\.net\.xml has no lanes that allow 'passenger'"):
         build(BuildConfig(scenario=None, net=str(net), **SHORT), progress=False)
@@ -264,145 +247,6 @@ def test_relative_paths_work(nets: dict[str, Path], tmp_path: Path, monkeypatch:
             "-o", "g.npz"]
     assert main(argv) == 0
     assert load(tmp_path / "g.npz").present.any() and (tmp_path / "work" / "trips_s0.rou.xml").is_file()
-
-
-# ---------------------------------------------------------------- detector
-
-
-def _bank(vehicle_ids: np.ndarray, speeds: np.ndarray, dt: float = 10.0, m_over: int = 0,
-          spare_slot: bool = True) -> TraceBank:
-    """A one-seed bank of ``vehicle_ids``/``speeds [T, M]`` (plus one always-empty slot)."""
-    ids, speeds = np.asarray(vehicle_ids), np.asarray(speeds)
-    if spare_slot:
-        ids = np.concatenate([ids, np.full((len(ids), 1), -1)], axis=1)
-        speeds = np.concatenate([speeds, np.zeros((len(speeds), 1))], axis=1)
-    ids = np.asarray(ids, np.int32)[None]
-    S, T, M = ids.shape
-    present = ids >= 0
-    return TraceBank(
-        positions=np.zeros((S, T, M, 2), np.float32), present=present,
-        speeds=np.where(present, np.asarray(speeds, np.float32)[None], 0).astype(np.float32),
-        vehicle_ids=ids, block_density=np.zeros((S, T, 1), np.float32),
-        block_centres=np.zeros((1, 2), np.float32), block_lane_length=np.ones(1, np.float32),
-        overflow=np.asarray([m_over], np.int32), area=np.ones(2, np.float32) * 100,
-        bs_position=np.ones(2, np.float32) * 50, road_segments=np.zeros((0, 2, 2), np.float32),
-        dt_s=dt, meta_json=json.dumps({"schema_version": 1}),
-    )
-
-
-def test_stuck_detector_counts_consecutive_still_frames_per_vehicle() -> None:
-    """31 still frames of 10 s = 300 s -> stuck; 30 frames (290 s) -> not; a new vehicle in
-    the same slot starts a new run; a moving frame resets it."""
-    T = 40
-    ids = np.full((T, 3), -1)
-    speeds = np.ones((T, 3))
-    ids[:31, 0] = 0
-    speeds[:31, 0] = 0.0  # vehicle 0 still for 31 frames
-    ids[:30, 1] = 1
-    speeds[:30, 1] = 0.05  # vehicle 1 still (< 0.1 m/s) for 30 frames
-    ids[30:, 1] = 2
-    speeds[30:, 1] = 0.0  # vehicle 2 takes slot 1: 10 still frames only
-    ids[:, 2] = 3
-    speeds[:, 2] = 0.0
-    speeds[20, 2] = 0.5  # vehicle 3 moves once: runs of 20 and 19 frames
-    seen, secs = longest_stops(ids, speeds, ids >= 0, 10.0)
-    assert seen.tolist() == [0, 1, 2, 3]
-    assert secs.tolist() == [300.0, 290.0, 90.0, 190.0]
-    report = assess(_bank(ids, speeds))
-    assert (report["stuck_vehicles"], report["vehicles"]) == (1, 4)
-    assert report["stuck_share"] == 0.25 and report["longest_stop_s"] == 300.0
-    assert any("25.0% of the vehicles" in p for p in problems(report))
-    lenient = assess(_bank(ids, speeds), stuck_time_s=400.0)
-    assert lenient["stuck_vehicles"] == 0 and problems(lenient) == []
-    strict_speed = assess(_bank(ids, speeds), stuck_speed_mps=0.01, stuck_time_s=200.0)
-    assert strict_speed["stuck_vehicles"] == 1, "vehicle 1 at 0.05 m/s is not still below 0.01"
-
-
-def test_detector_overflow_full_frames_and_target() -> None:
-    ids = np.arange(20).reshape(10, 2)
-    report = assess(_bank(ids, np.ones((10, 2)), m_over=5, spare_slot=False))
-    assert report["overflow"] == 5 and report["full_frame_share"] == 1.0
-    assert report["in_area_mean"] == 2.5 and report["present_mean"] == 2.0
-    msgs = problems(report, target_vehicles=2.0)
-    assert len(msgs) == 3  # overflow, full frames, 25% off the target
-    assert any("--max-slots" in m and "5 vehicle-frames" in m for m in msgs)
-    assert any("+25% off the target --vehicles 2" in m for m in msgs)
-    half = assess(_bank(np.where(ids < 10, ids, -1), np.ones((10, 2)), spare_slot=False))
-    assert half["full_frame_share"] == 0.5
-    assert len(problems(half)) == 1 and "50.0% of the frames hold all slots" in problems(half)[0]
-    assert problems(assess(_bank(ids, np.ones((10, 2))))) == []  # never full, nothing lost
-
-
-@pytest.fixture(scope="module")
-def jammed(nets: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> TraceBank:
-    """rand_small without the measures at one trip every 0.3 s: a gridlock."""
-    cfg = BuildConfig(scenario=None, net=str(nets["rand_small"]), insertion_period_s=0.3,
-                      anti_gridlock="off", max_slots=64, **JAM)
-    return build(cfg, progress=False)
-
-
-def test_gridlocked_bank_is_flagged(jammed: TraceBank) -> None:
-    report = jammed.meta["health"]
-    assert report["stuck_share"] > 0.10 and report["overflow"] > 0
-    msgs = problems(report, gridlock_measures=False)
-    assert any("stood still" in m and "--anti-gridlock on" in m for m in msgs)
-    assert any("overflowed" in m for m in msgs)
-
-
-def test_measures_cap_vehicles_at_m_and_keep_traffic_moving(nets: dict[str, Path]) -> None:
-    """The same demand with the measures: SUMO never has more than M vehicles (no overflow),
-    nothing stands still for 5 min, and the saturation is still reported (full frames)."""
-    cfg = BuildConfig(scenario=None, net=str(nets["rand_small"]), insertion_period_s=0.3,
-                      max_slots=64, **JAM)
-    bank = build(cfg, progress=False)
-    meta = bank.meta
-    assert meta["anti_gridlock"]["enabled"]
-    assert "--device.rerouting.probability" in meta["sumo_options"]
-    i = meta["sumo_options"].index("--max-num-vehicles")
-    assert meta["sumo_options"][i + 1] == "64"
-    report = meta["health"]
-    assert report["overflow"] == 0 and report["stuck_share"] < 0.02
-    assert any("hold all slots" in m for m in problems(report))
-
-
-def test_strict_refuses_and_keeps_the_old_file(
-    nets: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture
-) -> None:
-    out = tmp_path / "tiny.npz"
-    out.write_bytes(b"old bank")
-    argv = ["traces", "build", "--net", str(nets["spider"]), "--period", "1", "--max-slots", "4",
-            "--anti-gridlock", "off", "--duration", "200", "--warmup", "60", "--hotspots", "none",
-            "--no-progress",
-            "-o", str(out)]
-    assert main([*argv, "--strict"]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("jaxmec: error: --strict") and "overflowed" in err and "limit 0" in err
-    assert out.read_bytes() == b"old bank"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.npz"]
-    fresh = tmp_path / "fresh.npz"
-    assert main([*argv[:-1], str(fresh), "--strict"]) == 2 and not fresh.exists()
-    capsys.readouterr()
-    assert main(argv) == 0  # without --strict: written, with a warning on stderr
-    captured = capsys.readouterr()
-    assert "jaxmec: warning:" in captured.err and "--max-slots" in captured.err
-    assert "health: WARNING" in captured.out
-    assert load(out).num_slots == 4
-
-
-def test_shipped_banks_are_healthy_and_old_metadata_rebuilds_the_old_way(
-    capsys: pytest.CaptureFixture,
-) -> None:
-    for name in ("grid10", "berlin"):
-        bank = load(name)
-        assert "health" not in bank.meta and "anti_gridlock" not in bank.meta["config"]
-        report = assess(bank)
-        assert problems(report) == [] and report["teleports"] == 0
-        cfg = config_from_meta(bank.meta)
-        assert cfg.anti_gridlock == LEGACY_CONFIG["anti_gridlock"] == "off"
-        assert not cfg.gridlock_measures and cfg.target_vehicles is None
-        assert main(["traces", "info", name]) == 0
-        out = capsys.readouterr().out
-        assert "health: stuck" in out and "gridlock measures: off" in out and "health: ok" in out
 
 
 # ---------------------------------------------------------------- flags
@@ -477,7 +321,7 @@ def test_cli_help_documents_the_new_flags(capsys: pytest.CaptureFixture) -> None
 def test_full_hour_on_a_generated_city_size_network(tmp_path: Path) -> None:
     """The shipped banks' shape (1 h, dt 10 s, M 128) on a 1.2 km spider with lights:
     --vehicles 100 lands within 15% over two seeds and the bank passes the health check."""
-    net = _netgenerate(tmp_path / "spider.net.xml", "--spider", "--spider.arm-number", "8",
+    net = netgenerate(tmp_path / "spider.net.xml", "--spider", "--spider.arm-number", "8",
                        "--spider.circle-number", "6", "--spider.space-radius", "100",
                        "--spider.omit-center", "--default-junction-type", "traffic_light",
                        "--tls.default-type", "actuated")
