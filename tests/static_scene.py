@@ -1,7 +1,8 @@
 """The tiny static scene of the baseline tests (a helper module, not collected by pytest).
 
 A *static* synthetic trace (vehicles that never move, all present) on a 4 x 4 x 1 lattice, where the best
-UAV positions can be found by brute force; test_baselines.py and test_oracle_and_references.py use it.
+UAV positions can be found by brute force; test_baselines.py and test_oracle_and_references.py use it,
+through the fixtures ``scene1``, ``scene2`` and ``brute1`` of conftest.py.
 """
 
 from __future__ import annotations

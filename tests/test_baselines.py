@@ -1,8 +1,8 @@
 """Baselines: tabular Q-learning and opponent modelling, their shared interface; the reference policies,
 the oracle and deployment search are in test_oracle_and_references.py.
 
-Everything runs on tiny scenes: a *static* synthetic trace (vehicles that never move, all
-present) on a 4 x 4 x 1 lattice, where the best UAV positions can be found by brute force.
+The scenes are in static_scene.py, their module-scoped fixtures (``scene1``, ``scene2``, ``brute1``) in
+conftest.py.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from static_scene import brute_force_one_uav, static_env
 
 from jaxmec.agents import deployment_search as deployment
 from jaxmec.agents import om_qlearning as om
@@ -23,21 +22,6 @@ from jaxmec.agents.base import TRAINING_METRICS
 from jaxmec.env import EnvConfig
 from jaxmec.errors import ConfigError
 from jaxmec.sim import lattice
-
-
-@pytest.fixture(scope="module")
-def scene1():
-    return static_env(1)
-
-
-@pytest.fixture(scope="module")
-def scene2():
-    return static_env(2)
-
-
-@pytest.fixture(scope="module")
-def brute1(scene1):
-    return brute_force_one_uav(scene1)
 
 
 # ------------------------------------------------------------------------ helpers

@@ -1,7 +1,7 @@
 """Reference policies (greedy heuristic), the oracle and deployment search; the learners are in test_baselines.py.
 
-Everything runs on tiny scenes: a *static* synthetic trace (vehicles that never move, all
-present) on a 4 x 4 x 1 lattice, where the best UAV positions can be found by brute force.
+The scenes are in static_scene.py, their module-scoped fixtures (``scene1``, ``scene2``, ``brute1``) in
+conftest.py.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from static_scene import all_totals, brute_force_one_uav, static_env, total_mos
+from static_scene import all_totals, static_env, total_mos
 
 from jaxmec.agents import deployment_search as deployment
 from jaxmec.agents import oracle, registry
@@ -27,21 +27,6 @@ from jaxmec.sim import deployment as sim_deployment
 from jaxmec.sim import lattice
 from jaxmec.sim.params import make_params
 from jaxmec.traces.synthetic import make_synthetic_trace
-
-
-@pytest.fixture(scope="module")
-def scene1():
-    return static_env(1)
-
-
-@pytest.fixture(scope="module")
-def scene2():
-    return static_env(2)
-
-
-@pytest.fixture(scope="module")
-def brute1(scene1):
-    return brute_force_one_uav(scene1)
 
 
 # ------------------------------------------------------------------------ reference policies
