@@ -227,6 +227,9 @@ def test_tasks_get_one_device_and_a_failure_names_its_task(ray_cluster: Any, mon
 LOOP_LIMIT_S: float = 120.0
 #: How long the Ctrl-C test waits for a loop to start before it sends the signal anyway (s).
 START_WAIT_S: float = 30.0
+#: How soon after the Ctrl-C every task must be back (s). A loop that was not stopped runs to LOOP_LIMIT_S from
+#: its start, which is at least LOOP_LIMIT_S - START_WAIT_S = 90 s after the signal; a stopped one returns at once.
+STOPPED_WITHIN_S: float = 60.0
 LOOPS: tuple[str, ...] = ("loop0", "loop1", "loop2")
 
 
@@ -244,14 +247,18 @@ def test_ctrl_c_cancels_queued_tasks_and_stops_running_ones(ray_cluster: Any, tm
             t0 = time.monotonic()
             while not any((tmp_path / n).exists() for n in LOOPS) and time.monotonic() - t0 < START_WAIT_S:
                 time.sleep(0.02)
+            got["signal_at"] = time.monotonic()
             signal.raise_signal(signal.SIGINT)
 
     tasks = [ray_backend.Task("first", os.getenv, ("HOME",)),
              *(ray_backend.Task(n, wait_for_signal, (LOOP_LIMIT_S, tmp_path / n)) for n in LOOPS)]
     t0 = time.monotonic()
     outcome = ray_backend.run_tasks(tasks, record)
-    # The loops would run LOOP_LIMIT_S without the signal: they were stopped.
-    assert time.monotonic() - t0 < LOOP_LIMIT_S
+    # The loops would run LOOP_LIMIT_S without the signal: they were stopped. Timed from the signal, not from the
+    # submission: on a loaded machine Ray may take a minute to start its workers and run the first task.
+    done = time.monotonic()
+    assert "signal_at" in got, got
+    assert done - got.pop("signal_at") < STOPPED_WITHIN_S, f"{done - t0:.0f} s in all"
     assert outcome.interrupted and not outcome.failures
     # The running loops: Ray delivered SIGINT to StopOnSignal in the worker's main thread, the task returned.
     ran = [n for n in LOOPS if (tmp_path / n).exists()]
