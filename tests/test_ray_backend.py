@@ -252,8 +252,17 @@ def test_ctrl_c_cancels_queued_tasks_and_stops_running_ones(ray_cluster: Any, tm
 
     tasks = [ray_backend.Task("first", os.getenv, ("HOME",)),
              *(ray_backend.Task(n, wait_for_signal, (LOOP_LIMIT_S, tmp_path / n)) for n in LOOPS)]
-    t0 = time.monotonic()
-    outcome = ray_backend.run_tasks(tasks, record)
+    # The subject is run_tasks' reaction to KeyboardInterrupt, which is what Ctrl-C raises in a `jaxmec` process.
+    # In the full suite an earlier test or library in the same pytest worker may have left another SIGINT
+    # handler (twice the signal reached no handler there: no "interrupted" line, every loop ran to its limit),
+    # so the test installs Python's default for its duration and says which one it found.
+    found = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        t0 = time.monotonic()
+        outcome = ray_backend.run_tasks(tasks, record)
+    finally:
+        signal.signal(signal.SIGINT, found)
+    assert outcome.interrupted, f"no KeyboardInterrupt reached run_tasks (SIGINT handler found: {found!r})"
     # The loops would run LOOP_LIMIT_S without the signal: they were stopped. Timed from the signal, not from the
     # submission: on a loaded machine Ray may take a minute to start its workers and run the first task.
     done = time.monotonic()
