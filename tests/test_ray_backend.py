@@ -82,7 +82,14 @@ def ray_cluster(tmp_path_factory: pytest.TempPathFactory) -> Any:
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # for wait_for_signal below
-        ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
+        # Start the cluster as from a terminal: Python's default SIGINT handler in this process, so Ray's
+        # processes inherit SIG_DFL. A pytest worker may run with SIGINT ignored; Ray's workers then inherit
+        # SIG_IGN and the SIGINT of `ray.cancel` fails the task ("'Handlers' object is not callable").
+        found = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
+        finally:
+            signal.signal(signal.SIGINT, found)
         try:
             yield ray
         finally:
@@ -253,9 +260,9 @@ def test_ctrl_c_cancels_queued_tasks_and_stops_running_ones(ray_cluster: Any, tm
     tasks = [ray_backend.Task("first", os.getenv, ("HOME",)),
              *(ray_backend.Task(n, wait_for_signal, (LOOP_LIMIT_S, tmp_path / n)) for n in LOOPS)]
     # The subject is run_tasks' reaction to KeyboardInterrupt, which is what Ctrl-C raises in a `jaxmec` process.
-    # In the full suite an earlier test or library in the same pytest worker may have left another SIGINT
-    # handler (twice the signal reached no handler there: no "interrupted" line, every loop ran to its limit),
-    # so the test installs Python's default for its duration and says which one it found.
+    # A pytest worker may run with SIGINT ignored (twice in the full suite the signal reached no handler: no
+    # "interrupted" line, every loop ran to its limit), so the test installs Python's default for its
+    # duration and says which one it found.
     found = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         t0 = time.monotonic()
