@@ -54,6 +54,16 @@ def static_policy(policy_params: Any, obs: Any, env_state: Any, env_params: Any,
     return jnp.zeros(obs.action_mask.shape[:-1], jnp.int32)
 
 
+def within_coverage(positions: Array, centre: Array, r2: Array) -> Array:
+    """``[M]`` bool: the vehicles at ``positions [M, 2]`` (m) within ``sqrt(r2)`` of ``centre [2]`` (m).
+
+    ``dx^2 + dy^2 <= r2`` written out, equal bit for bit to ``((positions - centre) ** 2).sum(-1)``, which
+    XLA:CPU runs as a reduction over a size-2 axis at ~5 ns per element (it was ~65% of the heuristic's time;
+    ``benchmarks/greedy_cost.py``).
+    """
+    return (positions[:, 0] - centre[0]) ** 2 + (positions[:, 1] - centre[1]) ** 2 <= r2
+
+
 def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: Array, env_params: Any) -> Array:
     """Greedy targets ``[N, 2]`` int32 (horizontal lattice cells) for one env.
 
@@ -87,7 +97,7 @@ def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: A
         some = counts[g] > 0
         target = jnp.where(some, target.at[u].set(tgt), target)
         assigned = assigned.at[u].set(assigned[u] | some)
-        near = ((positions - centres[g]) ** 2).sum(-1) <= r2
+        near = within_coverage(positions, centres[g], r2)
         covered = covered | (near & some)
         return (covered, assigned, target), None
 

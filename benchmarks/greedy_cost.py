@@ -1,0 +1,171 @@
+"""What the greedy heuristic costs: its coverage test written out (dx^2 + dy^2) against a sum over the trailing pair.
+
+Usage::
+
+    python benchmarks/greedy_cost.py [--uavs 5,10] [--rounds 3] [--batch 256] [--no-train]
+        [--out benchmarks/results/greedy_cost.json]
+
+The greedy heuristic (:mod:`jaxmec.agents.reference`) is a reference row of every evaluation, the ``greedy``
+algorithm, and the DAgger expert that labels the learner's states during the first 30% of a default PPO run.
+Each of its ``N`` picks tests every vehicle against the chosen cell's coverage disc. Written as
+``((positions - centre) ** 2).sum(-1) <= r2`` (the **baseline** here, ``sum_over_pair``), XLA:CPU runs the
+``.sum(-1)`` as a reduction over a size-2 axis at ~5 ns per element; the heuristic now uses
+:func:`jaxmec.agents.reference.within_coverage`, ``dx^2 + dy^2`` written out: the same bits
+(``tests/test_oracle_and_references.py`` checks the targets against a NumPy reference), fewer cycles.
+
+Two measurements, every case interleaved over ``--rounds`` rounds in one process (the host drifts by 20-40%
+between processes, so only these in-process ratios are claimed); the baseline is swapped in by rebinding
+``reference.within_coverage`` while a program is traced:
+
+* **heuristic**: the heuristic alone, vmapped over ``--batch`` envs for 100 slots in one jitted scan (the
+  env's states held fixed, its frame advancing), in us per env-step;
+* **greedy episodes**: ``--batch`` envs playing one 100-slot episode with the greedy heuristic's moves (what
+  ``jaxmec eval``'s ``greedy`` row and ``jaxmec train --algo greedy`` run), env-steps/s;
+* **training**: the runner's jitted, seed-vmapped training chunk as ``jaxmec train`` runs it, defaults (grid10,
+  difference rewards, the imitation term on: the first 30% of a run's updates), via
+  ``train_throughput.time_chunk``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
+from _common import machine_info, write_json  # noqa: E402
+
+from jaxmec.agents import reference  # noqa: E402
+from jaxmec.agents.base import synchronised_episode  # noqa: E402
+from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
+from jaxmec.experiment.config import train_config  # noqa: E402
+from jaxmec.sim.rollout import batch_policy  # noqa: E402
+from jaxmec.traces import default_trace_path, load  # noqa: E402
+
+SLOTS = 100
+WRITTEN_OUT = reference.within_coverage
+
+
+def sum_over_pair(positions: jax.Array, centre: jax.Array, r2: jax.Array) -> jax.Array:
+    """The baseline: the squared distance as a sum over the trailing (x, y) axis (the heuristic before)."""
+    return ((positions - centre) ** 2).sum(-1) <= r2
+
+
+FORMS: dict[str, Callable[..., Any]] = {"sum over the pair": sum_over_pair, "written out": WRITTEN_OUT}
+
+
+def _traced_with(form: Callable[..., Any], build: Callable[[], Any]) -> Any:
+    """``build()`` with ``reference.within_coverage`` bound to ``form`` (restored after)."""
+    reference.within_coverage = form
+    try:
+        return build()
+    finally:
+        reference.within_coverage = WRITTEN_OUT
+
+
+def _timer(fn: Callable[[jax.Array], Any]) -> Callable[[int], float]:
+    def run(seed: int) -> float:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(jax.random.PRNGKey(seed)))
+        return time.perf_counter() - t0
+
+    return run
+
+
+def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float]]:
+    """``(part, form) -> run(seed) -> seconds`` of one compiled program per case (compiled here)."""
+    env = UAVMecEnv(EnvConfig(num_uavs=n, episode_slots=SLOTS), load(default_trace_path("grid10")))
+    params = env.default_params()
+    greedy = reference.make_greedy_policy(env.config)
+    _, states = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(0), batch), params)
+
+    def programs() -> dict[str, Callable[[jax.Array], Any]]:
+        """Fresh functions per form: ``jax.jit`` caches traces by function, so each form needs its own."""
+
+        def heuristic(key: jax.Array) -> jax.Array:
+            def body(t: jax.Array, k: jax.Array) -> tuple[jax.Array, jax.Array]:
+                st = states.replace(t=jnp.minimum(states.t + t, SLOTS - 1))
+                acts = jax.vmap(greedy, in_axes=(None, None, 0, None, 0))(None, None, st, params,
+                                                                          jax.random.split(k, batch))
+                return t + 1, acts.sum()
+
+            return jax.lax.scan(body, jnp.int32(0), jax.random.split(key, SLOTS))[1]
+
+        def episodes(key: jax.Array) -> Any:
+            return synchronised_episode(env, params, key, batch, None, batch_policy(greedy, None, params))[1]
+
+        return {"heuristic": heuristic, "greedy episodes": episodes}
+
+    cases = {}
+    for label, form in FORMS.items():
+        for part, fn in programs().items():
+            def build(fn: Callable[[jax.Array], Any] = fn) -> Any:
+                jitted = jax.jit(fn)
+                jax.block_until_ready(jitted(jax.random.PRNGKey(0)))  # compile while `form` is bound
+                return jitted
+
+            cases[(part, label)] = _timer(_traced_with(form, build))
+    return cases
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--uavs", default="5,10", help="N values (default 5,10)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    ap.add_argument("--batch", type=int, default=256, help="envs of the heuristic and episode rows (default 256)")
+    ap.add_argument("--no-train", action="store_true", help="heuristic and episode rows only")
+    ap.add_argument("--out", default="benchmarks/results/greedy_cost.json")
+    args = ap.parse_args()
+    uavs = [int(x) for x in args.uavs.split(",") if x.strip()]
+    load_before = os.getloadavg()
+    rows: list[dict[str, Any]] = []
+    for n in uavs:
+        cases = env_cases(n, args.batch)
+        secs: dict[tuple[str, str], list[float]] = {k: [] for k in cases}
+        for r in range(args.rounds):
+            for key, run in cases.items():
+                secs[key].append(run(r + 1))
+        for (part, label), s in secs.items():
+            sps = [args.batch * SLOTS / x for x in s]
+            rows.append({"part": part, "num_uavs": n, "B": args.batch, "case": label, "sps_rounds": sps,
+                         "sps_median": float(np.median(sps)),
+                         "us_per_env_step": float(np.median(s)) / (args.batch * SLOTS) * 1e6})
+            print(f"{part:<16} N = {n:>2}  {label:<18} {rows[-1]['sps_median']:>10,.0f} env-steps/s "
+                  f"({rows[-1]['us_per_env_step']:.2f} us)", flush=True)
+    if not args.no_train:
+        for n in uavs:
+            over = {"scenario": "grid10", "env": {"num_uavs": n}}
+            sps_t: dict[str, list[float]] = {k: [] for k in FORMS}
+            for r in range(args.rounds):
+                for label, form in FORMS.items():
+                    cfg = train_config(over)
+                    sps_t[label].append(_traced_with(form, lambda cfg=cfg: tt.time_chunk(cfg, repeats=3))["sps"])
+                    print(f"training (imitation on) N = {n:>2}  round {r}  {label:<18} {sps_t[label][-1]:>10,.0f} "
+                          "env-steps/s", flush=True)
+            for label, s in sps_t.items():
+                rows.append({"part": "training chunk, imitation on", "num_uavs": n, "case": label, "overrides": over,
+                             "sps_rounds": s, "sps_median": float(np.median(s))})
+    for row in rows:  # ratios to the baseline at the same part and N
+        ref = next(r for r in rows if r["part"] == row["part"] and r["num_uavs"] == row["num_uavs"]
+                   and r["case"] == "sum over the pair")
+        row["x_baseline"] = row["sps_median"] / ref["sps_median"]
+    print(f"\n{'part':<30} {'N':>3}  {'case':<18} {'env-steps/s':>12} {'x baseline':>10}")
+    for row in rows:
+        print(f"{row['part']:<30} {row['num_uavs']:>3}  {row['case']:<18} {row['sps_median']:>12,.0f} "
+              f"{row['x_baseline']:>10.2f}")
+    write_json(args.out, {"benchmark": "greedy_cost", "command": " ".join(sys.argv), "rows": rows,
+                          "rounds": args.rounds, "machine": machine_info(),
+                          "load_average_before": load_before, "load_average_after": os.getloadavg()})
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
