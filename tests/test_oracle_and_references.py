@@ -56,6 +56,54 @@ def test_greedy_two_uavs_split_the_clusters(scene2):
     assert tgt[0].tolist() == [0, 3]
 
 
+def greedy_targets_np(gx: int, gy: int, area: np.ndarray, uav_cell: np.ndarray, pos: np.ndarray,
+                      present: np.ndarray, r_cov: float) -> np.ndarray:
+    """The greedy heuristic's targets as its docstring states them, one pick after the other (float32)."""
+    f32 = np.float32
+    col = np.stack([np.clip(np.floor(pos[:, 0] / area[0] * f32(gx)), 0, gx - 1),
+                    np.clip(np.floor(pos[:, 1] / area[1] * f32(gy)), 0, gy - 1)], -1).astype(np.int64)
+    covered = np.zeros(len(pos), bool)
+    assigned = np.zeros(len(uav_cell), bool)
+    target = uav_cell[:, :2].copy()
+    r2 = f32(r_cov) ** 2
+    for _ in range(len(uav_cell)):
+        counts = np.zeros((gx, gy), np.int64)
+        np.add.at(counts, (col[:, 0], col[:, 1]), present & ~covered)
+        if counts.max() == 0:
+            break  # nothing left uncovered: the UAVs without a target keep their position
+        g = int(np.argmax(counts.reshape(-1)))  # first maximum, row-major over (x, y)
+        tgt = np.array([g // gy, g % gy])
+        d2 = ((uav_cell[:, :2] - tgt) ** 2).sum(-1).astype(float)
+        d2[assigned] = np.inf
+        u = int(np.argmin(d2))  # nearest UAV without a target, lowest index on ties
+        target[u], assigned[u] = tgt, True
+        cx, cy = (f32(tgt[0]) + f32(0.5)) * (area[0] / f32(gx)), (f32(tgt[1]) + f32(0.5)) * (area[1] / f32(gy))
+        covered |= (pos[:, 0] - cx) ** 2 + (pos[:, 1] - cy) ** 2 <= r2
+    return target
+
+
+@pytest.mark.parametrize("scenario,n,r_cov", [("grid10", 5, None), ("berlin", 10, None), ("berlin", 3, 420.0)])
+def test_greedy_equals_a_numpy_reference_on_real_frames(scenario, n, r_cov):
+    from jaxmec.traces import default_trace_path, load
+
+    env = UAVMecEnv(EnvConfig(num_uavs=n), load(default_trace_path(scenario)))
+    params = env.default_params() if r_cov is None else env.default_params(coverage_radius_m=r_cov)
+    gx, gy = env.config.lattice_xy
+    rng = np.random.default_rng(0)
+    seeds = rng.integers(0, params.trace.positions.shape[0], 48)
+    frames = rng.integers(0, params.trace.positions.shape[1], 48)
+    cells = np.stack([rng.integers(0, gx, (48, n)), rng.integers(0, gy, (48, n)),
+                      rng.integers(0, env.config.num_altitudes, (48, n))], -1).astype(np.int32)
+    pos, present = params.trace.positions[seeds, frames], params.trace.present[seeds, frames]
+    targets = jax.jit(jax.vmap(lambda c, p, m: policies.greedy_targets(env.config, c, p, m, params)))(
+        jnp.asarray(cells), pos, present)
+    area = np.asarray(params.trace.area, np.float32)
+    for i in range(48):
+        ref = greedy_targets_np(gx, gy, area, cells[i], np.asarray(pos[i]), np.asarray(present[i]),
+                                float(params.coverage_radius_m))
+        np.testing.assert_array_equal(np.asarray(targets[i]), ref, err_msg=f"{scenario} sample {i}")
+
+
 # ------------------------------------------------------------------------ oracle
 def test_oracle_equals_brute_force_n1(scene1, brute1):
     env, params = scene1
@@ -229,50 +277,3 @@ def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path, algo):
     if algo == "greedy":
         assert "policy_loss" not in header
 
-
-def greedy_targets_np(gx: int, gy: int, area: np.ndarray, uav_cell: np.ndarray, pos: np.ndarray,
-                      present: np.ndarray, r_cov: float) -> np.ndarray:
-    """The greedy heuristic's targets as its docstring states them, one pick after the other (float32)."""
-    f32 = np.float32
-    col = np.stack([np.clip(np.floor(pos[:, 0] / area[0] * f32(gx)), 0, gx - 1),
-                    np.clip(np.floor(pos[:, 1] / area[1] * f32(gy)), 0, gy - 1)], -1).astype(np.int64)
-    covered = np.zeros(len(pos), bool)
-    assigned = np.zeros(len(uav_cell), bool)
-    target = uav_cell[:, :2].copy()
-    r2 = f32(r_cov) ** 2
-    for _ in range(len(uav_cell)):
-        counts = np.zeros((gx, gy), np.int64)
-        np.add.at(counts, (col[:, 0], col[:, 1]), present & ~covered)
-        if counts.max() == 0:
-            break  # nothing left uncovered: the UAVs without a target keep their position
-        g = int(np.argmax(counts.reshape(-1)))  # first maximum, row-major over (x, y)
-        tgt = np.array([g // gy, g % gy])
-        d2 = ((uav_cell[:, :2] - tgt) ** 2).sum(-1).astype(float)
-        d2[assigned] = np.inf
-        u = int(np.argmin(d2))  # nearest UAV without a target, lowest index on ties
-        target[u], assigned[u] = tgt, True
-        cx, cy = (f32(tgt[0]) + f32(0.5)) * (area[0] / f32(gx)), (f32(tgt[1]) + f32(0.5)) * (area[1] / f32(gy))
-        covered |= (pos[:, 0] - cx) ** 2 + (pos[:, 1] - cy) ** 2 <= r2
-    return target
-
-
-@pytest.mark.parametrize("scenario,n,r_cov", [("grid10", 5, None), ("berlin", 10, None), ("berlin", 3, 420.0)])
-def test_greedy_equals_a_numpy_reference_on_real_frames(scenario, n, r_cov):
-    from jaxmec.traces import default_trace_path, load
-
-    env = UAVMecEnv(EnvConfig(num_uavs=n), load(default_trace_path(scenario)))
-    params = env.default_params() if r_cov is None else env.default_params(coverage_radius_m=r_cov)
-    gx, gy = env.config.lattice_xy
-    rng = np.random.default_rng(0)
-    seeds = rng.integers(0, params.trace.positions.shape[0], 48)
-    frames = rng.integers(0, params.trace.positions.shape[1], 48)
-    cells = np.stack([rng.integers(0, gx, (48, n)), rng.integers(0, gy, (48, n)),
-                      rng.integers(0, env.config.num_altitudes, (48, n))], -1).astype(np.int32)
-    pos, present = params.trace.positions[seeds, frames], params.trace.present[seeds, frames]
-    targets = jax.jit(jax.vmap(lambda c, p, m: policies.greedy_targets(env.config, c, p, m, params)))(
-        jnp.asarray(cells), pos, present)
-    area = np.asarray(params.trace.area, np.float32)
-    for i in range(48):
-        ref = greedy_targets_np(gx, gy, area, cells[i], np.asarray(pos[i]), np.asarray(present[i]),
-                                float(params.coverage_radius_m))
-        np.testing.assert_array_equal(np.asarray(targets[i]), ref, err_msg=f"{scenario} sample {i}")
