@@ -87,3 +87,37 @@ def print_table(rows: list[dict[str, Any]], columns: list[str]) -> None:
     print("  ".join("-" * w for w in widths))
     for row in cells:
         print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)))
+
+
+def traced_with(module: Any, name: str, value: Any, build: Callable[[], Any]) -> Any:
+    """``build()`` with ``module.name`` bound to ``value``, restored after: an in-process A/B baseline.
+
+    A jitted program reads module-level functions when it is traced, so ``build`` must trace (compile) its
+    programs itself, and each form needs functions of its own (``jax.jit`` caches traces by function).
+    """
+    saved = getattr(module, name)
+    setattr(module, name, value)
+    try:
+        return build()
+    finally:
+        setattr(module, name, saved)
+
+
+def finish_ab(benchmark: str, rows: list[dict[str, Any]], baseline_case: str, ratio_key: str, out: str,
+              rounds: int, load_before: tuple[float, float, float]) -> None:
+    """Each row's ``sps_median`` over the ``baseline_case`` row's at the same ``part`` and ``num_uavs`` (as
+    ``ratio_key``), printed as a table and written with the machine and load to ``out``."""
+    for row in rows:
+        ref = next(r for r in rows if r["part"] == row["part"] and r["num_uavs"] == row["num_uavs"]
+                   and r["case"] == baseline_case)
+        row[ratio_key] = row["sps_median"] / ref["sps_median"]
+    pw = max(len(r["part"]) for r in rows)
+    cw = max(len(r["case"]) for r in rows)
+    print(f"\n{'part':<{pw}} {'N':>3}  {'case':<{cw}} {'env-steps/s':>12} {ratio_key:>12}")
+    for row in rows:
+        print(f"{row['part']:<{pw}} {row['num_uavs']:>3}  {row['case']:<{cw}} {row['sps_median']:>12,.0f} "
+              f"{row[ratio_key]:>12.2f}")
+    write_json(out, {"benchmark": benchmark, "command": " ".join(sys.argv), "rows": rows, "rounds": rounds,
+                     "machine": machine_info(), "load_average_before": load_before,
+                     "load_average_after": os.getloadavg()})
+    print(f"wrote {out}")

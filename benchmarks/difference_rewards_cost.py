@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import machine_info, write_json  # noqa: E402
+from _common import finish_ab, traced_with  # noqa: E402
 from env_throughput import jax_rollout_fn  # noqa: E402
 
 from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
@@ -44,15 +44,6 @@ from jaxmec.traces import default_trace_path, load  # noqa: E402
 CLOSED_FORM = physics.total_mos_without_each_uav
 DEFINITION = physics.total_mos_without_each_uav_by_reassociation
 FORMS: dict[str, Callable[..., Any]] = {"definition": DEFINITION, "closed form": CLOSED_FORM}
-
-
-def _traced_with(form: Callable[..., Any], build: Callable[[], Any]) -> Any:
-    """``build()`` with ``physics.total_mos_without_each_uav`` bound to ``form`` (restored after)."""
-    physics.total_mos_without_each_uav = form
-    try:
-        return build()
-    finally:
-        physics.total_mos_without_each_uav = CLOSED_FORM
 
 
 def env_cases(n: int, batch: int) -> dict[str, Callable[[int], float]]:
@@ -70,7 +61,7 @@ def env_cases(n: int, batch: int) -> dict[str, Callable[[int], float]]:
             jax.block_until_ready(fn(jax.random.PRNGKey(0)))  # compile while `form` is bound
             return fn
 
-        fn = _traced_with(form, build)
+        fn = traced_with(physics, "total_mos_without_each_uav", form, build)
 
         def run(seed: int, fn=fn) -> float:
             t0 = time.perf_counter()
@@ -112,24 +103,16 @@ def main() -> None:
             for r in range(args.rounds):
                 for label, form in FORMS.items():
                     cfg = train_config(over)
-                    sps[label].append(_traced_with(form, lambda cfg=cfg: tt.time_chunk(cfg, repeats=3))["sps"])
+                    timing = traced_with(physics, "total_mos_without_each_uav", form,
+                                         lambda cfg=cfg: tt.time_chunk(cfg, repeats=3))
+                    sps[label].append(timing["sps"])
                     print(f"training  N = {n:>2}  round {r}  {label:<12} {sps[label][-1]:>10,.0f} env-steps/s",
                           flush=True)
             for label, s in sps.items():
                 rows.append({"part": "training chunk", "num_uavs": n, "case": f"difference, {label}", "overrides": over,
                              "sps_rounds": s, "sps_median": float(np.median(s))})
-    for row in rows:  # ratios to the definition at the same part and N
-        ref = next(r for r in rows if r["part"] == row["part"] and r["num_uavs"] == row["num_uavs"]
-                   and r["case"] == "difference, definition")
-        row["x_definition"] = row["sps_median"] / ref["sps_median"]
-    print(f"\n{'part':<15} {'N':>3}  {'case':<26} {'env-steps/s':>12} {'x definition':>12}")
-    for row in rows:
-        print(f"{row['part']:<15} {row['num_uavs']:>3}  {row['case']:<26} {row['sps_median']:>12,.0f} "
-              f"{row['x_definition']:>12.2f}")
-    write_json(args.out, {"benchmark": "difference_rewards_cost", "command": " ".join(sys.argv), "rows": rows,
-                          "rounds": args.rounds, "machine": machine_info(),
-                          "load_average_before": load_before, "load_average_after": os.getloadavg()})
-    print(f"wrote {args.out}")
+    finish_ab("difference_rewards_cost", rows, "difference, definition", "x_definition", args.out, args.rounds,
+              load_before)
 
 
 if __name__ == "__main__":

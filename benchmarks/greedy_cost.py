@@ -41,7 +41,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import machine_info, write_json  # noqa: E402
+from _common import finish_ab, traced_with  # noqa: E402
 
 from jaxmec.agents import reference  # noqa: E402
 from jaxmec.agents.base import synchronised_episode  # noqa: E402
@@ -60,15 +60,6 @@ def sum_over_pair(positions: jax.Array, centre: jax.Array, r2: jax.Array) -> jax
 
 
 FORMS: dict[str, Callable[..., Any]] = {"sum over the pair": sum_over_pair, "written out": WRITTEN_OUT}
-
-
-def _traced_with(form: Callable[..., Any], build: Callable[[], Any]) -> Any:
-    """``build()`` with ``reference.within_coverage`` bound to ``form`` (restored after)."""
-    reference.within_coverage = form
-    try:
-        return build()
-    finally:
-        reference.within_coverage = WRITTEN_OUT
 
 
 def _timer(fn: Callable[[jax.Array], Any]) -> Callable[[int], float]:
@@ -112,7 +103,7 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
                 jax.block_until_ready(jitted(jax.random.PRNGKey(0)))  # compile while `form` is bound
                 return jitted
 
-            cases[(part, label)] = _timer(_traced_with(form, build))
+            cases[(part, label)] = _timer(traced_with(reference, "within_coverage", form, build))
     return cases
 
 
@@ -147,24 +138,15 @@ def main() -> None:
             for r in range(args.rounds):
                 for label, form in FORMS.items():
                     cfg = train_config(over)
-                    sps_t[label].append(_traced_with(form, lambda cfg=cfg: tt.time_chunk(cfg, repeats=3))["sps"])
+                    timing = traced_with(reference, "within_coverage", form,
+                                         lambda cfg=cfg: tt.time_chunk(cfg, repeats=3))
+                    sps_t[label].append(timing["sps"])
                     print(f"training (imitation on) N = {n:>2}  round {r}  {label:<18} {sps_t[label][-1]:>10,.0f} "
                           "env-steps/s", flush=True)
             for label, s in sps_t.items():
                 rows.append({"part": "training chunk, imitation on", "num_uavs": n, "case": label, "overrides": over,
                              "sps_rounds": s, "sps_median": float(np.median(s))})
-    for row in rows:  # ratios to the baseline at the same part and N
-        ref = next(r for r in rows if r["part"] == row["part"] and r["num_uavs"] == row["num_uavs"]
-                   and r["case"] == "sum over the pair")
-        row["x_baseline"] = row["sps_median"] / ref["sps_median"]
-    print(f"\n{'part':<30} {'N':>3}  {'case':<18} {'env-steps/s':>12} {'x baseline':>10}")
-    for row in rows:
-        print(f"{row['part']:<30} {row['num_uavs']:>3}  {row['case']:<18} {row['sps_median']:>12,.0f} "
-              f"{row['x_baseline']:>10.2f}")
-    write_json(args.out, {"benchmark": "greedy_cost", "command": " ".join(sys.argv), "rows": rows,
-                          "rounds": args.rounds, "machine": machine_info(),
-                          "load_average_before": load_before, "load_average_after": os.getloadavg()})
-    print(f"wrote {args.out}")
+    finish_ab("greedy_cost", rows, "sum over the pair", "x_baseline", args.out, args.rounds, load_before)
 
 
 if __name__ == "__main__":
