@@ -121,3 +121,51 @@ def finish_ab(benchmark: str, rows: list[dict[str, Any]], baseline_case: str, ra
                      "machine": machine_info(), "load_average_before": load_before,
                      "load_average_after": os.getloadavg()})
     print(f"wrote {out}")
+
+
+def ab_arguments(doc: str, out: str, rows_help: str) -> Any:
+    """The command line of an in-process A/B benchmark: ``--uavs --rounds --batch --no-train --out``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--uavs", default="5,10", help="N values (default 5,10)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    ap.add_argument("--batch", type=int, default=256, help=f"envs of the {rows_help} (default 256)")
+    ap.add_argument("--no-train", action="store_true", help=f"the {rows_help} only")
+    ap.add_argument("--out", default=out)
+    args = ap.parse_args()
+    args.uavs = [int(x) for x in args.uavs.split(",") if x.strip()]
+    return args
+
+
+def interleaved_rows(cases: dict[tuple[str, str], Callable[[int], float]], num_uavs: int, envs_slots: int,
+                     rounds: int) -> list[dict[str, Any]]:
+    """Time every ``(part, case) -> run(seed) -> seconds`` once per round, the cases interleaved within each
+    round; one result row per case (``envs_slots`` env-steps per run), printed as it is made."""
+    secs: dict[tuple[str, str], list[float]] = {k: [] for k in cases}
+    for r in range(rounds):
+        for key, run in cases.items():
+            secs[key].append(run(r + 1))
+    rows = []
+    for (part, case), s in secs.items():
+        sps = [envs_slots / x for x in s]
+        rows.append({"part": part, "num_uavs": num_uavs, "case": case, "sps_rounds": sps,
+                     "sps_median": float(statistics.median(sps)),
+                     "us_per_env_step": statistics.median(s) / envs_slots * 1e6})
+        print(f"{part:<16} N = {num_uavs:>2}  {case:<26} {rows[-1]['sps_median']:>10,.0f} env-steps/s "
+              f"({rows[-1]['us_per_env_step']:.2f} us)", flush=True)
+    return rows
+
+
+def interleaved_training_rows(time_chunk: Callable[[Any], dict[str, Any]], config: Any, module: Any, name: str,
+                              forms: dict[str, Any], num_uavs: int, rounds: int, part: str,
+                              case_prefix: str = "") -> list[dict[str, Any]]:
+    """The training chunk (``time_chunk(config)``'s ``sps``) with ``module.name`` bound to each of ``forms`` in
+    turn, the forms interleaved within each of ``rounds`` rounds; one row per form."""
+    sps: dict[str, list[float]] = {k: [] for k in forms}
+    for r in range(rounds):
+        for label, form in forms.items():
+            sps[label].append(traced_with(module, name, form, lambda: time_chunk(config))["sps"])
+            print(f"{part} N = {num_uavs:>2}  round {r}  {label:<18} {sps[label][-1]:>10,.0f} env-steps/s", flush=True)
+    return [{"part": part, "num_uavs": num_uavs, "case": case_prefix + label, "sps_rounds": s,
+             "sps_median": float(statistics.median(s))} for label, s in sps.items()]

@@ -21,7 +21,6 @@ forms give the same rewards bit for bit (``tests/test_difference_rewards.py``).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -31,10 +30,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import finish_ab, traced_with  # noqa: E402
-from env_throughput import jax_rollout_fn  # noqa: E402
+from _common import ab_arguments, finish_ab, interleaved_rows, interleaved_training_rows, traced_with  # noqa: E402
+from env_throughput import SLOTS, jax_rollout_fn  # noqa: E402
 
 from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
 from jaxmec.experiment.config import train_config  # noqa: E402
@@ -46,8 +44,8 @@ DEFINITION = physics.total_mos_without_each_uav_by_reassociation
 FORMS: dict[str, Callable[..., Any]] = {"definition": DEFINITION, "closed form": CLOSED_FORM}
 
 
-def env_cases(n: int, batch: int) -> dict[str, Callable[[int], float]]:
-    """``label -> run(seed) -> seconds`` of one compiled 100-slot rollout per case (compiled here)."""
+def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float]]:
+    """``("env step", label) -> run(seed) -> seconds`` of one compiled 100-slot rollout per case (compiled here)."""
     bank = load(default_trace_path("grid10"))
     cases = {}
     for label, credit, form in (("team reward", "team", CLOSED_FORM),
@@ -68,49 +66,24 @@ def env_cases(n: int, batch: int) -> dict[str, Callable[[int], float]]:
             jax.block_until_ready(fn(jax.random.PRNGKey(seed)))
             return time.perf_counter() - t0
 
-        cases[label] = run
+        cases[("env step", label)] = run
     return cases
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--uavs", default="5,10", help="N values (default 5,10)")
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
-    ap.add_argument("--batch", type=int, default=256, help="envs of the env-step rows (default 256)")
-    ap.add_argument("--no-train", action="store_true", help="env-step rows only")
-    ap.add_argument("--out", default="benchmarks/results/difference_rewards_cost.json")
-    args = ap.parse_args()
-    uavs = [int(x) for x in args.uavs.split(",") if x.strip()]
+    args = ab_arguments(__doc__, "benchmarks/results/difference_rewards_cost.json", "env-step rows")
+    uavs = args.uavs
     load_before = os.getloadavg()
     rows: list[dict[str, Any]] = []
     for n in uavs:
-        cases = env_cases(n, args.batch)
-        secs: dict[str, list[float]] = {k: [] for k in cases}
-        for r in range(args.rounds):
-            for label, run in cases.items():
-                secs[label].append(run(r + 1))
-        for label, s in secs.items():
-            sps = [args.batch * 100 / x for x in s]
-            us = float(np.median(s)) / (args.batch * 100) * 1e6
-            rows.append({"part": "env step", "num_uavs": n, "B": args.batch, "case": label, "sps_rounds": sps,
-                         "sps_median": float(np.median(sps)), "us_per_env_step": us})
-            print(f"env step  N = {n:>2}  {label:<26} {rows[-1]['sps_median']:>10,.0f} env-steps/s "
-                  f"({rows[-1]['us_per_env_step']:.2f} us)", flush=True)
+        for row in interleaved_rows(env_cases(n, args.batch), n, args.batch * SLOTS, args.rounds):
+            rows.append({**row, "B": args.batch})
     if not args.no_train:
         for n in uavs:
             over = {"scenario": "grid10", "ppo": {"imitation_coef": 0.0}, "env": {"num_uavs": n}}
-            sps: dict[str, list[float]] = {k: [] for k in FORMS}
-            for r in range(args.rounds):
-                for label, form in FORMS.items():
-                    cfg = train_config(over)
-                    timing = traced_with(physics, "total_mos_without_each_uav", form,
-                                         lambda cfg=cfg: tt.time_chunk(cfg, repeats=3))
-                    sps[label].append(timing["sps"])
-                    print(f"training  N = {n:>2}  round {r}  {label:<12} {sps[label][-1]:>10,.0f} env-steps/s",
-                          flush=True)
-            for label, s in sps.items():
-                rows.append({"part": "training chunk", "num_uavs": n, "case": f"difference, {label}", "overrides": over,
-                             "sps_rounds": s, "sps_median": float(np.median(s))})
+            rows += [{**row, "overrides": over} for row in interleaved_training_rows(
+                lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), physics, "total_mos_without_each_uav",
+                FORMS, n, args.rounds, "training chunk", case_prefix="difference, ")]
     finish_ab("difference_rewards_cost", rows, "difference, definition", "x_definition", args.out, args.rounds,
               load_before)
 

@@ -28,7 +28,6 @@ between processes, so only these in-process ratios are claimed); the baseline is
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -39,9 +38,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import finish_ab, traced_with  # noqa: E402
+from _common import ab_arguments, finish_ab, interleaved_rows, interleaved_training_rows, traced_with  # noqa: E402
 
 from jaxmec.agents import reference  # noqa: E402
 from jaxmec.agents.base import synchronised_episode  # noqa: E402
@@ -108,44 +106,19 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--uavs", default="5,10", help="N values (default 5,10)")
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
-    ap.add_argument("--batch", type=int, default=256, help="envs of the heuristic and episode rows (default 256)")
-    ap.add_argument("--no-train", action="store_true", help="heuristic and episode rows only")
-    ap.add_argument("--out", default="benchmarks/results/greedy_cost.json")
-    args = ap.parse_args()
-    uavs = [int(x) for x in args.uavs.split(",") if x.strip()]
+    args = ab_arguments(__doc__, "benchmarks/results/greedy_cost.json", "heuristic and episode rows")
+    uavs = args.uavs
     load_before = os.getloadavg()
     rows: list[dict[str, Any]] = []
     for n in uavs:
-        cases = env_cases(n, args.batch)
-        secs: dict[tuple[str, str], list[float]] = {k: [] for k in cases}
-        for r in range(args.rounds):
-            for key, run in cases.items():
-                secs[key].append(run(r + 1))
-        for (part, label), s in secs.items():
-            sps = [args.batch * SLOTS / x for x in s]
-            rows.append({"part": part, "num_uavs": n, "B": args.batch, "case": label, "sps_rounds": sps,
-                         "sps_median": float(np.median(sps)),
-                         "us_per_env_step": float(np.median(s)) / (args.batch * SLOTS) * 1e6})
-            print(f"{part:<16} N = {n:>2}  {label:<18} {rows[-1]['sps_median']:>10,.0f} env-steps/s "
-                  f"({rows[-1]['us_per_env_step']:.2f} us)", flush=True)
+        for row in interleaved_rows(env_cases(n, args.batch), n, args.batch * SLOTS, args.rounds):
+            rows.append({**row, "B": args.batch})
     if not args.no_train:
         for n in uavs:
             over = {"scenario": "grid10", "env": {"num_uavs": n}}
-            sps_t: dict[str, list[float]] = {k: [] for k in FORMS}
-            for r in range(args.rounds):
-                for label, form in FORMS.items():
-                    cfg = train_config(over)
-                    timing = traced_with(reference, "within_coverage", form,
-                                         lambda cfg=cfg: tt.time_chunk(cfg, repeats=3))
-                    sps_t[label].append(timing["sps"])
-                    print(f"training (imitation on) N = {n:>2}  round {r}  {label:<18} {sps_t[label][-1]:>10,.0f} "
-                          "env-steps/s", flush=True)
-            for label, s in sps_t.items():
-                rows.append({"part": "training chunk, imitation on", "num_uavs": n, "case": label, "overrides": over,
-                             "sps_rounds": s, "sps_median": float(np.median(s))})
+            rows += [{**row, "overrides": over} for row in interleaved_training_rows(
+                lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), reference, "within_coverage", FORMS,
+                n, args.rounds, "training chunk, imitation on")]
     finish_ab("greedy_cost", rows, "sum over the pair", "x_baseline", args.out, args.rounds, load_before)
 
 
