@@ -47,8 +47,10 @@ class GATLayer(nn.Module):
     ``e_ij^k = a^k . LeakyReLU(W_r^k x_i + W_l^k x_j)``.
     Then ``alpha_ij = softmax_j(e_ij)`` over the neighbours ``adj[i, j]`` and
     ``h_i = ELU(concat_k sum_j alpha_ij^k W_l^k x_j)``. An agent with no
-    neighbour gets ``h_i = 0`` (no NaN). Written with broadcasts and sums
-    rather than tiny batched matmuls, which XLA:CPU runs slowly.
+    neighbour gets ``h_i = 0`` (no NaN). The scores are broadcasts and sums; the
+    aggregation stays one batched ``einsum`` (an explicit broadcast-and-sum and an
+    unrolled sum over ``j`` were 4.6x and 1.5x slower forward + backward on XLA:CPU
+    at the training shapes, 2026-12-17).
     """
 
     heads: int
