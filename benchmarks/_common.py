@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -125,8 +126,6 @@ def finish_ab(benchmark: str, rows: list[dict[str, Any]], baseline_case: str, ra
 
 def ab_arguments(doc: str, out: str, rows_help: str) -> Any:
     """The command line of an in-process A/B benchmark: ``--uavs --rounds --batch --no-train --out``."""
-    import argparse
-
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--uavs", default="5,10", help="N values (default 5,10)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
