@@ -168,3 +168,21 @@ def interleaved_training_rows(time_chunk: Callable[[Any], dict[str, Any]], confi
             print(f"{part} N = {num_uavs:>2}  round {r}  {label:<18} {sps[label][-1]:>10,.0f} env-steps/s", flush=True)
     return [{"part": part, "num_uavs": num_uavs, "case": case_prefix + label, "sps_rounds": s,
              "sps_median": float(statistics.median(s))} for label, s in sps.items()]
+
+
+def run_ab(benchmark: str, doc: str, out: str, rows_help: str,
+           env_cases: Callable[[int, int], dict[tuple[str, str], Callable[[int], float]]], slots: int,
+           train_rows: Callable[[int, int], list[dict[str, Any]]], baseline_case: str, ratio_key: str) -> None:
+    """An in-process A/B benchmark's whole run: parse :func:`ab_arguments`; for each ``N``, time
+    ``env_cases(N, batch)`` (:func:`interleaved_rows`, ``batch * slots`` env-steps per run), then unless
+    ``--no-train`` add ``train_rows(N, rounds)``; :func:`finish_ab` against ``baseline_case``."""
+    args = ab_arguments(doc, out, rows_help)
+    load_before = os.getloadavg()
+    rows: list[dict[str, Any]] = []
+    for n in args.uavs:
+        rows += [{**row, "B": args.batch} for row in
+                 interleaved_rows(env_cases(n, args.batch), n, args.batch * slots, args.rounds)]
+    if not args.no_train:
+        for n in args.uavs:
+            rows += train_rows(n, args.rounds)
+    finish_ab(benchmark, rows, baseline_case, ratio_key, args.out, args.rounds, load_before)

@@ -21,7 +21,6 @@ forms give the same rewards bit for bit (``tests/test_difference_rewards.py``).
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -31,7 +30,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import ab_arguments, finish_ab, interleaved_rows, interleaved_training_rows, traced_with  # noqa: E402
+from _common import interleaved_training_rows, run_ab, traced_with  # noqa: E402
 from env_throughput import SLOTS, jax_rollout_fn  # noqa: E402
 
 from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
@@ -70,23 +69,17 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
     return cases
 
 
-def main() -> None:
-    args = ab_arguments(__doc__, "benchmarks/results/difference_rewards_cost.json", "env-step rows")
-    uavs = args.uavs
-    load_before = os.getloadavg()
-    rows: list[dict[str, Any]] = []
-    for n in uavs:
-        for row in interleaved_rows(env_cases(n, args.batch), n, args.batch * SLOTS, args.rounds):
-            rows.append({**row, "B": args.batch})
-    if not args.no_train:
-        for n in uavs:
-            over = {"scenario": "grid10", "ppo": {"imitation_coef": 0.0}, "env": {"num_uavs": n}}
-            rows += [{**row, "overrides": over} for row in interleaved_training_rows(
-                lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), physics, "total_mos_without_each_uav",
-                FORMS, n, args.rounds, "training chunk", case_prefix="difference, ")]
-    finish_ab("difference_rewards_cost", rows, "difference, definition", "x_definition", args.out, args.rounds,
-              load_before)
+def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
+    """The training chunk at ``N = n``, defaults with imitation off, each form in turn over ``rounds`` rounds."""
+    over = {"scenario": "grid10", "ppo": {"imitation_coef": 0.0}, "env": {"num_uavs": n}}
+    return [{**row, "overrides": over} for row in interleaved_training_rows(
+        lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), physics, "total_mos_without_each_uav",
+        FORMS, n, rounds, "training chunk", case_prefix="difference, ")]
 
+
+def main() -> None:
+    run_ab("difference_rewards_cost", __doc__, "benchmarks/results/difference_rewards_cost.json", "env-step rows",
+           env_cases, SLOTS, training_rows, "difference, definition", "x_definition")
 
 if __name__ == "__main__":
     main()

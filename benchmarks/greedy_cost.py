@@ -28,7 +28,6 @@ between processes, so only these in-process ratios are claimed); the baseline is
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -39,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import ab_arguments, finish_ab, interleaved_rows, interleaved_training_rows, traced_with  # noqa: E402
+from _common import interleaved_training_rows, run_ab, traced_with  # noqa: E402
 
 from jaxmec.agents import reference  # noqa: E402
 from jaxmec.agents.base import synchronised_episode  # noqa: E402
@@ -105,22 +104,17 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
     return cases
 
 
-def main() -> None:
-    args = ab_arguments(__doc__, "benchmarks/results/greedy_cost.json", "heuristic and episode rows")
-    uavs = args.uavs
-    load_before = os.getloadavg()
-    rows: list[dict[str, Any]] = []
-    for n in uavs:
-        for row in interleaved_rows(env_cases(n, args.batch), n, args.batch * SLOTS, args.rounds):
-            rows.append({**row, "B": args.batch})
-    if not args.no_train:
-        for n in uavs:
-            over = {"scenario": "grid10", "env": {"num_uavs": n}}
-            rows += [{**row, "overrides": over} for row in interleaved_training_rows(
-                lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), reference, "within_coverage", FORMS,
-                n, args.rounds, "training chunk, imitation on")]
-    finish_ab("greedy_cost", rows, "sum over the pair", "x_baseline", args.out, args.rounds, load_before)
+def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
+    """The training chunk at ``N = n``, defaults (imitation on), each form in turn over ``rounds`` rounds."""
+    over = {"scenario": "grid10", "env": {"num_uavs": n}}
+    return [{**row, "overrides": over} for row in interleaved_training_rows(
+        lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), reference, "within_coverage", FORMS,
+        n, rounds, "training chunk, imitation on")]
 
+
+def main() -> None:
+    run_ab("greedy_cost", __doc__, "benchmarks/results/greedy_cost.json", "heuristic and episode rows", env_cases,
+           SLOTS, training_rows, "sum over the pair", "x_baseline")
 
 if __name__ == "__main__":
     main()
