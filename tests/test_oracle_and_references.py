@@ -137,7 +137,7 @@ def test_reference_rollouts_and_share_of_gain(scene2):
     env, params = scene2
     res = evaluate_policies(env, params, {"static": (policies.static_policy, [None, None])}, 3, 0)
     add_oracle_references(env, params, res, 3, 0, 2)
-    assert set(res) == {"oracle", "bs_only", "static"}
+    assert set(res) == {"oracle", "lookahead", "bs_only", "static"}
     mean = {k: v["mean_mos"]["mean"] for k, v in res.items()}
     assert res["bs_only"]["offloading_rate"]["mean"] == 0.0 and res["bs_only"]["uavs_offloading"]["mean"] == 0.0
     assert mean["oracle"] > mean["bs_only"]
@@ -153,6 +153,76 @@ def test_reference_rollouts_and_share_of_gain(scene2):
     frame = int(es.start_frame[0]) + 1
     ref = oracle.oracle_cells(env.config, jax.random.PRNGKey(0), int(es.trace_seed[0]), frame, params)
     assert np.array_equal(np.asarray(cells[0]), np.asarray(ref))
+
+
+def lookahead_by_definition(env, params, cells, seed, frame, tie_target):
+    """The lookahead planner written from its definition: a whole slot simulated per candidate move."""
+    from jaxmec.sim import physics
+
+    cfg = env.config
+    deltas = np.asarray(lattice.action_deltas(cfg))
+    legal = np.asarray(lattice.action_mask(cfg, jnp.asarray(cells)))
+    top = np.asarray(lattice.lattice_max(cfg))
+    score = jax.jit(lambda c: jax.vmap(lambda cc: physics.simulate_slot(
+        cfg, jax.random.PRNGKey(0), cc, seed, frame, params).metrics["total_mos"])(c))
+    chosen, actions = np.array(cells), []
+    for k in range(cfg.num_uavs):
+        cand = np.clip(cells[k][None] + deltas, 0, top)
+        trial = np.repeat(chosen[None], len(deltas), 0)
+        trial[:, k] = cand
+        s = np.asarray(score(jnp.asarray(trial)))
+        tied = legal[k] & (s == s[legal[k]].max())
+        d2 = ((cand[:, :2] - tie_target[k][None]) ** 2).sum(-1)
+        a = int(np.flatnonzero(tied & (d2 == d2[tied].min()))[0])
+        chosen[k] = cand[a]
+        actions.append(a)
+    return np.array(actions)
+
+
+@pytest.mark.parametrize("scenario,n", [("grid10", 5), ("berlin", 3)])
+def test_lookahead_equals_its_definition_on_real_frames(scenario, n):
+    """One coordinate-ascent pass on the slot's true total MOS: the incremental form (the other UAVs' links computed
+    once) picks the moves a whole-slot simulation per candidate picks, stacked UAVs (exact SNR ties) included."""
+    from jaxmec.traces import default_trace_path, load
+
+    env = UAVMecEnv(EnvConfig(num_uavs=n), load(default_trace_path(scenario)))
+    params = env.default_params()
+    gx, gy = env.config.lattice_xy
+    rng = np.random.default_rng(1)
+    run = jax.jit(lambda c, s, f, t: oracle.lookahead_actions(env.config, jax.random.PRNGKey(0), c, s, f, params, t))
+    for i in range(6):
+        seed = int(rng.integers(0, params.trace.positions.shape[0]))
+        frame = int(rng.integers(1, params.trace.positions.shape[1]))
+        cells = np.stack([rng.integers(0, gx, n), rng.integers(0, gy, n),
+                          rng.integers(0, env.config.num_altitudes, n)], -1).astype(np.int32)
+        if i % 2:
+            cells[1:] = cells[0]  # stacked: every UAV but the first wins nothing where it stands
+        tie_target = np.stack([rng.integers(0, gx, n), rng.integers(0, gy, n)], -1).astype(np.int32)
+        got = np.asarray(run(jnp.asarray(cells), seed, frame, jnp.asarray(tie_target)))
+        ref = lookahead_by_definition(env, params, cells, seed, frame, tie_target)
+        np.testing.assert_array_equal(got, ref, err_msg=f"{scenario} sample {i}")
+
+
+def test_lookahead_never_lowers_the_slot_and_beats_greedy(scene2):
+    """Each UAV's step may stay, so the pass never lowers the slot's total MOS; played as a policy it is a
+    privileged mover that lands between the greedy heuristic and the oracle (which ignores the movement limit)."""
+    from jaxmec.sim import physics, rollout
+
+    env, params = scene2
+    obs, es = rollout.reset_batch(env, params, jax.random.PRNGKey(3), 16)
+    act = jax.jit(jax.vmap(oracle.make_lookahead_policy(env.config), in_axes=(None, 0, 0, None, None)))(
+        None, obs, es, params, jax.random.PRNGKey(0))
+    assert bool(jnp.all(jnp.take_along_axis(lattice.action_mask(env.config, es.uav_cell), act[..., None], -1)))
+    frame = es.start_frame + 1
+    total = jax.jit(jax.vmap(lambda c, s, f: physics.simulate_slot(
+        env.config, jax.random.PRNGKey(0), c, s, f, params).metrics["total_mos"]))
+    moved = total(lattice.move(env.config, es.uav_cell, act), es.trace_seed, frame)
+    stayed = total(es.uav_cell, es.trace_seed, frame)
+    assert bool(jnp.all(moved >= stayed - 1e-4)) and bool(jnp.any(moved > stayed + 1e-3))
+    res = evaluate_policies(env, params, {"greedy": (policies.make_greedy_policy(env.config), [None, None])}, 4, 0)
+    add_oracle_references(env, params, res, 4, 0, 2)
+    mean = {k: v["mean_mos"]["mean"] for k, v in res.items()}
+    assert mean["greedy"] < mean["lookahead"] <= mean["oracle"] + 1e-4
 
 
 # ------------------------------------------------------------------------ deployment

@@ -158,7 +158,7 @@ def test_minibatches_are_slices_not_gathers(tiny) -> None:
 
 
 def test_imitation_weight_schedule() -> None:
-    from jaxmec.agents.ppo import imitation_weight_at
+    from jaxmec.agents.imitation import imitation_weight_at
 
     cfg = PPOConfig(imitation_coef=2.0, imitation_share=0.25)
     w = [float(imitation_weight_at(cfg, jnp.asarray(u), 100)) for u in (0, 10, 25, 50)]
@@ -166,20 +166,22 @@ def test_imitation_weight_schedule() -> None:
     assert float(imitation_weight_at(PPOConfig(imitation_coef=0.0), jnp.asarray(0), 100)) == 0.0
 
 
-def test_imitation_pulls_the_policy_towards_the_greedy_heuristic(tiny) -> None:
-    """DAgger-style imitation: with a large weight the learner's argmax agrees more and more with the greedy
-    heuristic's action on the states its own rollouts visit (measured on fresh states)."""
+@pytest.mark.parametrize("expert,every", [("greedy", 1), ("lookahead", 1), ("greedy", 3)])
+def test_imitation_pulls_the_policy_towards_the_expert(tiny, expert, every) -> None:
+    """DAgger-style imitation: with a large weight the learner's argmax agrees more and more with the expert's
+    action (the greedy heuristic or the lookahead planner, ``PPOConfig.expert``) on the states its own rollouts
+    visit (measured on fresh states), also when it labels only every third env (``imitation_label_every``)."""
     import dataclasses
 
-    from jaxmec.agents.reference import make_greedy_policy
+    from jaxmec.agents.imitation import make_expert
     from jaxmec.sim.rollout import reset_batch
 
     env, params, _, net = tiny
     cfg = PPOConfig(num_envs=8, num_steps=5, update_epochs=2, num_minibatches=2, imitation_coef=20.0,
-                    imitation_share=1.0, lr=1e-2, ent_coef=0.0)
+                    imitation_share=1.0, lr=1e-2, ent_coef=0.0, expert=expert, imitation_label_every=every)
     chunk = jax.jit(make_update_chunk(env, net, cfg, 40, 20))
     state = jax.jit(make_init(env, net, cfg, 40))(jax.random.PRNGKey(0), params)
-    greedy = jax.vmap(make_greedy_policy(env.config), in_axes=(None, 0, 0, None, None))
+    greedy = jax.vmap(make_expert(env.config, expert), in_axes=(None, 0, 0, None, None))
 
     def agreement(p):
         obs, es = reset_batch(env, params, jax.random.PRNGKey(7), 64)
@@ -233,3 +235,29 @@ def test_expert_runs_only_while_imitation_has_weight(tiny, seed_vmap) -> None:
         il, w = np.asarray(m["imitation_loss"]), np.asarray(m["imitation_weight"])
     assert (w[:2] > 0).all() and (w[2:] == 0).all(), w
     assert np.isfinite(il[:2]).all() and np.isnan(il[2:]).all(), il
+
+
+def test_expert_labels_every_kth_env_and_the_loss_averages_over_them() -> None:
+    """``imitation_label_every = k``: envs 0, k, 2k, ... get the expert's actions, the others -1, and the imitation
+    loss is the mean of ``-log pi(a_expert)`` over the labelled states only."""
+    from typing import NamedTuple
+
+    from jaxmec.agents.imitation import imitation_loss, label_states
+
+    class FakeState(NamedTuple):  # a pytree with the env state's `t [B]`
+        t: jax.Array
+
+    def expert(_, obs, es, params, key):  # env b's agents all get action b (its index, carried in obs)
+        return jnp.full((3,), obs, jnp.int32)
+
+    batch = 7
+    es = FakeState(t=jnp.arange(batch))
+    labels = np.asarray(jax.jit(lambda o, s: label_states(expert, o, s, None, None, 3, 3))(jnp.arange(batch), es))
+    want = np.array([[b if b % 3 == 0 else -1] * 3 for b in range(batch)])
+    np.testing.assert_array_equal(labels, want)
+    np.testing.assert_array_equal(np.asarray(label_states(expert, jnp.arange(batch), es, None, None, 1, 3)),
+                                  np.repeat(np.arange(batch)[:, None], 3, 1))
+    logp = jnp.where(jnp.asarray(labels) >= 0, -jnp.arange(1.0, 1.0 + 3 * batch).reshape(batch, 3), 0.0)
+    lab = np.asarray(labels) >= 0
+    assert float(imitation_loss(logp, jnp.asarray(labels), 3)) == pytest.approx(float(-np.asarray(logp)[lab].mean()))
+    assert float(imitation_loss(logp, jnp.asarray(labels), 1)) == pytest.approx(float(-np.asarray(logp).mean()))

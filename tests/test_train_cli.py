@@ -137,7 +137,7 @@ def test_eval_json(runs: dict[str, Path], capsys) -> None:
                  "--replicates", "2", "-o", str(out)]) == 0
     res = json.loads(out.read_text())
     pols = res["policies"]
-    assert set(pols) == {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "bs_only"}
+    assert set(pols) == {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "lookahead", "bs_only"}
     for pol in pols.values():
         for m in ("mean_mos", "offloading_rate", "uavs_offloading", "share_of_oracle_gain"):
             assert np.isfinite(pol[m]["mean"]) and pol[m]["n"] == 2

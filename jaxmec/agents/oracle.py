@@ -35,9 +35,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxmec.agents.reference import greedy_targets
+from jaxmec.errors import ConfigError
 from jaxmec.sim import lattice, physics
 from jaxmec.sim.config import EnvConfig
-from jaxmec.sim.rollout import BatchPolicy
+from jaxmec.sim.params import map_view
+from jaxmec.sim.rollout import BatchPolicy, Policy
 
 Array = jax.Array
 
@@ -89,6 +92,71 @@ def oracle_placement(cfg: EnvConfig, params: Any, all_altitudes: bool | None = N
         return cells, None
 
     return act
+
+
+def lookahead_actions(
+    cfg: EnvConfig, key: Array, uav_cell: Array, seed: Array, frame: Array, params: Any, tie_target: Array,
+) -> Array:
+    """The lookahead planner's moves ``[N]`` int32 for UAVs at ``uav_cell [N, 3]`` into trace ``frame``.
+
+    One pass of coordinate ascent on the slot's true total MOS under the movement limit: UAV ``k = 0..N-1``
+    takes the legal move that maximises the total MOS of ``frame`` given the moves UAVs ``0..k-1`` chose and
+    UAVs ``k+1..N-1`` staying where they are. Ties (e.g. a UAV whose every move reaches no vehicle) go to the
+    move closest to ``tie_target [N, 2]`` (horizontal cells; the greedy heuristic's targets), then to the
+    lowest action index.
+
+    Cost: one :func:`~jaxmec.sim.physics.simulate_slot` plus, per UAV, the ``A`` candidate rows
+    (:func:`~jaxmec.sim.physics.eligible_uav_snr`) and ``A`` association / MOS passes
+    (:func:`~jaxmec.sim.physics.serve_rows`); the other UAVs' links are computed once.
+    """
+    params = map_view(params, seed)
+    res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params)
+    deltas = lattice.action_deltas(cfg)  # [A, 3]
+    legal = lattice.action_mask(cfg, uav_cell)  # [N, A]
+    present_f = res.present.astype(jnp.float32)
+    px, py = res.vehicle_xy[:, 0], res.vehicle_xy[:, 1]
+    bs_snr, bs_ok = res.snr[0], res.eligible[0]
+
+    def pick(rows: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], Array]:
+        snr, ok = rows
+        cand = jnp.clip(uav_cell[k][None, :] + deltas, 0, lattice.lattice_max(cfg))  # [A, 3]; illegal: masked
+        active = jnp.broadcast_to(res.active[k], (deltas.shape[0],))
+        c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, params), active,
+                                               px, py, res.present, params)  # [A, M]
+
+        def total_mos(s: Array, o: Array) -> Array:
+            mos = physics.serve_rows(cfg, bs_snr, snr.at[k].set(s), bs_ok, ok.at[k].set(o), res.bs_gain, params)[2]
+            return (mos * present_f).sum()
+
+        scores = jax.vmap(total_mos)(c_snr, c_ok)  # [A]
+        best = jnp.max(jnp.where(legal[k], scores, -jnp.inf))
+        d2 = ((cand[:, :2] - tie_target[k][None, :]) ** 2).sum(-1).astype(jnp.float32)
+        a = lattice.first_max_index(-d2, legal[k] & (scores == best))
+        return (snr.at[k].set(c_snr[a]), ok.at[k].set(c_ok[a])), a
+
+    _, actions = jax.lax.scan(pick, (res.snr[1:], res.eligible[1:]), jnp.arange(cfg.num_uavs))
+    return actions
+
+
+def make_lookahead_policy(cfg: EnvConfig) -> Policy:
+    """The ``lookahead`` planner (:func:`lookahead_actions`) as a :data:`~jaxmec.sim.rollout.Policy`.
+
+    It reads the true vehicle positions of the frame the slot is about to play (``start_frame + t + 1``,
+    as the oracle does; the greedy heuristic reads the current frame), so it is a reference a UAV could not
+    fly, not a baseline; unlike the oracle it obeys the movement limit.
+    """
+    k_eval = jax.random.PRNGKey(0)
+
+    def lookahead(policy_params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+        if env_state is None or env_params is None:
+            raise ConfigError("the lookahead planner reads the true vehicle positions: pass env_state and env_params")
+        seed, frame = env_state.trace_seed, env_state.start_frame + env_state.t
+        view = map_view(env_params, seed)
+        tie_target = greedy_targets(cfg, env_state.uav_cell, view.trace.positions[seed, frame],
+                                    view.trace.present[seed, frame], view)
+        return lookahead_actions(cfg, k_eval, env_state.uav_cell, seed, frame + 1, env_params, tie_target)
+
+    return lookahead
 
 
 def bs_only_params(params: Any) -> Any:

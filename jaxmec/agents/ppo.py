@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -32,8 +32,8 @@ from flax import struct
 
 from jaxmec.agents.base import SEED_AXIS, TRAINING_METRICS, Algorithm
 from jaxmec.agents.gae import bootstrap_values, compute_gae
+from jaxmec.agents.imitation import imitation_loss, imitation_weight_at, label_states, make_expert
 from jaxmec.agents.network import ActorCritic, NetworkConfig, forward_flops_per_agent, init_params, param_count
-from jaxmec.agents.reference import make_greedy_policy
 from jaxmec.errors import ConfigError
 from jaxmec.sim import rollout
 from jaxmec.sim.types import EPISODE_METRICS
@@ -84,12 +84,15 @@ class PPOConfig(Validated):
     clip_value: bool = False
     #: Rewards are multiplied by this before GAE (metrics are unscaled).
     reward_scale: float = 0.1
-    #: Imitation (DAgger): weight of ``-log pi(a_expert | obs)`` in the loss at the first update, where
-    #: the expert is the greedy heuristic (:mod:`jaxmec.agents.reference`) labelling the states the
-    #: learner's own rollout visits; 0 turns it off.
+    #: Imitation (DAgger): weight of ``-log pi(a_expert | obs)`` in the loss at the first update, the expert
+    #: (``expert``) labelling the states the learner's own rollout visits; 0 turns it off.
     imitation_coef: float = setting(1.0, lo=0.0)
     #: Share of the run over which the imitation weight falls linearly to 0 (RL alone afterwards).
-    imitation_share: float = setting(0.3, lo=0.0, hi=1.0)
+    imitation_share: float = setting(1.0, lo=0.0, hi=1.0)
+    #: The expert labelling the states (:mod:`jaxmec.agents.imitation`): greedy heuristic or lookahead planner.
+    expert: Literal["greedy", "lookahead"] = "lookahead"
+    #: The expert labels envs ``0, k, 2k, ...`` of each rollout (1: all); the imitation loss averages over those.
+    imitation_label_every: int = setting(8, lo=1, hi=1 << 20)
 
     def check_minibatches(self) -> None:
         """ConfigError unless ``num_minibatches`` divides ``num_envs`` (a minibatch is a block of whole envs)."""
@@ -185,12 +188,6 @@ def _rollout_keys(rng: Array, num_steps: int) -> tuple[Array, tuple[Array, Array
     return jax.lax.scan(gen, rng, None, length=num_steps)
 
 
-def imitation_weight_at(cfg: PPOConfig, update: Array, num_updates: int) -> Array:
-    """The imitation loss weight at ``update``: ``imitation_coef`` falling linearly to 0 over ``imitation_share``."""
-    horizon = max(cfg.imitation_share * num_updates, 1e-9)
-    return cfg.imitation_coef * jnp.clip(1.0 - update.astype(jnp.float32) / horizon, 0.0, 1.0)
-
-
 def make_update_step(
     env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int, seed_axis: str | None = None,
 ) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
@@ -204,7 +201,8 @@ def make_update_step(
     tx = make_optimizer(cfg, num_updates)
     mb_envs = cfg.num_envs // cfg.num_minibatches
     imitate = cfg.imitation_coef > 0
-    expert = make_greedy_policy(env.config) if imitate else None
+    every = cfg.imitation_label_every
+    expert = make_expert(env.config, cfg.expert) if imitate else None
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
         params = state.params
@@ -219,10 +217,9 @@ def make_update_step(
         def act(_: Any, obs: Any, es: Any, k_act: Array) -> tuple[Array, tuple[Array, Array, Array | None]]:
             logits, value, action = net.decode_obs(params, obs, k_act, deterministic=False)  # [B,N,A], [B,N], [B,N]
             expert_action = None
-            if imitate:  # DAgger: the expert labels the states the learner visits
+            if imitate:  # DAgger: the expert labels the states the learner visits (every k-th env; -1: unlabelled)
                 expert_action = jax.lax.cond(
-                    need_expert,
-                    lambda: jax.vmap(expert, in_axes=(None, 0, 0, None, None))(None, obs, es, env_params, k_act),
+                    need_expert, lambda: label_states(expert, obs, es, env_params, k_act, every, env.num_agents),
                     lambda: jnp.zeros_like(action))
             return action, (action_log_prob(jax.nn.log_softmax(logits, axis=-1), action), value, expert_action)
 
@@ -281,7 +278,8 @@ def make_update_step(
             total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
             if not imitate:
                 return total, (pg, vl, ent, kl)
-            il = -jnp.mean(action_log_prob(logp_all, expert_action))
+            # Unlabelled states (-1) match no action: their log-probability term is 0.
+            il = imitation_loss(action_log_prob(logp_all, expert_action), expert_action, every)
             return total + imitation_weight * il, (pg, vl, ent, kl, il)
 
         # Leaves [T, B, ...]. A minibatch is a block of mb_envs whole env trajectories (envs are

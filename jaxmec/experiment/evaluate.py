@@ -14,7 +14,10 @@ so policies are compared on the same episodes:
   their observation);
 - ``oracle`` / ``bs_only``: the greedy-sequential oracle placement of every slot (ignores the
   movement limit) and no UAV serving, on the same episodes; every row then carries
-  ``share_of_oracle_gain`` = (MOS - BS only) / (oracle - BS only).
+  ``share_of_oracle_gain`` = (MOS - BS only) / (oracle - BS only);
+- ``lookahead`` (with the oracle rows): the movement-limited one-step planner on the true MOS of the slot
+  about to be played (:func:`jaxmec.agents.oracle.make_lookahead_policy`): what a mover with perfect
+  knowledge of the next frame reaches one move at a time: a privileged reference for movers, not a baseline.
 
 Per replicate the slot metrics are averaged over slots and episodes; the report gives the mean
 over replicates with a 95% Student-t confidence interval (:func:`jaxmec.experiment.stats.mean_ci`).
@@ -97,7 +100,7 @@ def evaluate_policies(
 def add_oracle_references(
     env: Any, env_params: Any, res: dict[str, Any], episodes: int, seed: int, replicates: int
 ) -> None:
-    """Add ``oracle`` and ``bs_only`` rows (same episode draws) and ``share_of_oracle_gain`` to ``res``.
+    """Add ``oracle``, ``lookahead`` and ``bs_only`` rows (same episode draws) and ``share_of_oracle_gain`` to ``res``.
 
     The share of a policy is ``(MOS - MOS_bs_only) / (MOS_oracle - MOS_bs_only)`` per replicate
     (replicate ``r`` of every policy plays the same episodes), then mean +- 95% CI across replicates.
@@ -108,7 +111,9 @@ def add_oracle_references(
     bs_params = oracle.bs_only_params(env_params)
     play_bs = jax.jit(lambda k: rollout.episode_rollout(
         env, bs_params, k, episodes, rollout.batch_policy(static_policy, None, bs_params))[1])
-    for name, play in (("oracle", play_oracle), ("bs_only", play_bs)):
+    play_lookahead = jax.jit(make_episode_runner(env, oracle.make_lookahead_policy(env.config), episodes))
+    for name, play in (("oracle", play_oracle), ("lookahead", lambda k: play_lookahead(None, env_params, k)),
+                       ("bs_only", play_bs)):
         reps = [summarise(jax.device_get(play(jax.random.fold_in(base, r)))) for r in range(replicates)]
         res[name] = replicate_table(reps)
     o = [rep["mean_mos"] for rep in res["oracle"]["replicates"]]

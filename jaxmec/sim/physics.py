@@ -119,6 +119,21 @@ def uav_links(cfg: EnvConfig, uav: Array, px: Array, py: Array, ok: Array, param
     return jnp.where(mask, snr, -1.0), horiz2
 
 
+def eligible_uav_snr(
+    cfg: EnvConfig, uav: Array, active: Array, px: Array, py: Array, present: Array, params: EnvParams
+) -> tuple[Array, Array]:
+    """``(snr [K, M], eligible [K, M])`` of UAVs at ``uav [K, 3]`` (m; ``active [K]``) to the vehicles at
+    ``(px, py)`` (``present [M]``): a link is eligible when the vehicle is present, within the coverage radius
+    (horizontal distance, compared squared) and the UAV active; ``snr`` is ``-1`` where it is not.
+
+    :func:`simulate_slot` computes its ``N`` UAV rows with it; the lookahead planner
+    (:mod:`jaxmec.agents.oracle`) the rows of a UAV's candidate moves.
+    """
+    ok = lambda h2: (h2 <= params.coverage_radius_m**2) & active[:, None] & present[None, :]  # noqa: E731
+    snr, _ = uav_links(cfg, uav, px, py, ok, params)
+    return snr, snr > -1.0
+
+
 def simulate_slot(
     cfg: EnvConfig, key: Array, uav_cell: Array, seed: Array, frame: Array, params: EnvParams
 ) -> SlotResult:
@@ -141,10 +156,7 @@ def simulate_slot(
     active = active_uavs(cfg, n_short)
 
     bs_gain, bs_snr = bs_link(cfg, key, px, py, params)  # [M]
-    # In coverage (horizontal distance <= radius, compared squared), active and present.
-    ok = lambda h2: (h2 <= params.coverage_radius_m**2) & active[:, None] & present[None, :]  # noqa: E731
-    masked_snr, horiz2 = uav_links(cfg, uav, px, py, ok, params)  # [N, M], -1 where not eligible
-    uav_ok = masked_snr > -1.0
+    masked_snr, uav_ok = eligible_uav_snr(cfg, uav, active, px, py, present, params)  # [N, M]
     assoc, load, mos = serve_rows(cfg, bs_snr, masked_snr, present, uav_ok, bs_gain, params)
     metrics = metrics_from_load(mos, present, load)
     metrics["short_blocks"] = n_short.astype(jnp.float32)

@@ -1,0 +1,64 @@
+"""DAgger imitation for the PPO learners: the expert, its labels, the loss and its weight schedule.
+
+The expert (:attr:`~jaxmec.agents.ppo.PPOConfig.expert`) labels the states the learner's *own* rollout
+visits (DAgger, Ross et al. 2011); the PPO loss adds ``w(u) * -log pi(a_expert | obs)``, with ``w`` falling
+linearly from ``imitation_coef`` to 0 over the first ``imitation_share`` of the updates. Experts:
+
+* ``"greedy"``: the coverage heuristic (:func:`jaxmec.agents.reference.make_greedy_policy`; the current
+  frame's true vehicle positions);
+* ``"lookahead"``: the movement-limited one-step planner on the true MOS of the slot about to be played
+  (:func:`jaxmec.agents.oracle.make_lookahead_policy`), ~20-50x dearer than the heuristic, so it may label only
+  every ``k``-th env of the rollout (``imitation_label_every``; the loss then averages over the labelled states).
+
+Every function here is for one seed and runs under ``jit`` / the seed ``vmap``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from jaxmec.agents.oracle import make_lookahead_policy
+from jaxmec.agents.reference import make_greedy_policy
+from jaxmec.sim.rollout import Policy
+
+Array = jax.Array
+
+#: The experts :func:`make_expert` knows.
+EXPERTS: tuple[str, ...] = ("greedy", "lookahead")
+
+
+def make_expert(env_cfg: Any, name: str) -> Policy:
+    """The expert ``name`` (one of :data:`EXPERTS`) for env config ``env_cfg``, a :data:`~jaxmec.sim.rollout.Policy`."""
+    return make_lookahead_policy(env_cfg) if name == "lookahead" else make_greedy_policy(env_cfg)
+
+
+def imitation_weight_at(cfg: Any, update: Array, num_updates: int) -> Array:
+    """The imitation loss weight at ``update``: ``cfg.imitation_coef`` falling linearly to 0 over
+    ``cfg.imitation_share`` of the ``num_updates`` (``cfg`` a :class:`~jaxmec.agents.ppo.PPOConfig`)."""
+    horizon = max(cfg.imitation_share * num_updates, 1e-9)
+    return cfg.imitation_coef * jnp.clip(1.0 - update.astype(jnp.float32) / horizon, 0.0, 1.0)
+
+
+def label_states(
+    expert: Policy, obs: Any, env_state: Any, env_params: Any, key: Array, every: int, num_agents: int,
+) -> Array:
+    """The expert's actions ``[B, N]`` int32 for the batch ``obs`` / ``env_state`` (leaves ``[B, ...]``): envs
+    ``0, every, 2 every, ...`` labelled, the others ``-1``."""
+    if every == 1:
+        return jax.vmap(expert, in_axes=(None, 0, 0, None, None))(None, obs, env_state, env_params, key)
+    sub_obs, sub_state = jax.tree.map(lambda x: x[::every], (obs, env_state))
+    labels = jax.vmap(expert, in_axes=(None, 0, 0, None, None))(None, sub_obs, sub_state, env_params, key)
+    batch = env_state.t.shape[0]
+    return jnp.full((batch, num_agents), -1, jnp.int32).at[::every].set(labels)
+
+
+def imitation_loss(expert_log_prob: Array, expert_action: Array, every: int) -> Array:
+    """``-mean log pi(a_expert | obs)`` over the labelled states: ``expert_log_prob [...]`` is the policy's
+    log-probability of the expert's action (0 where unlabelled, ``expert_action == -1``)."""
+    if every == 1:
+        return -jnp.mean(expert_log_prob)
+    labelled = (expert_action >= 0).astype(jnp.float32)
+    return -jnp.sum(expert_log_prob) / jnp.maximum(jnp.sum(labelled), 1.0)
