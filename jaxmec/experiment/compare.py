@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     res = evaluate_policies(env, params, policies, args.eval_envs, args.seed)
     add_oracle_references(env, params, res, args.eval_envs, args.seed, 1)
     eval_s = time.perf_counter() - t0
-    order = ["bs_only", "random", "static", "greedy", "qlearning", "om-qlearning", "oracle"]
+    order = ["bs_only", "random", "static", "greedy", "qlearning", "om-qlearning", "lookahead", "oracle"]
     print(f"\n{args.trace}, N = {args.uavs}, {args.eval_envs} evaluation episodes of {env.config.episode_slots} "
           f"slots, deployment {env.config.deployment}; training {args.episodes} episodes "
           f"({iters} iterations x {args.num_envs} envs); evaluation {eval_s:.1f} s")
