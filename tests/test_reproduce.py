@@ -253,7 +253,7 @@ def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch, prof
     evals = read_csv(out / "eval.csv", EVAL_FIELDS)
     methods = {(r["map"], r["method"]) for r in evals}
     for map_ in profile.maps:
-        for m in ("magcdrl", "ac", "qlearning", "random", "static", "greedy", "oracle", "bs_only"):
+        for m in ("magcdrl", "ac", "qlearning", "random", "static", "greedy", "lookahead", "oracle", "bs_only"):
             assert (map_, m) in methods, (map_, m)
     assert {r["map"] for r in evals} == set(profile.maps)
     assert all(np.isfinite(r["mean_mos"]) for r in evals)

@@ -36,7 +36,8 @@ VERDICTS = ("holds", "not significant", "fails", "not assessable")
 ORDER = ("magcdrl", "ac", "qlearning")
 LABELS = {
     "magcdrl": "M-AGCDRL", "ac": "AC", "qlearning": "Q-learning", "om-qlearning": "OM Q-learning",
-    "random": "random", "static": "static", "greedy": "greedy", "oracle": "oracle", "bs_only": "BS only",
+    "random": "random", "static": "static", "greedy": "greedy", "lookahead": "lookahead planner",
+    "oracle": "oracle", "bs_only": "BS only",
 }
 
 

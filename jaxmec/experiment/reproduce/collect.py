@@ -15,7 +15,7 @@ training reward of the job: ``mos`` = the sum over the episode's slots of the me
     uavs_offloading, outage_share, episode_return
 
 ``policy`` is the evaluated policy of that job (``trained``, ``trained_sampled``,
-``random``, ``static``, ``greedy``, ``oracle``, ``bs_only``); ``method`` names what it is
+``random``, ``static``, ``greedy``, ``lookahead``, ``oracle``, ``bs_only``); ``method`` names what it is
 in the figures (the job's algorithm for ``trained``, ``<algo>-sampled`` for
 ``trained_sampled``, else the reference's name). Replicate ``r`` of every policy of a job
 plays the same evaluation episodes; a learner's replicate ``r`` is its training seed ``r``.

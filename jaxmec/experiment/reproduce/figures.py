@@ -17,11 +17,12 @@ import numpy as np
 from jaxmec.experiment.reproduce.claims import ORDER, eval_values, label
 from jaxmec.experiment.stats import mean_ci
 
-REFERENCES = ("random", "static", "greedy", "oracle")
+REFERENCES = ("random", "static", "greedy", "lookahead", "oracle")
 _STYLE = {
     "magcdrl": dict(color="C0", marker="o"), "ac": dict(color="C1", marker="s"),
     "qlearning": dict(color="C2", marker="^"), "random": dict(color="0.55", marker="x", ls=":"),
     "static": dict(color="C5", marker="v", ls=":"), "greedy": dict(color="C4", marker="D", ls=":"),
+    "lookahead": dict(color="0.3", marker="+", ls="-."),
     "oracle": dict(color="k", marker="*", ls="--"), "bs_only": dict(color="C3", ls="--"),
 }
 _UNITS = {

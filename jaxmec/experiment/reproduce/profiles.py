@@ -12,7 +12,7 @@ each, its seeds vmapped inside the run):
 * ``reward`` jobs: M-AGCDRL with the paper's reward (Eq. 10) on ``reward_maps`` at
   ``N = curve_uavs``, against the ``mos`` curve job.
 
-The reference policies (``random``, ``static``, ``greedy``, ``oracle``, BS only) need no
+The reference policies (``random``, ``static``, ``greedy``, ``lookahead``, ``oracle``, BS only) need no
 training: they are evaluated on the same episodes as the M-AGCDRL job of each
 ``(map, N)`` cell (``references=True`` on that job).
 
