@@ -124,12 +124,12 @@ def finish_ab(benchmark: str, rows: list[dict[str, Any]], baseline_case: str, ra
     print(f"wrote {out}")
 
 
-def ab_arguments(doc: str, out: str, rows_help: str) -> Any:
+def ab_arguments(doc: str, out: str, rows_help: str, batch: int = 256) -> Any:
     """The command line of an in-process A/B benchmark: ``--uavs --rounds --batch --no-train --out``."""
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--uavs", default="5,10", help="N values (default 5,10)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
-    ap.add_argument("--batch", type=int, default=256, help=f"envs of the {rows_help} (default 256)")
+    ap.add_argument("--batch", type=int, default=batch, help=f"envs of the {rows_help} (default {batch})")
     ap.add_argument("--no-train", action="store_true", help=f"the {rows_help} only")
     ap.add_argument("--out", default=out)
     args = ap.parse_args()
@@ -172,11 +172,13 @@ def interleaved_training_rows(time_chunk: Callable[[Any], dict[str, Any]], confi
 
 def run_ab(benchmark: str, doc: str, out: str, rows_help: str,
            env_cases: Callable[[int, int], dict[tuple[str, str], Callable[[int], float]]], slots: int,
-           train_rows: Callable[[int, int], list[dict[str, Any]]], baseline_case: str, ratio_key: str) -> None:
+           train_rows: Callable[[int, int], list[dict[str, Any]]], baseline_case: str, ratio_key: str,
+           batch: int = 256) -> None:
     """An in-process A/B benchmark's whole run: parse :func:`ab_arguments`; for each ``N``, time
     ``env_cases(N, batch)`` (:func:`interleaved_rows`, ``batch * slots`` env-steps per run), then unless
-    ``--no-train`` add ``train_rows(N, rounds)``; :func:`finish_ab` against ``baseline_case``."""
-    args = ab_arguments(doc, out, rows_help)
+    ``--no-train`` add ``train_rows(N, rounds)``; :func:`finish_ab` against ``baseline_case``. ``batch``: the
+    default ``--batch``."""
+    args = ab_arguments(doc, out, rows_help, batch)
     load_before = os.getloadavg()
     rows: list[dict[str, Any]] = []
     for n in args.uavs:

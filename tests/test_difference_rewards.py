@@ -107,6 +107,49 @@ def test_closed_form_equals_the_definition_on_adversarial_snr_tables(trace, num_
         np.testing.assert_array_equal(np.asarray(second), ref_second)
 
 
+@pytest.mark.parametrize("num_uavs,bs_model", [(1, "psd"), (4, "psd"), (10, "psd"), (5, "paper")])
+def test_association_with_one_row_replaced_equals_the_running_pass(trace, num_uavs, bs_model):
+    """The lookahead planner's split (``physics.later_best_access`` once, ``associate_with_row`` per candidate
+    row): for every UAV ``k`` and candidate rows drawn from the same 3 levels (exact ties with the APs below
+    and above it, ineligible links, SNRs below the threshold), the serving AP and the MOS equal ``serve_rows``'
+    running pass over all ``N + 1`` rows with row ``k`` replaced, bit for bit."""
+    env, params = small_env(trace, num_uavs=num_uavs, bs_model=bs_model)
+    cfg = env.config
+    res = _slot(env, params, np.zeros((num_uavs, 3), int), 0, 0)
+    m = res.snr.shape[1]
+    th = float(params.snr_threshold)
+    rng = np.random.default_rng(10 + num_uavs)
+
+    @jax.jit
+    def both(snr, ok, c_snr, c_ok):
+        values = physics.servable_snr(snr, ok, params)
+        hi_best, hi_idx = physics.later_best_access(values[1:], 1)
+        lo_best, lo_idx = values[0], jnp.where(values[0] > -1.0, 0, -1)
+        out = []
+        for k in range(num_uavs):
+            c_val = physics.servable_snr(c_snr[k], c_ok[k], params)
+            idx, sel = physics.associate_with_row(lo_best, lo_idx, c_val, k + 1, hi_best[k], hi_idx[k])
+            mos = physics.serve_association(cfg, idx, jnp.log1p(sel), res.bs_gain, params)[1]
+            assoc, _, ref_mos = physics.serve_rows(cfg, snr[0], snr[1:].at[k].set(c_snr[k]), ok[0],
+                                                   ok[1:].at[k].set(c_ok[k]), res.bs_gain, params)
+            ref_idx = jnp.where(assoc.any(0), jnp.argmax(assoc, 0), -1)
+            out.append((idx, ref_idx, mos, ref_mos))
+            take = values[k + 1] > lo_best  # the planner keeps row k as it is before moving on
+            lo_best, lo_idx = jnp.where(take, values[k + 1], lo_best), jnp.where(take, k + 1, lo_idx)
+        return out
+
+    levels = np.array([0.5 * th, 2.0 * th + 1.0, 40.0 * th + 5.0], np.float32)
+    for _ in range(6):
+        snr = levels[rng.integers(0, 3, (num_uavs + 1, m))]
+        present = rng.random(m) < 0.8
+        ok = (rng.random((num_uavs + 1, m)) < 0.7) & present[None, :]
+        c_snr = levels[rng.integers(0, 3, (num_uavs, m))]
+        c_ok = (rng.random((num_uavs, m)) < 0.7) & present[None, :]
+        for k, (idx, ref_idx, mos, ref_mos) in enumerate(both(snr, ok, c_snr, c_ok)):
+            np.testing.assert_array_equal(np.asarray(idx), np.asarray(ref_idx), err_msg=f"UAV {k}")
+            np.testing.assert_array_equal(np.asarray(mos), np.asarray(ref_mos), err_msg=f"UAV {k}")
+
+
 def test_fallback_access_ranks_ties_by_the_lowest_index(trace):
     """Every order of three equal SNRs: the serving AP is the lowest eligible index, the next best the second."""
     env, params = small_env(trace, num_uavs=2)

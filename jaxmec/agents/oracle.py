@@ -106,8 +106,11 @@ def lookahead_actions(
     lowest action index.
 
     Cost: one :func:`~jaxmec.sim.physics.simulate_slot` plus, per UAV, the ``A`` candidate rows
-    (:func:`~jaxmec.sim.physics.eligible_uav_snr`) and ``A`` association / MOS passes
-    (:func:`~jaxmec.sim.physics.serve_rows`); the other UAVs' links are computed once.
+    (:func:`~jaxmec.sim.physics.eligible_uav_snr`) and ``A`` rate / MOS passes over the ``M`` vehicles. The
+    other access points enter a candidate's association only through the best of those below UAV ``k`` (the
+    BS and the moves already chosen, kept as a running best) and of those above it (UAVs ``k+1..N-1`` where
+    they are, :func:`~jaxmec.sim.physics.later_best_access` once per slot), so each candidate's association is
+    ``O(M)`` (:func:`~jaxmec.sim.physics.associate_with_row`) rather than a pass over all ``N + 1`` rows.
     """
     params = map_view(params, seed)
     res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params)
@@ -115,26 +118,32 @@ def lookahead_actions(
     legal = lattice.action_mask(cfg, uav_cell)  # [N, A]
     present_f = res.present.astype(jnp.float32)
     px, py = res.vehicle_xy[:, 0], res.vehicle_xy[:, 1]
-    bs_snr, bs_ok = res.snr[0], res.eligible[0]
+    values = physics.servable_snr(res.snr, res.eligible, params)  # [N+1, M]; -1: cannot serve
+    hi_best, hi_idx = physics.later_best_access(values[1:], 1)  # [N, M]: UAVs k+1..N-1 for UAV k
+    lo0 = (values[0], jnp.where(values[0] > -1.0, 0, -1))  # the BS
 
-    def pick(rows: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], Array]:
-        snr, ok = rows
+    def pick(lo: tuple[Array, Array], xs: tuple[Array, Array, Array]) -> tuple[tuple[Array, Array], Array]:
+        lo_best, lo_idx = lo
+        k, hb, hi = xs
         cand = jnp.clip(uav_cell[k][None, :] + deltas, 0, lattice.lattice_max(cfg))  # [A, 3]; illegal: masked
         active = jnp.broadcast_to(res.active[k], (deltas.shape[0],))
         c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, params), active,
                                                px, py, res.present, params)  # [A, M]
+        c_val = physics.servable_snr(c_snr, c_ok, params)
+        idx, sel = physics.associate_with_row(lo_best, lo_idx, c_val, k + 1, hb, hi)  # [A, M]
 
-        def total_mos(s: Array, o: Array) -> Array:
-            mos = physics.serve_rows(cfg, bs_snr, snr.at[k].set(s), bs_ok, ok.at[k].set(o), res.bs_gain, params)[2]
+        def total_mos(i: Array, s: Array) -> Array:
+            mos = physics.serve_association(cfg, i, jnp.log1p(s), res.bs_gain, params)[1]
             return (mos * present_f).sum()
 
-        scores = jax.vmap(total_mos)(c_snr, c_ok)  # [A]
+        scores = jax.vmap(total_mos)(idx, sel)  # [A]
         best = jnp.max(jnp.where(legal[k], scores, -jnp.inf))
         d2 = ((cand[:, :2] - tie_target[k][None, :]) ** 2).sum(-1).astype(jnp.float32)
         a = lattice.first_max_index(-d2, legal[k] & (scores == best))
-        return (snr.at[k].set(c_snr[a]), ok.at[k].set(c_ok[a])), a
+        take = c_val[a] > lo_best  # UAV k's chosen row joins the APs below the next UAV
+        return (jnp.where(take, c_val[a], lo_best), jnp.where(take, k + 1, lo_idx)), a
 
-    _, actions = jax.lax.scan(pick, (res.snr[1:], res.eligible[1:]), jnp.arange(cfg.num_uavs))
+    _, actions = jax.lax.scan(pick, lo0, (jnp.arange(cfg.num_uavs), hi_best, hi_idx))
     return actions
 
 
