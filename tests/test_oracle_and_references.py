@@ -155,6 +155,43 @@ def test_reference_rollouts_and_share_of_gain(scene2):
     assert np.array_equal(np.asarray(cells[0]), np.asarray(ref))
 
 
+def oracle_by_definition(cfg, params, seed, frame):
+    """The oracle written from its definition: a whole slot simulated per candidate, the UAVs not yet placed
+    put on the candidate."""
+    from jaxmec.sim import physics
+
+    cand = oracle.candidate_cells(cfg, params)
+    n = cfg.num_uavs
+    score = jax.jit(jax.vmap(lambda cc: physics.simulate_slot(
+        cfg, jax.random.PRNGKey(0), cc, seed, frame, params).metrics["total_mos"]))
+    cells = np.zeros((n, 3), np.int32)
+    for k in range(n):
+        trial = np.repeat(cells[None], len(cand), 0)
+        trial[:, k:] = np.asarray(cand)[:, None, :]
+        cells[k] = np.asarray(cand)[int(np.argmax(np.asarray(score(jnp.asarray(trial)))))]
+    return cells
+
+
+@pytest.mark.parametrize("scenario,kw", [("grid10", {"num_uavs": 5}), ("berlin", {"num_uavs": 3}),
+                                         ("grid10", {"num_uavs": 4, "activation": "shortage"}),
+                                         ("berlin", {"num_uavs": 2, "bs_model": "paper"})])
+def test_oracle_equals_its_definition_on_real_frames(scenario, kw):
+    """The oracle's split form (every candidate's links once, each association ``O(M)``) places the UAVs where
+    a whole-slot simulation per candidate places them (the lowest candidate index on ties)."""
+    from jaxmec.traces import default_trace_path, load
+
+    env = UAVMecEnv(EnvConfig(**kw), load(default_trace_path(scenario)))
+    params = env.default_params()
+    rng = np.random.default_rng(2)
+    run = jax.jit(lambda s, f: oracle.oracle_cells(env.config, jax.random.PRNGKey(0), s, f, params))
+    for i in range(3):
+        seed = int(rng.integers(0, params.trace.positions.shape[0]))
+        frame = int(rng.integers(0, params.trace.positions.shape[1]))
+        np.testing.assert_array_equal(np.asarray(run(seed, frame)),
+                                      oracle_by_definition(env.config, params, seed, frame),
+                                      err_msg=f"{scenario} {kw} sample {i}")
+
+
 def lookahead_by_definition(env, params, cells, seed, frame, tie_target):
     """The lookahead planner written from its definition: a whole slot simulated per candidate move."""
     from jaxmec.sim import physics

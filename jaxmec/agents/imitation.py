@@ -7,8 +7,9 @@ linearly from ``imitation_coef`` to 0 over the first ``imitation_share`` of the 
 * ``"greedy"``: the coverage heuristic (:func:`jaxmec.agents.reference.make_greedy_policy`; the current
   frame's true vehicle positions);
 * ``"lookahead"``: the movement-limited one-step planner on the true MOS of the slot about to be played
-  (:func:`jaxmec.agents.oracle.make_lookahead_policy`), ~20-50x dearer than the heuristic, so it may label only
-  every ``k``-th env of the rollout (``imitation_label_every``; the loss then averages over the labelled states).
+  (:func:`jaxmec.agents.oracle.make_lookahead_policy`), an order of magnitude dearer than the heuristic or
+  more, so it may label only every ``k``-th env of the rollout (``imitation_label_every``; the loss then
+  averages over the labelled states).
 
 Every function here is for one seed and runs under ``jit`` / the seed ``vmap``.
 """

@@ -62,22 +62,42 @@ def oracle_cells(
 ) -> Array:
     """Greedy-sequential oracle placement ``[N, 3]`` int32 for trace ``seed`` and ``frame``.
 
-    Cost: ``N * P`` slot evaluations (``P`` candidates), vmapped over the candidates.
+    Cost: the ``P`` candidates' links to the ``M`` vehicles once (``P x M``), then ``N * P`` association, rate
+    and MOS passes. Placing UAV ``k``, the not-yet-placed UAVs sit on the candidate and never win a vehicle
+    (module docstring), so a candidate's association is its row against the running best of the BS and the
+    UAVs placed before it (:func:`~jaxmec.sim.physics.associate_with_row`): the slot :func:`~jaxmec.sim.physics.
+    simulate_slot` would give, in ``O(M)`` per candidate (``tests/test_oracle_and_references.py`` checks the
+    cells against a whole-slot simulation per candidate).
     """
     cand = candidate_cells(cfg, params, all_altitudes)  # [P, 3]
+    view = map_view(params, seed)
     n = cfg.num_uavs
-    agent = jnp.arange(n)
+    res = physics.simulate_slot(cfg, key, jnp.zeros((n, 3), jnp.int32), seed, frame, view)  # the BS row, vehicles
+    present_f = res.present.astype(jnp.float32)
+    every = jnp.ones(cand.shape[:1], bool)
+    c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, view), every,
+                                           res.vehicle_xy[:, 0], res.vehicle_xy[:, 1], res.present, view)
+    c_val = physics.servable_snr(c_snr, c_ok, view)  # [P, M], every UAV active
+    bs_val = physics.servable_snr(res.snr[0], res.eligible[0], view)
+    none_best, none_idx = jnp.full_like(bs_val, -1.0), jnp.full(bs_val.shape, -1, jnp.int32)
 
-    def place(cells: Array, k: Array) -> tuple[Array, Array]:
-        def score(c: Array) -> Array:
-            cc = jnp.where((agent < k)[:, None], cells, c[None, :])
-            return physics.simulate_slot(cfg, key, cc, seed, frame, params).metrics["total_mos"]
+    def place(carry: tuple[Array, Array, Array], k: Array) -> tuple[tuple[Array, Array, Array], None]:
+        cells, lo_best, lo_idx = carry
+        val = jnp.where(res.active[k], c_val, -1.0)  # an inactive UAV k serves no one (activation="shortage")
+        idx, sel = physics.associate_with_row(lo_best, lo_idx, val, k + 1, none_best, none_idx)  # [P, M]
 
-        scores = jax.vmap(score)(cand)  # [P]
+        def score(i: Array, s: Array) -> Array:
+            mos = physics.serve_association(cfg, i, jnp.log1p(s), res.bs_gain, view)[1]
+            return (mos * present_f).sum()
+
+        scores = jax.vmap(score)(idx, sel)  # [P]
         best = lattice.first_max_index(scores, jnp.ones(scores.shape, bool))
-        return cells.at[k].set(cand[best]), scores[best]
+        take = val[best] > lo_best  # UAV k's row joins the APs below the next UAV
+        return (cells.at[k].set(cand[best]), jnp.where(take, val[best], lo_best),
+                jnp.where(take, k + 1, lo_idx)), None
 
-    cells, _ = jax.lax.scan(place, jnp.zeros((n, 3), jnp.int32), jnp.arange(n))
+    lo0 = (bs_val, jnp.where(bs_val > -1.0, 0, -1))
+    (cells, _, _), _ = jax.lax.scan(place, (jnp.zeros((n, 3), jnp.int32), *lo0), jnp.arange(n))
     return cells
 
 

@@ -1,10 +1,10 @@
-"""What the lookahead planner costs: each candidate's association split around the moving UAV against a
-running pass over every access point's row.
+"""What the lookahead planner and the oracle cost: each candidate's association split around the moving UAV
+against a pass over every access point's row.
 
 Usage::
 
-    python benchmarks/planner_cost.py [--uavs 5,10] [--rounds 3] [--batch 16] [--no-train]
-        [--out benchmarks/results/planner_cost.json]
+    python benchmarks/oracle_cost.py [--uavs 5,10] [--rounds 3] [--batch 16] [--no-train]
+        [--out benchmarks/results/oracle_cost.json]
 
 The lookahead planner (:func:`jaxmec.agents.oracle.lookahead_actions`) is the PPO learners' default DAgger expert
 (every 8th env of every rollout) and the ``lookahead`` reference row of every evaluation. For UAV ``k`` it
@@ -18,6 +18,14 @@ the moves already chosen) as a running best and those above it from one backward
 against a whole-slot simulation per candidate; ``tests/test_difference_rewards.py`` against ``serve_rows`` on
 adversarial SNR tables).
 
+The **oracle** (:func:`jaxmec.agents.oracle.oracle_cells`) places the UAVs one after another, each on the best of
+``P`` lattice points (100 on grid10). Its baseline (``every row``, the oracle before) simulated a whole slot
+per candidate: ``N + 1`` rows of links, the association over all of them, rates and MOS, ``N * P`` times per
+slot. It now computes the ``P`` candidates' links once per slot and associates each candidate against the running
+best of the BS and the UAVs placed before it (the UAVs not yet placed sit on the candidate and never win a
+vehicle). Same cells bit for bit (``tests/test_oracle_and_references.py``, against a whole-slot simulation per
+candidate).
+
 Every case interleaved over ``--rounds`` rounds in one process (the host drifts by 20-40% between processes, so
 only these in-process ratios are claimed); the baseline is swapped in by rebinding ``oracle.lookahead_actions``
 while a program is traced:
@@ -25,6 +33,8 @@ while a program is traced:
 * **planner**: the planner alone, vmapped over ``--batch`` envs (16: the envs a training chunk labels per host
   device, 64 envs / 8 x 2 seeds) for 100 slots in one jitted scan (the env states held fixed, the frame
   advancing), in us per env-step;
+* **oracle episodes**: ``--batch`` envs playing one 100-slot episode with the oracle's placements (what
+  ``jaxmec eval``'s ``oracle`` row plays, 32 episodes per replicate), env-steps/s;
 * **training**: the runner's jitted, seed-vmapped training chunk as ``jaxmec train`` runs it, defaults (grid10,
   the planner labelling every 8th env), via ``train_throughput.time_chunk``.
 """
@@ -46,12 +56,13 @@ from _common import interleaved_training_rows, run_ab, traced_with  # noqa: E402
 from jaxmec.agents import oracle  # noqa: E402
 from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
 from jaxmec.experiment.config import train_config  # noqa: E402
-from jaxmec.sim import lattice, physics  # noqa: E402
+from jaxmec.sim import lattice, physics, rollout  # noqa: E402
 from jaxmec.sim.params import map_view  # noqa: E402
 from jaxmec.traces import default_trace_path, load  # noqa: E402
 
 SLOTS = 100
 SPLIT = oracle.lookahead_actions
+SPLIT_ORACLE = oracle.oracle_cells
 
 
 def every_row(cfg: Any, key: jax.Array, uav_cell: jax.Array, seed: jax.Array, frame: jax.Array, params: Any,
@@ -86,7 +97,26 @@ def every_row(cfg: Any, key: jax.Array, uav_cell: jax.Array, seed: jax.Array, fr
     return jax.lax.scan(pick, (res.snr[1:], res.eligible[1:]), jnp.arange(cfg.num_uavs))[1]
 
 
+def oracle_every_row(cfg: Any, key: jax.Array, seed: jax.Array, frame: jax.Array, params: Any,
+                     all_altitudes: bool | None = None) -> jax.Array:
+    """The baseline: the oracle before, a whole slot simulated per candidate (the UAVs not yet placed on it)."""
+    cand = oracle.candidate_cells(cfg, params, all_altitudes)
+    agent = jnp.arange(cfg.num_uavs)
+
+    def place(cells: jax.Array, k: jax.Array) -> tuple[jax.Array, jax.Array]:
+        def score(c: jax.Array) -> jax.Array:
+            cc = jnp.where((agent < k)[:, None], cells, c[None, :])
+            return physics.simulate_slot(cfg, key, cc, seed, frame, params).metrics["total_mos"]
+
+        scores = jax.vmap(score)(cand)
+        best = lattice.first_max_index(scores, jnp.ones(scores.shape, bool))
+        return cells.at[k].set(cand[best]), scores[best]
+
+    return jax.lax.scan(place, jnp.zeros((cfg.num_uavs, 3), jnp.int32), jnp.arange(cfg.num_uavs))[0]
+
+
 FORMS: dict[str, Callable[..., Any]] = {"every row": every_row, "split around UAV k": SPLIT}
+ORACLE_FORMS: dict[str, Callable[..., Any]] = {"every row": oracle_every_row, "split around UAV k": SPLIT_ORACLE}
 
 
 def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float]]:
@@ -126,6 +156,14 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
             return jitted
 
         cases[("planner", label)] = timer(traced_with(oracle, "lookahead_actions", form, build))
+    for label, form in ORACLE_FORMS.items():
+        def build_oracle() -> Any:
+            jitted = jax.jit(lambda k: rollout.episode_rollout(
+                env, params, k, batch, oracle.oracle_placement(env.config, params), place=True)[1])
+            jax.block_until_ready(jitted(jax.random.PRNGKey(0)))
+            return jitted
+
+        cases[("oracle episodes", label)] = timer(traced_with(oracle, "oracle_cells", form, build_oracle))
     return cases
 
 
@@ -138,7 +176,7 @@ def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
 
 
 def main() -> None:
-    run_ab("planner_cost", __doc__, "benchmarks/results/planner_cost.json", "planner rows", env_cases,
+    run_ab("oracle_cost", __doc__, "benchmarks/results/oracle_cost.json", "planner rows", env_cases,
            SLOTS, training_rows, "every row", "x_baseline", batch=16)
 
 
