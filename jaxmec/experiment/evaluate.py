@@ -33,7 +33,9 @@ exported seed's parameters in each replicate, so the CI is over episode draws on
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -83,15 +85,35 @@ def replicate_table(reps: list[dict[str, float]]) -> dict[str, Any]:
     return {"replicates": reps, **{m: mean_ci([rep[m] for rep in reps]) for m in reps[0]}}
 
 
+def compile_concurrently(programs: dict[str, tuple[Callable[..., Any], tuple[Any, ...]]]) -> dict[str, Any]:
+    """``{name: (jitted function, example args)}`` -> ``{name: compiled program}``, compiled in threads.
+
+    An evaluation plays ~8 small programs, and on a fresh machine compiling them is most of its time (~35 s of
+    ~40 on README command 1's run); XLA compiles outside the GIL, so the 2 cores compile two at a time. The
+    programs, and therefore every result, are those the functions would compile one after another.
+    """
+    if len(programs) < 2:
+        return {name: fn.lower(*args).compile() for name, (fn, args) in programs.items()}
+    with ThreadPoolExecutor(max_workers=min(len(programs), os.cpu_count() or 1)) as pool:
+        futures = {name: pool.submit(lambda f, a: f.lower(*a).compile(), fn, args)
+                   for name, (fn, args) in programs.items()}
+        return {name: fut.result() for name, fut in futures.items()}
+
+
 def evaluate_policies(
     env: Any, env_params: Any, policies: dict[str, tuple[rollout.Policy, list[Any]]], episodes: int, seed: int,
 ) -> dict[str, Any]:
     """Evaluate ``{name: (policy, [params per replicate])}`` on shared episode draws."""
     result: dict[str, Any] = {}
     base = jax.random.PRNGKey(seed)
-    for name, (policy, param_list) in policies.items():
-        run = jax.jit(make_episode_runner(env, policy, episodes))
-        reps = [summarise(jax.device_get(run(p, env_params, jax.random.fold_in(base, r))))
+    # On the host: each program is compiled once for its first replicate's placement, and a run's seeds may be
+    # sharded over devices (numpy arguments go to the default device, as a jitted call would put them).
+    policies = {name: (policy, [jax.device_get(p) for p in params]) for name, (policy, params) in policies.items()}
+    runs = compile_concurrently({
+        name: (jax.jit(make_episode_runner(env, policy, episodes)), (param_list[0], env_params, base))
+        for name, (policy, param_list) in policies.items() if param_list})
+    for name, (_, param_list) in policies.items():
+        reps = [summarise(jax.device_get(runs[name](p, env_params, jax.random.fold_in(base, r))))
                 for r, p in enumerate(param_list)]
         result[name] = replicate_table(reps)
     return result
@@ -106,15 +128,17 @@ def add_oracle_references(
     (replicate ``r`` of every policy plays the same episodes), then mean +- 95% CI across replicates.
     """
     base = jax.random.PRNGKey(seed)
-    play_oracle = jax.jit(lambda k: rollout.episode_rollout(
-        env, env_params, k, episodes, oracle.oracle_placement(env.config, env_params), place=True)[1])
     bs_params = oracle.bs_only_params(env_params)
-    play_bs = jax.jit(lambda k: rollout.episode_rollout(
-        env, bs_params, k, episodes, rollout.batch_policy(static_policy, None, bs_params))[1])
-    play_lookahead = jax.jit(make_episode_runner(env, oracle.make_lookahead_policy(env.config), episodes))
-    for name, play in (("oracle", play_oracle), ("lookahead", lambda k: play_lookahead(None, env_params, k)),
-                       ("bs_only", play_bs)):
-        reps = [summarise(jax.device_get(play(jax.random.fold_in(base, r)))) for r in range(replicates)]
+    play = compile_concurrently({
+        "oracle": (jax.jit(lambda k: rollout.episode_rollout(
+            env, env_params, k, episodes, oracle.oracle_placement(env.config, env_params), place=True)[1]), (base,)),
+        "lookahead": (jax.jit(lambda k: make_episode_runner(env, oracle.make_lookahead_policy(env.config), episodes)(
+            None, env_params, k)), (base,)),
+        "bs_only": (jax.jit(lambda k: rollout.episode_rollout(
+            env, bs_params, k, episodes, rollout.batch_policy(static_policy, None, bs_params))[1]), (base,)),
+    })
+    for name in ("oracle", "lookahead", "bs_only"):
+        reps = [summarise(jax.device_get(play[name](jax.random.fold_in(base, r)))) for r in range(replicates)]
         res[name] = replicate_table(reps)
     o = [rep["mean_mos"] for rep in res["oracle"]["replicates"]]
     b = [rep["mean_mos"] for rep in res["bs_only"]["replicates"]]
