@@ -104,6 +104,41 @@ def traced_with(module: Any, name: str, value: Any, build: Callable[[], Any]) ->
         setattr(module, name, saved)
 
 
+def seconds_per_call(fn: Callable[[Any], Any]) -> Callable[[int], float]:
+    """``run(seed) -> seconds`` of one blocking call ``fn(jax.random.PRNGKey(seed))``: an :func:`interleaved_rows`
+    case."""
+    import jax
+
+    def run(seed: int) -> float:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(jax.random.PRNGKey(seed)))
+        return time.perf_counter() - t0
+
+    return run
+
+
+def compiled_case(module: Any, name: str, value: Any, fn: Callable[[Any], Any]) -> Callable[[int], float]:
+    """:func:`seconds_per_call` of ``jax.jit(fn)``, compiled (by one call) while ``module.name`` is bound to
+    ``value`` (:func:`traced_with`); ``fn`` must be a fresh function per ``value`` (``jax.jit`` caches traces
+    by function)."""
+    import jax
+
+    def build() -> Any:
+        jitted = jax.jit(fn)
+        jax.block_until_ready(jitted(jax.random.PRNGKey(0)))
+        return jitted
+
+    return seconds_per_call(traced_with(module, name, value, build))
+
+
+def training_chunk_rows(time_chunk: Callable[[Any], dict[str, Any]], config: Any, overrides: dict[str, Any],
+                        module: Any, name: str, forms: dict[str, Any], num_uavs: int, rounds: int,
+                        part: str) -> list[dict[str, Any]]:
+    """:func:`interleaved_training_rows` with each row's ``overrides`` (the config's) recorded."""
+    return [{**row, "overrides": overrides} for row in interleaved_training_rows(
+        time_chunk, config, module, name, forms, num_uavs, rounds, part)]
+
+
 def finish_ab(benchmark: str, rows: list[dict[str, Any]], baseline_case: str, ratio_key: str, out: str,
               rounds: int, load_before: tuple[float, float, float]) -> None:
     """Each row's ``sps_median`` over the ``baseline_case`` row's at the same ``part`` and ``num_uavs`` (as

@@ -29,7 +29,6 @@ between processes, so only these in-process ratios are claimed); the baseline is
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -38,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import interleaved_training_rows, run_ab, traced_with  # noqa: E402
+from _common import compiled_case, run_ab, training_chunk_rows  # noqa: E402
 
 from jaxmec.agents import reference  # noqa: E402
 from jaxmec.agents.base import synchronised_episode  # noqa: E402
@@ -57,15 +56,6 @@ def sum_over_pair(positions: jax.Array, centre: jax.Array, r2: jax.Array) -> jax
 
 
 FORMS: dict[str, Callable[..., Any]] = {"sum over the pair": sum_over_pair, "written out": WRITTEN_OUT}
-
-
-def _timer(fn: Callable[[jax.Array], Any]) -> Callable[[int], float]:
-    def run(seed: int) -> float:
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(jax.random.PRNGKey(seed)))
-        return time.perf_counter() - t0
-
-    return run
 
 
 def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float]]:
@@ -95,21 +85,15 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
     cases = {}
     for label, form in FORMS.items():
         for part, fn in programs().items():
-            def build(fn: Callable[[jax.Array], Any] = fn) -> Any:
-                jitted = jax.jit(fn)
-                jax.block_until_ready(jitted(jax.random.PRNGKey(0)))  # compile while `form` is bound
-                return jitted
-
-            cases[(part, label)] = _timer(traced_with(reference, "within_coverage", form, build))
+            cases[(part, label)] = compiled_case(reference, "within_coverage", form, fn)
     return cases
 
 
 def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
     """The training chunk at ``N = n``, defaults (imitation on), each form in turn over ``rounds`` rounds."""
     over = {"scenario": "grid10", "env": {"num_uavs": n}}
-    return [{**row, "overrides": over} for row in interleaved_training_rows(
-        lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), reference, "within_coverage", FORMS,
-        n, rounds, "training chunk, imitation on")]
+    return training_chunk_rows(lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), over, reference,
+                               "within_coverage", FORMS, n, rounds, "training chunk, imitation on")
 
 
 def main() -> None:

@@ -42,7 +42,6 @@ while a program is traced:
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -51,7 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
-from _common import interleaved_training_rows, run_ab, traced_with  # noqa: E402
+from _common import compiled_case, run_ab, training_chunk_rows  # noqa: E402
 
 from jaxmec.agents import oracle  # noqa: E402
 from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
@@ -140,39 +139,23 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
 
         return planner
 
-    def timer(fn: Callable[[jax.Array], Any]) -> Callable[[int], float]:
-        def run(seed: int) -> float:
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(jax.random.PRNGKey(seed)))
-            return time.perf_counter() - t0
-
-        return run
-
     cases = {}
     for label, form in FORMS.items():
-        def build() -> Any:
-            jitted = jax.jit(planner_program())
-            jax.block_until_ready(jitted(jax.random.PRNGKey(0)))  # compile while `form` is bound
-            return jitted
-
-        cases[("planner", label)] = timer(traced_with(oracle, "lookahead_actions", form, build))
+        cases[("planner", label)] = compiled_case(oracle, "lookahead_actions", form, planner_program())
     for label, form in ORACLE_FORMS.items():
-        def build_oracle() -> Any:
-            jitted = jax.jit(lambda k: rollout.episode_rollout(
-                env, params, k, batch, oracle.oracle_placement(env.config, params), place=True)[1])
-            jax.block_until_ready(jitted(jax.random.PRNGKey(0)))
-            return jitted
+        def episodes(k: jax.Array) -> Any:
+            return rollout.episode_rollout(env, params, k, batch, oracle.oracle_placement(env.config, params),
+                                           place=True)[1]
 
-        cases[("oracle episodes", label)] = timer(traced_with(oracle, "oracle_cells", form, build_oracle))
+        cases[("oracle episodes", label)] = compiled_case(oracle, "oracle_cells", form, episodes)
     return cases
 
 
 def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
     """The training chunk at ``N = n``, defaults (the planner labelling every 8th env), each form in turn."""
     over = {"scenario": "grid10", "env": {"num_uavs": n}}
-    return [{**row, "overrides": over} for row in interleaved_training_rows(
-        lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), oracle, "lookahead_actions", FORMS,
-        n, rounds, "training chunk, defaults")]
+    return training_chunk_rows(lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), over, oracle,
+                               "lookahead_actions", FORMS, n, rounds, "training chunk, defaults")
 
 
 def main() -> None:
