@@ -13,8 +13,8 @@ scores ``A`` candidate moves, each a max-SNR association, rates and MOS over the
 and ran :func:`jaxmec.sim.physics.serve_rows`' running pass over all ``N + 1`` access points, so XLA built and
 read ``[A, N, M]`` tables per UAV. The planner now keeps the best of the access points below UAV ``k`` (the BS and
 the moves already chosen) as a running best and those above it from one backward pass
-(:func:`jaxmec.sim.physics.later_best_access`), and associates each candidate in ``O(M)``
-(:func:`jaxmec.sim.physics.associate_with_row`). Same moves bit for bit (``tests/test_oracle_and_references.py``
+(:func:`jaxmec.sim.association.later_best_access`), and associates each candidate in ``O(M)``
+(:func:`jaxmec.sim.association.associate_with_row`). Same moves bit for bit (``tests/test_oracle_and_references.py``
 against a whole-slot simulation per candidate; ``tests/test_difference_rewards.py`` against ``serve_rows`` on
 adversarial SNR tables).
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from small_env import small_env, small_trace
 
-from jaxmec.sim import physics
+from jaxmec.sim import association, physics
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_closed_form_equals_the_definition_on_adversarial_snr_tables(trace, num_
 
 @pytest.mark.parametrize("num_uavs,bs_model", [(1, "psd"), (4, "psd"), (10, "psd"), (5, "paper")])
 def test_association_with_one_row_replaced_equals_the_running_pass(trace, num_uavs, bs_model):
-    """The lookahead planner's split (``physics.later_best_access`` once, ``associate_with_row`` per candidate
+    """The lookahead planner's split (``association.later_best_access`` once, ``associate_with_row`` per candidate
     row): for every UAV ``k`` and candidate rows drawn from the same 3 levels (exact ties with the APs below
     and above it, ineligible links, SNRs below the threshold), the serving AP and the MOS equal ``serve_rows``'
     running pass over all ``N + 1`` rows with row ``k`` replaced, bit for bit."""
@@ -122,13 +122,13 @@ def test_association_with_one_row_replaced_equals_the_running_pass(trace, num_ua
 
     @jax.jit
     def both(snr, ok, c_snr, c_ok):
-        values = physics.servable_snr(snr, ok, params)
-        hi_best, hi_idx = physics.later_best_access(values[1:], 1)
+        values = association.servable_snr(snr, ok, params)
+        hi_best, hi_idx = association.later_best_access(values[1:], 1)
         lo_best, lo_idx = values[0], jnp.where(values[0] > -1.0, 0, -1)
         out = []
         for k in range(num_uavs):
-            c_val = physics.servable_snr(c_snr[k], c_ok[k], params)
-            idx, sel = physics.associate_with_row(lo_best, lo_idx, c_val, k + 1, hi_best[k], hi_idx[k])
+            c_val = association.servable_snr(c_snr[k], c_ok[k], params)
+            idx, sel = association.associate_with_row(lo_best, lo_idx, c_val, k + 1, hi_best[k], hi_idx[k])
             mos = physics.serve_association(cfg, idx, jnp.log1p(sel), res.bs_gain, params)[1]
             assoc, _, ref_mos = physics.serve_rows(cfg, snr[0], snr[1:].at[k].set(c_snr[k]), ok[0],
                                                    ok[1:].at[k].set(c_ok[k]), res.bs_gain, params)

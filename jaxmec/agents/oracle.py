@@ -37,7 +37,7 @@ import numpy as np
 
 from jaxmec.agents.reference import greedy_targets
 from jaxmec.errors import ConfigError
-from jaxmec.sim import lattice, physics
+from jaxmec.sim import association, lattice, physics
 from jaxmec.sim.config import EnvConfig
 from jaxmec.sim.params import map_view
 from jaxmec.sim.rollout import BatchPolicy, Policy
@@ -65,7 +65,7 @@ def oracle_cells(
     Cost: the ``P`` candidates' links to the ``M`` vehicles once (``P x M``), then ``N * P`` association, rate
     and MOS passes. Placing UAV ``k``, the not-yet-placed UAVs sit on the candidate and never win a vehicle
     (module docstring), so a candidate's association is its row against the running best of the BS and the
-    UAVs placed before it (:func:`~jaxmec.sim.physics.associate_with_row`): the slot :func:`~jaxmec.sim.physics.
+    UAVs placed before it (:func:`~jaxmec.sim.association.associate_with_row`): the slot :func:`~jaxmec.sim.physics.
     simulate_slot` would give, in ``O(M)`` per candidate (``tests/test_oracle_and_references.py`` checks the
     cells against a whole-slot simulation per candidate).
     """
@@ -77,14 +77,14 @@ def oracle_cells(
     every = jnp.ones(cand.shape[:1], bool)
     c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, view), every,
                                            res.vehicle_xy[:, 0], res.vehicle_xy[:, 1], res.present, view)
-    c_val = physics.servable_snr(c_snr, c_ok, view)  # [P, M], every UAV active
-    bs_val = physics.servable_snr(res.snr[0], res.eligible[0], view)
+    c_val = association.servable_snr(c_snr, c_ok, view)  # [P, M], every UAV active
+    bs_val = association.servable_snr(res.snr[0], res.eligible[0], view)
     none_best, none_idx = jnp.full_like(bs_val, -1.0), jnp.full(bs_val.shape, -1, jnp.int32)
 
     def place(carry: tuple[Array, Array, Array], k: Array) -> tuple[tuple[Array, Array, Array], None]:
         cells, lo_best, lo_idx = carry
         val = jnp.where(res.active[k], c_val, -1.0)  # an inactive UAV k serves no one (activation="shortage")
-        idx, sel = physics.associate_with_row(lo_best, lo_idx, val, k + 1, none_best, none_idx)  # [P, M]
+        idx, sel = association.associate_with_row(lo_best, lo_idx, val, k + 1, none_best, none_idx)  # [P, M]
 
         def score(i: Array, s: Array) -> Array:
             mos = physics.serve_association(cfg, i, jnp.log1p(s), res.bs_gain, view)[1]
@@ -129,8 +129,8 @@ def lookahead_actions(
     (:func:`~jaxmec.sim.physics.eligible_uav_snr`) and ``A`` rate / MOS passes over the ``M`` vehicles. The
     other access points enter a candidate's association only through the best of those below UAV ``k`` (the
     BS and the moves already chosen, kept as a running best) and of those above it (UAVs ``k+1..N-1`` where
-    they are, :func:`~jaxmec.sim.physics.later_best_access` once per slot), so each candidate's association is
-    ``O(M)`` (:func:`~jaxmec.sim.physics.associate_with_row`) rather than a pass over all ``N + 1`` rows.
+    they are, :func:`~jaxmec.sim.association.later_best_access` once per slot), so each candidate's association is
+    ``O(M)`` (:func:`~jaxmec.sim.association.associate_with_row`) rather than a pass over all ``N + 1`` rows.
     """
     params = map_view(params, seed)
     res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params)
@@ -138,8 +138,8 @@ def lookahead_actions(
     legal = lattice.action_mask(cfg, uav_cell)  # [N, A]
     present_f = res.present.astype(jnp.float32)
     px, py = res.vehicle_xy[:, 0], res.vehicle_xy[:, 1]
-    values = physics.servable_snr(res.snr, res.eligible, params)  # [N+1, M]; -1: cannot serve
-    hi_best, hi_idx = physics.later_best_access(values[1:], 1)  # [N, M]: UAVs k+1..N-1 for UAV k
+    values = association.servable_snr(res.snr, res.eligible, params)  # [N+1, M]; -1: cannot serve
+    hi_best, hi_idx = association.later_best_access(values[1:], 1)  # [N, M]: UAVs k+1..N-1 for UAV k
     lo0 = (values[0], jnp.where(values[0] > -1.0, 0, -1))  # the BS
 
     def pick(lo: tuple[Array, Array], xs: tuple[Array, Array, Array]) -> tuple[tuple[Array, Array], Array]:
@@ -149,8 +149,8 @@ def lookahead_actions(
         active = jnp.broadcast_to(res.active[k], (deltas.shape[0],))
         c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, params), active,
                                                px, py, res.present, params)  # [A, M]
-        c_val = physics.servable_snr(c_snr, c_ok, params)
-        idx, sel = physics.associate_with_row(lo_best, lo_idx, c_val, k + 1, hb, hi)  # [A, M]
+        c_val = association.servable_snr(c_snr, c_ok, params)
+        idx, sel = association.associate_with_row(lo_best, lo_idx, c_val, k + 1, hb, hi)  # [A, M]
 
         def total_mos(i: Array, s: Array) -> Array:
             mos = physics.serve_association(cfg, i, jnp.log1p(s), res.bs_gain, params)[1]

@@ -88,9 +88,13 @@ def replicate_table(reps: list[dict[str, float]]) -> dict[str, Any]:
 def compile_concurrently(programs: dict[str, tuple[Callable[..., Any], tuple[Any, ...]]]) -> dict[str, Any]:
     """``{name: (jitted function, example args)}`` -> ``{name: compiled program}``, compiled in threads.
 
-    An evaluation plays ~8 small programs, and on a fresh machine compiling them is most of its time (~35 s of
-    ~40 on README command 1's run); XLA compiles outside the GIL, so the 2 cores compile two at a time. The
-    programs, and therefore every result, are those the functions would compile one after another.
+    An evaluation plays ~8 small programs, and on a fresh machine tracing, lowering and compiling them is most of
+    its time (~35 s of ~40 on README command 1's run). Each program is traced, lowered and compiled in a worker
+    of a thread pool, two at a time on 2 cores: XLA compiles outside the GIL. (Lowering in the caller's thread and
+    compiling in the pool gained nothing measurable.) The programs, and therefore every result, are those the
+    functions would compile one after another. JAX's global configuration applies in the workers; a JAX
+    configuration *context manager* active in the caller's thread does not (those are thread-local), and
+    jaxmec sets none.
     """
     if len(programs) < 2:
         return {name: fn.lower(*args).compile() for name, (fn, args) in programs.items()}
