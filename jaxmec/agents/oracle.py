@@ -92,11 +92,9 @@ def oracle_cells(
 
         scores = jax.vmap(score)(idx, sel)  # [P]
         best = lattice.first_max_index(scores, jnp.ones(scores.shape, bool))
-        take = val[best] > lo_best  # UAV k's row joins the APs below the next UAV
-        return (cells.at[k].set(cand[best]), jnp.where(take, val[best], lo_best),
-                jnp.where(take, k + 1, lo_idx)), None
+        return (cells.at[k].set(cand[best]), *association.join_below(lo_best, lo_idx, val[best], k + 1)), None
 
-    lo0 = (bs_val, jnp.where(bs_val > -1.0, 0, -1))
+    lo0 = association.join_below(none_best, none_idx, bs_val, 0)  # the BS
     (cells, _, _), _ = jax.lax.scan(place, (jnp.zeros((n, 3), jnp.int32), *lo0), jnp.arange(n))
     return cells
 
@@ -140,7 +138,8 @@ def lookahead_actions(
     px, py = res.vehicle_xy[:, 0], res.vehicle_xy[:, 1]
     values = association.servable_snr(res.snr, res.eligible, params)  # [N+1, M]; -1: cannot serve
     hi_best, hi_idx = association.later_best_access(values[1:], 1)  # [N, M]: UAVs k+1..N-1 for UAV k
-    lo0 = (values[0], jnp.where(values[0] > -1.0, 0, -1))  # the BS
+    lo0 = association.join_below(jnp.full_like(values[0], -1.0), jnp.full(values.shape[1:], -1, jnp.int32),
+                                 values[0], 0)  # the BS
 
     def pick(lo: tuple[Array, Array], xs: tuple[Array, Array, Array]) -> tuple[tuple[Array, Array], Array]:
         lo_best, lo_idx = lo
@@ -160,8 +159,7 @@ def lookahead_actions(
         best = jnp.max(jnp.where(legal[k], scores, -jnp.inf))
         d2 = ((cand[:, :2] - tie_target[k][None, :]) ** 2).sum(-1).astype(jnp.float32)
         a = lattice.first_max_index(-d2, legal[k] & (scores == best))
-        take = c_val[a] > lo_best  # UAV k's chosen row joins the APs below the next UAV
-        return (jnp.where(take, c_val[a], lo_best), jnp.where(take, k + 1, lo_idx)), a
+        return association.join_below(lo_best, lo_idx, c_val[a], k + 1), a  # UAV k's move joins the APs below
 
     _, actions = jax.lax.scan(pick, lo0, (jnp.arange(cfg.num_uavs), hi_best, hi_idx))
     return actions

@@ -62,3 +62,11 @@ def associate_with_row(
     cur = jnp.maximum(lo_best, value)
     idx = jnp.where(hi_best > cur, hi_idx, jnp.where(take, index, lo_idx))
     return idx, jnp.where(idx >= 0, jnp.maximum(cur, hi_best), 0.0)
+
+
+def join_below(lo_best: Array, lo_idx: Array, value: Array, index: Array | int) -> tuple[Array, Array]:
+    """``(best, index)`` of the APs below the next row once AP ``index``'s servable row ``value`` joins them: the
+    running pass's step (a strictly greater value takes the vehicle). From ``-1`` / ``-1`` it starts the running
+    best at the BS row."""
+    take = value > lo_best
+    return jnp.where(take, value, lo_best), jnp.where(take, index, lo_idx)
