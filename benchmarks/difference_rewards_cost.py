@@ -28,8 +28,10 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import jax  # noqa: E402
 import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
+
+# isort: split
+import jax  # noqa: E402
 from _common import interleaved_training_rows, run_ab, traced_with  # noqa: E402
 from env_throughput import SLOTS, jax_rollout_fn  # noqa: E402
 

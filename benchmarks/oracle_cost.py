@@ -47,9 +47,11 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
+
+# isort: split
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import train_throughput as tt  # noqa: E402  (sets the host devices before JAX starts)
 from _common import compiled_case, run_ab, training_chunk_rows  # noqa: E402
 
 from jaxmec.agents import oracle  # noqa: E402

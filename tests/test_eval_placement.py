@@ -1,5 +1,5 @@
 """``evaluate_policies`` compiles each row's program once, ahead of time, in threads
-(``evaluate.compile_concurrently``): a replicate whose parameters live on another device than the first
+(``programs.compile_concurrently``): a replicate whose parameters live on another device than the first
 replicate's (a run's seeds sharded over host devices) must still play, and give what it gives on the host.
 
 The host devices must be set before JAX starts, so the check runs in a subprocess with 2 of them.

@@ -32,6 +32,7 @@ Design (docs/scaling.md):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import sys
@@ -282,10 +283,19 @@ def put_replicated(tree: Any, layout: Layout) -> Any:
     return jax.tree.map(put, tree)
 
 
+def _finite(tree: Any) -> Any:
+    oks = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(oks)) if oks else jnp.asarray(True)
+
+
+@functools.cache
+def finite_program(layout: Layout) -> Any:
+    """The jitted finiteness check of :func:`all_finite` on ``layout`` (one per layout)."""
+    # One jitted function per layout: the training loop checks the parameters after every chunk, and a
+    # fresh ``jax.jit`` per call would re-trace and re-lower each time (~0.25 s a chunk on 2 cores).
+    return jax.jit(_finite, out_shardings=replicated(layout))
+
+
 def all_finite(tree: Any, layout: Layout) -> bool:
     """Whether every float leaf of a (possibly sharded, multi-host) tree is finite."""
-    def fin(t: Any) -> Any:
-        oks = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(t) if jnp.issubdtype(x.dtype, jnp.inexact)]
-        return jnp.all(jnp.stack(oks)) if oks else jnp.asarray(True)
-
-    return bool(jax.device_get(jax.jit(fin, out_shardings=replicated(layout))(tree)))
+    return bool(jax.device_get(finite_program(layout)(tree)))

@@ -33,9 +33,7 @@ exported seed's parameters in each replicate, so the CI is over episode draws on
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +47,7 @@ from jaxmec.experiment import rundir
 from jaxmec.experiment.config import TrainConfig, load_json
 from jaxmec.experiment.experiment import Experiment, make_env
 from jaxmec.experiment.policyfile import check_fields_match, load_policy, shapes_of
+from jaxmec.experiment.programs import compile_concurrently
 from jaxmec.experiment.stats import mean_ci
 from jaxmec.sim import rollout
 from jaxmec.sim.types import EPISODE_METRICS
@@ -83,25 +82,6 @@ def summarise(per_slot: dict[str, Any]) -> dict[str, float]:
 def replicate_table(reps: list[dict[str, float]]) -> dict[str, Any]:
     """A policy's row: its replicates and every metric's mean with a 95% CI across them."""
     return {"replicates": reps, **{m: mean_ci([rep[m] for rep in reps]) for m in reps[0]}}
-
-
-def compile_concurrently(programs: dict[str, tuple[Callable[..., Any], tuple[Any, ...]]]) -> dict[str, Any]:
-    """``{name: (jitted function, example args)}`` -> ``{name: compiled program}``, compiled in threads.
-
-    An evaluation plays ~8 small programs, and on a fresh machine tracing, lowering and compiling them is most of
-    its time (~35 s of ~40 on README command 1's run). Each program is traced, lowered and compiled in a worker
-    of a thread pool, two at a time on 2 cores: XLA compiles outside the GIL. (Lowering in the caller's thread and
-    compiling in the pool gained nothing measurable.) The programs, and therefore every result, are those the
-    functions would compile one after another. JAX's global configuration applies in the workers; a JAX
-    configuration *context manager* active in the caller's thread does not (those are thread-local), and
-    jaxmec sets none.
-    """
-    if len(programs) < 2:
-        return {name: fn.lower(*args).compile() for name, (fn, args) in programs.items()}
-    with ThreadPoolExecutor(max_workers=min(len(programs), os.cpu_count() or 1)) as pool:
-        futures = {name: pool.submit(lambda f, a: f.lower(*a).compile(), fn, args)
-                   for name, (fn, args) in programs.items()}
-        return {name: fut.result() for name, fut in futures.items()}
 
 
 def evaluate_policies(

@@ -164,6 +164,23 @@ class Experiment:
         """The initial training state of every seed (leading axis ``num_seeds``)."""
         return init_states(self.cfg, self.algo, self.env_params, out_shardings)
 
+    def init_program(self, out_shardings: Any = None) -> tuple[Any, tuple]:
+        """:func:`init_program` of this experiment: ``(jitted function, arguments)``."""
+        return init_program(self.cfg, self.algo, self.env_params, out_shardings)
+
+
+def init_program(cfg: TrainConfig, algo: Algorithm, env_params: Any, out_shardings: Any = None) -> tuple[Any, tuple]:
+    """``(jitted function, its arguments)`` whose call gives the initial states of all seeds (see
+    :func:`init_states`); split so that ``jaxmec train`` can compile it beside its first chunk."""
+    def init_all(p: Any) -> Any:
+        ks = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.num_seeds)
+        return jax.vmap(algo.init, in_axes=(0, None))(ks, p)
+
+    if out_shardings is not None:
+        return jax.jit(init_all, out_shardings=out_shardings), (env_params,)
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.num_seeds)
+    return jax.jit(jax.vmap(algo.init, in_axes=(0, None))), (keys, env_params)
+
 
 def init_states(cfg: TrainConfig, algo: Algorithm, env_params: Any, out_shardings: Any = None) -> Any:
     """Initial states of all seeds: seed ``s`` starts from ``split(PRNGKey(cfg.seed), num_seeds)[s]``.
@@ -171,11 +188,5 @@ def init_states(cfg: TrainConfig, algo: Algorithm, env_params: Any, out_sharding
     ``out_shardings``: place the state so (:func:`jaxmec.experiment.devices.state_shardings`); the
     keys are then split inside the jitted function (the same keys, no host-local input).
     """
-    def init_all(p: Any) -> Any:
-        ks = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.num_seeds)
-        return jax.vmap(algo.init, in_axes=(0, None))(ks, p)
-
-    if out_shardings is not None:
-        return jax.jit(init_all, out_shardings=out_shardings)(env_params)
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.num_seeds)
-    return jax.jit(jax.vmap(algo.init, in_axes=(0, None)))(keys, env_params)
+    fn, args = init_program(cfg, algo, env_params, out_shardings)
+    return fn(*args)

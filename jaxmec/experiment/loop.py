@@ -106,6 +106,21 @@ def jit_chunk(
     return jax.jit(fn, in_shardings=(shardings, rep), out_shardings=(shardings, rep), donate_argnums=donate_argnums)
 
 
+def target_update(schedule: Schedule, start_update: int) -> int:
+    """The update the loop stops at: the run's end, or ``stop_after`` updates after ``start_update``."""
+    total = schedule.num_updates
+    return total if schedule.stop_after is None else min(total, start_update + schedule.stop_after)
+
+
+def chunk_size(schedule: Schedule, u: int, target: int) -> int:
+    """Updates of the chunk that starts at update ``u``: ``updates_per_chunk``, cut at the next checkpoint
+    and at ``target``."""
+    k = schedule.updates_per_chunk
+    if schedule.checkpoint_every:
+        k = min(k, schedule.checkpoint_every - u % schedule.checkpoint_every)
+    return min(k, target - u)
+
+
 def replica_slice(tree: Any, i: int, num_seeds: int) -> Any:
     """Run ``i``'s replicas ``[i * S, (i + 1) * S)`` of a stacked state."""
     return jax.tree.map(lambda x: x[i * num_seeds:(i + 1) * num_seeds], tree)
@@ -168,8 +183,12 @@ def train_loop(
     progress: bool = True,
     desc: str | None = None,
     label: str = "train",
+    compiled: dict[int, Any] | None = None,
 ) -> LoopResult:
     """Train ``runs`` (stacked in ``state``) from ``start_update``; see the module docstring.
+
+    ``compiled``: chunk programs already compiled, by chunk size (:func:`jit_chunk` of the same arguments,
+    compiled ahead of time; ``jaxmec train`` compiles its first chunk beside the initial state).
 
     ``info``: the facts written to each run's ``run.json`` (its ``status`` and ``updates_done`` are
     kept current). A diverged run gets ``status = "failed"`` and an ``error`` message; the caller
@@ -183,7 +202,7 @@ def train_loop(
         raise ValueError("train_loop: several runs in one program need the single-device layout")
     columns = csv_columns(algo.metric_names)
     total = schedule.num_updates
-    target = total if schedule.stop_after is None else min(total, start_update + schedule.stop_after)
+    target = target_update(schedule, start_update)
     wall_offset = float(runs[0].rows[-1].get("wall_time_s") or 0.0) if runs[0].rows else 0.0
 
     def write_info(r: RunState, **extra: Any) -> None:
@@ -196,7 +215,7 @@ def train_loop(
     for r in runs:
         write_info(r)
     mngrs = [rundir.checkpoint_manager(r.out_dir, schedule.keep_checkpoints) for r in runs]
-    chunks: dict[int, Any] = {}
+    chunks: dict[int, Any] = dict(compiled or {})
     last_saved = start_update if start_update else -1
     watched = [{k for k in algo.loss_names if any(row.get(k) is not None for row in r.rows)} for r in runs]
     check_params = algo.policy_params(state) is not state and algo.policy_params(state) is not None
@@ -244,10 +263,7 @@ def train_loop(
     try:
         with stopper:
             while u < target and stop_sig() is None and any(r.active for r in runs):
-                k = schedule.updates_per_chunk
-                if schedule.checkpoint_every:
-                    k = min(k, schedule.checkpoint_every - u % schedule.checkpoint_every)
-                k = min(k, target - u)
+                k = chunk_size(schedule, u, target)
                 if fault_at is not None and u < fault_at <= u + k:
                     state = guards.poison_params(state)
                     if sharded:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from jaxmec.errors import ConfigError, TrainingError
-from jaxmec.experiment import devices, loop, rundir, trackers
+from jaxmec.experiment import devices, loop, programs, rundir, trackers
 from jaxmec.experiment.config import TrainConfig, config_dict, save_json
 from jaxmec.experiment.experiment import Experiment
 from jaxmec.experiment.memory import check_memory, estimate_memory
@@ -92,6 +92,23 @@ def train(
         return _train_locked(exp, out_dir, resume, progress, stop_after, layout, logger, extension)
 
 
+def initial_state_and_first_chunk(exp: Experiment, schedule: loop.Schedule, layout: devices.Layout,
+                                  shardings: Any, abstract: Any, env_params: Any) -> tuple[Any, dict[int, Any]]:
+    """A new run's initial state and its first chunk's program (``{chunk size: compiled}``), the two compiled
+    at the same time (:func:`jaxmec.experiment.programs.compile_concurrently`): the same programs and results,
+    ~2 s sooner on 2 cores (XLA's compile of one program already keeps part of the second core busy).
+    ``abstract``: the state's shapes (and shardings, when ``layout`` has a mesh)."""
+    init_fn, init_args = exp.init_program(out_shardings=shardings)
+    k = loop.chunk_size(schedule, 0, loop.target_update(schedule, 0))
+    if k <= 0:
+        return init_fn(*init_args), {}
+    got = programs.compile_concurrently({
+        "init": programs.Program(init_fn, init_args),
+        "chunk": programs.Program(loop.jit_chunk(exp.algo, k, layout, shardings), (abstract, env_params)),
+    })
+    return got["init"](*init_args), {k: got["chunk"]}
+
+
 def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, stop_after: int | None,
                   layout: devices.Layout, logger: str = "none",
                   extension: dict[str, int] | None = None) -> dict[str, Any]:
@@ -124,8 +141,10 @@ def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, 
         if primary:
             rundir.write_metrics(out_dir, rows, rundir.csv_columns(algo.metric_names))
         devices.barrier("jaxmec-resume-prepared")
+    schedule = schedule_of(cfg, algo.num_updates, stop_after)
+    compiled: dict[int, Any] = {}
     if state is None:  # new run, or crashed before the first checkpoint: start over
-        state = exp.init_state(out_shardings=shardings)
+        state, compiled = initial_state_and_first_chunk(exp, schedule, layout, shardings, abstract, env_params)
     info = run_info(exp)
     if extension is not None:
         extensions.append({**extension, "at_update": done})
@@ -138,8 +157,8 @@ def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, 
                                     resume_step=done * algo.steps_per_update if resume else None)
     result = loop.train_loop(
         algo, [loop.RunState(out_dir, rows, tracker=tracker)], state, env_params,
-        schedule_of(cfg, algo.num_updates, stop_after), cfg.num_seeds, done, info, layout=layout,
-        shardings=shardings, progress=progress)
+        schedule, cfg.num_seeds, done, info, layout=layout, shardings=shardings, progress=progress,
+        compiled=compiled)
     run = result.runs[0]
     if run.status == "failed":
         raise TrainingError(run.error or "training diverged")
