@@ -292,7 +292,7 @@ def _finite(tree: Any) -> Any:
 def finite_program(layout: Layout) -> Any:
     """The jitted finiteness check of :func:`all_finite` on ``layout`` (one per layout)."""
     # One jitted function per layout: the training loop checks the parameters after every chunk, and a
-    # fresh ``jax.jit`` per call would re-trace and re-lower each time (~0.25 s a chunk on 2 cores).
+    # fresh ``jax.jit`` per call would re-trace and re-lower each time (~0.4 s a chunk on 2 cores).
     return jax.jit(_finite, out_shardings=replicated(layout))
 
 

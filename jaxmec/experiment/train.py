@@ -96,7 +96,7 @@ def initial_state_and_first_chunk(exp: Experiment, schedule: loop.Schedule, layo
                                   shardings: Any, abstract: Any, env_params: Any) -> tuple[Any, dict[int, Any]]:
     """A new run's initial state and its first chunk's program (``{chunk size: compiled}``), the two compiled
     at the same time (:func:`jaxmec.experiment.programs.compile_concurrently`): the same programs and results,
-    ~2 s sooner on 2 cores (XLA's compile of one program already keeps part of the second core busy).
+    2-4 s sooner on 2 cores (XLA's compile of one program already keeps part of the second core busy).
     ``abstract``: the state's shapes (and shardings, when ``layout`` has a mesh)."""
     init_fn, init_args = exp.init_program(out_shardings=shardings)
     k = loop.chunk_size(schedule, 0, loop.target_update(schedule, 0))
