@@ -38,12 +38,15 @@ def test_train_compiles_its_first_chunk_beside_the_initial_state(tmp_path: Path,
     assert len(new) == 6 * 2 and new == plain
 
 
-def test_parameter_check_is_one_program_per_layout() -> None:
+def test_parameter_check_is_one_program_per_layout(monkeypatch) -> None:
+    traces = []
+    isfinite = devices.jnp.isfinite
+    monkeypatch.setattr(devices.jnp, "isfinite", lambda x: traces.append(x.shape) or isfinite(x))  # trace time only
     mesh = jax.sharding.Mesh(np.array(jax.devices()[:1]), (devices.SEED_MESH_AXIS,))
     layout = devices.Layout(mesh)
-    tree = {"w": np.ones((3, 2), np.float32), "n": np.arange(4)}
-    assert devices.all_finite(tree, layout)
+    tree = {"w": np.ones((3, 7), np.float32), "n": np.arange(4)}  # shapes no other test checks
     assert devices.finite_program(layout) is devices.finite_program(layout)
-    assert devices.finite_program(layout)._cache_size() == 1
-    assert not devices.all_finite({**tree, "w": np.full((3, 2), np.nan, np.float32)}, layout)
-    assert devices.finite_program(layout)._cache_size() == 1  # same shapes: no new trace
+    for _ in range(3):
+        assert devices.all_finite(tree, layout)
+    assert not devices.all_finite({**tree, "w": np.full((3, 7), np.nan, np.float32)}, layout)
+    assert traces == [(3, 7)]  # traced once, for the one float leaf; the later calls reuse the program
