@@ -47,7 +47,7 @@ from jaxmec.experiment import rundir
 from jaxmec.experiment.config import TrainConfig, load_json
 from jaxmec.experiment.experiment import Experiment, make_env
 from jaxmec.experiment.policyfile import check_fields_match, load_policy, shapes_of
-from jaxmec.experiment.programs import compile_concurrently
+from jaxmec.experiment.programs import Program, compile_concurrently
 from jaxmec.experiment.stats import mean_ci
 from jaxmec.sim import rollout
 from jaxmec.sim.types import EPISODE_METRICS
@@ -94,7 +94,7 @@ def evaluate_policies(
     # sharded over devices (numpy arguments go to the default device, as a jitted call would put them).
     policies = {name: (policy, [jax.device_get(p) for p in params]) for name, (policy, params) in policies.items()}
     runs = compile_concurrently({
-        name: (jax.jit(make_episode_runner(env, policy, episodes)), (param_list[0], env_params, base))
+        name: Program(jax.jit(make_episode_runner(env, policy, episodes)), (param_list[0], env_params, base))
         for name, (policy, param_list) in policies.items() if param_list})
     for name, (_, param_list) in policies.items():
         reps = [summarise(jax.device_get(runs[name](p, env_params, jax.random.fold_in(base, r))))
@@ -114,11 +114,11 @@ def add_oracle_references(
     base = jax.random.PRNGKey(seed)
     bs_params = oracle.bs_only_params(env_params)
     play = compile_concurrently({
-        "oracle": (jax.jit(lambda k: rollout.episode_rollout(
+        "oracle": Program(jax.jit(lambda k: rollout.episode_rollout(
             env, env_params, k, episodes, oracle.oracle_placement(env.config, env_params), place=True)[1]), (base,)),
-        "lookahead": (jax.jit(lambda k: make_episode_runner(env, oracle.make_lookahead_policy(env.config), episodes)(
-            None, env_params, k)), (base,)),
-        "bs_only": (jax.jit(lambda k: rollout.episode_rollout(
+        "lookahead": Program(jax.jit(lambda k: make_episode_runner(
+            env, oracle.make_lookahead_policy(env.config), episodes)(None, env_params, k)), (base,)),
+        "bs_only": Program(jax.jit(lambda k: rollout.episode_rollout(
             env, bs_params, k, episodes, rollout.batch_policy(static_policy, None, bs_params))[1]), (base,)),
     })
     for name in ("oracle", "lookahead", "bs_only"):

@@ -31,17 +31,16 @@ class Program(NamedTuple):
     args: tuple[Any, ...]
 
 
-def compile_program(program: Program | tuple[Any, ...]) -> Any:
+def compile_program(program: Program) -> Any:
     """``program.fn.lower(*program.args).compile()``: the ahead-of-time compiled program.
 
     It accepts arguments of the placement and shardings it was compiled for only (host NumPy arrays go to the
     default device)."""
-    p = Program(*program)
-    return p.fn.lower(*p.args).compile()
+    return program.fn.lower(*program.args).compile()
 
 
-def compile_concurrently(programs: Mapping[str, Program | tuple[Any, ...]]) -> dict[str, Any]:
-    """``{name: Program}`` (or ``(fn, args)`` tuples) -> ``{name: compiled program}``, compiled in threads,
+def compile_concurrently(programs: Mapping[str, Program]) -> dict[str, Any]:
+    """``{name: Program}`` -> ``{name: compiled program}``, compiled in threads,
     at most one per core (see the module docstring)."""
     if len(programs) < 2 or (os.cpu_count() or 1) < 2:
         return {name: compile_program(p) for name, p in programs.items()}
