@@ -17,8 +17,6 @@ from jaxmec.traces import load, save
 from jaxmec.traces.scenarios import split_trace
 from jaxmec.traces.synthetic import make_synthetic_trace
 
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
 FAST = ["--episodes", "2", "--replicates", "2", "--no-references", "--no-oracle"]  # every row: the slow test
 
 

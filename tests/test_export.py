@@ -27,19 +27,16 @@ from jaxmec.experiment.export import export_run
 from jaxmec.experiment.policyfile import FORMAT_VERSION, OBSERVATION_FIELDS, flatten_params, load_policy
 from jaxmec.sim.config import ACTION_SETS
 
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
 TINY = tiny(40)
 
 
 def shared_tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The tiny run of this module and tests/test_eval_scenario.py (which only add eval_*.json to it): trained
-    once per session, under a lock, in the folder the session's xdist workers share, beside their shared XLA
-    compilation cache."""
+    once per session, under a lock, in the folder the session's xdist workers share (they also share the
+    session's XLA compilation cache, tests/conftest.py)."""
     base = tmp_path_factory.getbasetemp()
     root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "jaxmec-tiny-run"
     root.mkdir(exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(root / "xla_cache"))
     out = root / "run"
     with open(root / "lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

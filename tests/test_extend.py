@@ -14,8 +14,6 @@ from tiny_cli import TINY_ARGS
 from jaxmec.commands import main
 from jaxmec.experiment.evaluate import load_run
 
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
 #: 4 updates of 4 envs x 5 slots at 80 env slots per seed; 8 at 160.
 TINY = TINY_ARGS  # each call adds its --total-steps
 COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl")
@@ -38,7 +36,6 @@ def _assert_rows_close(a: list[dict], b: list[dict]) -> None:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("extend")
-    jax.config.update("jax_compilation_cache_dir", str(base / "xla_cache"))
     short, ext, ext_split = base / "short", base / "ext", base / "ext_split"
     for run in (short, ext, ext_split):
         assert main(["train", "--out", str(run), "--total-steps", "80", *TINY]) == 0

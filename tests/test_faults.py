@@ -51,12 +51,9 @@ TIMEOUT_S = 600.0  # a hang guard, not a timing check: under pytest-xdist the 2 
 
 # ----------------------------------------------------------------------------- helpers
 @pytest.fixture(scope="module")
-def xla_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
-    cache = tmp_path_factory.mktemp("xla_cache")
-    env = dict(os.environ)
+def xla_env() -> dict[str, str]:
+    env = dict(os.environ)  # with the session's compilation cache (tests/conftest.py)
     env.update(
-        JAX_COMPILATION_CACHE_DIR=str(cache),
-        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
         JAX_PLATFORMS="cpu",
         PYTHONUNBUFFERED="1",
         # Tiny programs: XLA's optimisation passes cost more than they save (~11 s less compile).

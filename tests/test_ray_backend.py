@@ -68,19 +68,14 @@ WALL_COLUMNS = ("train_wall_time_s", "eval_time_s")
 
 
 @pytest.fixture(scope="module")
-def ray_cluster(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """A local Ray of 2 CPUs; its workers and this process share one persistent compilation cache (the
-    workers inherit this environment), so a Ray run compiles nothing that the local run compiled."""
+def ray_cluster() -> Any:
+    """A local Ray of 2 CPUs; its workers inherit this environment, so they and this process share the
+    session's persistent compilation cache (tests/conftest.py), and a Ray run compiles nothing that the local
+    run compiled."""
     ray = pytest.importorskip("ray")
-    cache = str(tmp_path_factory.mktemp("xla_cache"))
-    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
-    saved = {k: getattr(jax.config, k) for k in keys}
+    assert os.environ.get("JAX_COMPILATION_CACHE_DIR"), "tests/conftest.py sets the session's cache"
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("XLA_FLAGS", FLAGS)
-        mp.setenv("JAX_COMPILATION_CACHE_DIR", cache)
-        mp.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # for wait_for_signal below
         # Start the cluster as from a terminal: Python's default SIGINT handler in this process, so Ray's
         # processes inherit SIG_DFL. A pytest worker may run with SIGINT ignored; Ray's workers then inherit
@@ -95,8 +90,6 @@ def ray_cluster(tmp_path_factory: pytest.TempPathFactory) -> Any:
         finally:
             ray.shutdown()
             ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
-            for k, v in saved.items():
-                jax.config.update(k, v)
 
 
 def wait_for_signal(limit_s: float, ready: Path) -> int | None:

@@ -15,9 +15,6 @@ from jaxmec.errors import ConfigError
 from jaxmec.experiment.loop import TRACE_COUNTS
 from jaxmec.experiment.sweep import spec as sweep_spec
 
-# The resumed group re-traces its chunk; the persistent cache makes the identical program free.
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
 #: A tiny training config (synthetic trace, 2 UAVs, 2 envs x 5 slots, 4 updates, 2 seeds, 4-unit network).
 BASE = """\
 [base]
@@ -171,7 +168,6 @@ def test_grouping_dynamic_entries_share_a_program(tmp_path: Path, capsys) -> Non
 @pytest.fixture(scope="module")
 def sweep_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     base = tmp_path_factory.mktemp("sweep")
-    jax.config.update("jax_compilation_cache_dir", str(base / "xla_cache"))
     cfg = _write(base / "power.toml", BASE + GRID)
     out = base / "out"
     before = dict(TRACE_COUNTS)

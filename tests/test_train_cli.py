@@ -16,9 +16,6 @@ from jaxmec.errors import ConfigError
 from jaxmec.experiment.config import TrainConfig, config_dict, train_config
 from jaxmec.validation import parse_set
 
-# Identical programs (the straight and the resumed run) compile once.
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
 TINY = tiny(80)
 LEARNING_COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl")
 
@@ -78,7 +75,6 @@ def test_no_clobber(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("runs")
-    jax.config.update("jax_compilation_cache_dir", str(base / "xla_cache"))
     straight, split = base / "straight", base / "split"
     assert main(["train", "--out", str(straight), *TINY]) == 0
     assert main(["train", "--out", str(split), "--stop-after-updates", "2", *TINY]) == 0
