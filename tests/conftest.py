@@ -30,7 +30,9 @@ def pytest_configure(config: pytest.Config) -> None:
     At level 0 the same suite ran in 17 min 9 s instead of 23 min 52 s on the 2-core AMD host (2026-12-18),
     every test passing. The tests compare programs with each other at the same level and with NumPy at a
     tolerance; ``JAXMEC_TEST_XLA_OPT=default`` (or a level in ``XLA_FLAGS``) runs them at the level `jaxmec`
-    itself uses. Subprocesses inherit the flags (several tests already ran theirs at level 0).
+    itself uses. Subprocesses inherit the flags (several tests already ran theirs at level 0). Only the default
+    selection (``-m 'not slow'``) does this: the slow tests (``-m slow``, the learning bars) train for minutes,
+    where unoptimised code would cost more than the compiles it saves.
 
     Many tests compile the same small programs (the tiny training runs of tests/tiny_cli.py, in process and
     through the `jaxmec` command), in several processes; each compiles once per session instead of once per
@@ -41,7 +43,8 @@ def pytest_configure(config: pytest.Config) -> None:
     every result are unchanged, and the tests that count traces still count them.
     """
     flags = os.environ.get("XLA_FLAGS", "")
-    if os.environ.get(TEST_OPT_ENV, "").strip().lower() != "default" and OPT_FLAG not in flags:
+    fast_suite = config.getoption("markexpr", "") == "not slow"  # the default selection (pyproject addopts)
+    if fast_suite and os.environ.get(TEST_OPT_ENV, "").strip().lower() != "default" and OPT_FLAG not in flags:
         os.environ["XLA_FLAGS"] = f"{OPT_FLAG}=0 {flags}".strip()
     folder = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.environ.get(SESSION_CACHE_ENV)
     if folder is None:
