@@ -111,7 +111,7 @@ def test_every_row_on_berlin(run: Path, tmp_path: Path) -> None:
     out = tmp_path / "b.json"
     assert main(["eval", "--run", str(run), "--episodes", "2", "--scenario", "berlin", "-o", str(out)]) == 0
     pols = json.loads(out.read_text())["policies"]
-    assert set(pols) == {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "bs_only"}
+    assert set(pols) == {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "lookahead", "bs_only"}
     assert np.isclose(pols["oracle"]["share_of_oracle_gain"]["mean"], 1.0)
     assert np.isclose(pols["bs_only"]["share_of_oracle_gain"]["mean"], 0.0)
     for name, pol in pols.items():
@@ -126,4 +126,4 @@ def test_every_row_on_the_training_map_equals_plain_eval(run: Path, tmp_path: Pa
         out = tmp_path / f"{name}.json"
         assert main(["eval", "--run", str(run), "--episodes", "2", "-o", str(out), *flags]) == 0
         rows.append(json.loads(out.read_text())["policies"])
-    assert len(rows[0]) == 7 and rows[0] == rows[1]
+    assert len(rows[0]) == 8 and rows[0] == rows[1]

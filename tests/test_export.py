@@ -264,8 +264,8 @@ def test_eval_policy_equals_eval_run(run: dict[str, Path], tmp_path: Path, capsy
 def test_eval_policy_equals_eval_run_with_references_and_oracle_on_berlin(
     run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    compare_policy_and_run(run, tmp_path, capsys, "berlin", [],
-                           {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "bs_only"})
+    compare_policy_and_run(run, tmp_path, capsys, "berlin", [], {"trained", "trained_sampled", "random", "static",
+                                                                 "greedy", "oracle", "lookahead", "bs_only"})
 
 
 def test_eval_flags_are_checked(run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
