@@ -9,7 +9,9 @@ linearly from ``imitation_coef`` to 0 over the first ``imitation_share`` of the 
 * ``"lookahead"``: the movement-limited one-step planner on the true MOS of the slot about to be played
   (:func:`jaxmec.agents.oracle.make_lookahead_policy`), an order of magnitude dearer than the heuristic or
   more, so it may label only every ``k``-th env of the rollout (``imitation_label_every``; the loss then
-  averages over the labelled states).
+  averages over the labelled states);
+* ``"lookahead_current"``: the same planner on the *current* frame (the one the observation shows), so its
+  labels depend only on what is known when the move is chosen (``reads_next_frame=False``).
 
 Every function here is for one seed and runs under ``jit`` / the seed ``vmap``.
 """
@@ -28,12 +30,14 @@ from jaxmec.sim.rollout import Policy
 Array = jax.Array
 
 #: The experts :func:`make_expert` knows.
-EXPERTS: tuple[str, ...] = ("greedy", "lookahead")
+EXPERTS: tuple[str, ...] = ("greedy", "lookahead", "lookahead_current")
 
 
 def make_expert(env_cfg: Any, name: str) -> Policy:
     """The expert ``name`` (one of :data:`EXPERTS`) for env config ``env_cfg``, a :data:`~jaxmec.sim.rollout.Policy`."""
-    return make_lookahead_policy(env_cfg) if name == "lookahead" else make_greedy_policy(env_cfg)
+    if name == "greedy":
+        return make_greedy_policy(env_cfg)
+    return make_lookahead_policy(env_cfg, reads_next_frame=name == "lookahead")
 
 
 def imitation_weight_at(cfg: Any, update: Array, num_updates: int) -> Array:

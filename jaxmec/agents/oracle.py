@@ -165,14 +165,19 @@ def lookahead_actions(
     return actions
 
 
-def make_lookahead_policy(cfg: EnvConfig) -> Policy:
+def make_lookahead_policy(cfg: EnvConfig, reads_next_frame: bool = True) -> Policy:
     """The ``lookahead`` planner (:func:`lookahead_actions`) as a :data:`~jaxmec.sim.rollout.Policy`.
 
     It reads the true vehicle positions of the frame the slot is about to play (``start_frame + t + 1``,
     as the oracle does; the greedy heuristic reads the current frame), so it is a reference a UAV could not
     fly, not a baseline; unlike the oracle it obeys the movement limit.
+
+    ``reads_next_frame=False``: the same planner on the *current* frame (``start_frame + t``, the frame the
+    agents' observation shows), i.e. what a mover that knew every vehicle's present position exactly, but
+    not where it goes next, would choose (the ``lookahead_current`` expert, :mod:`jaxmec.agents.imitation`).
     """
     k_eval = jax.random.PRNGKey(0)
+    ahead = 1 if reads_next_frame else 0
 
     def lookahead(policy_params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
         if env_state is None or env_params is None:
@@ -181,7 +186,7 @@ def make_lookahead_policy(cfg: EnvConfig) -> Policy:
         view = map_view(env_params, seed)
         tie_target = greedy_targets(cfg, env_state.uav_cell, view.trace.positions[seed, frame],
                                     view.trace.present[seed, frame], view)
-        return lookahead_actions(cfg, k_eval, env_state.uav_cell, seed, frame + 1, env_params, tie_target)
+        return lookahead_actions(cfg, k_eval, env_state.uav_cell, seed, frame + ahead, env_params, tie_target)
 
     return lookahead
 

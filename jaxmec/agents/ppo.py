@@ -89,8 +89,9 @@ class PPOConfig(Validated):
     imitation_coef: float = setting(1.0, lo=0.0)
     #: Share of the run over which the imitation weight falls linearly to 0 (RL alone afterwards).
     imitation_share: float = setting(1.0, lo=0.0, hi=1.0)
-    #: The expert labelling the states (:mod:`jaxmec.agents.imitation`): greedy heuristic or lookahead planner.
-    expert: Literal["greedy", "lookahead"] = "lookahead"
+    #: The expert labelling the states (:mod:`jaxmec.agents.imitation`): greedy heuristic, lookahead planner
+    #: (reading the next frame), or the lookahead planner reading the current frame.
+    expert: Literal["greedy", "lookahead", "lookahead_current"] = "lookahead"
     #: The expert labels envs ``0, k, 2k, ...`` of each rollout (1: all); the imitation loss averages over those.
     imitation_label_every: int = setting(8, lo=1, hi=1 << 20)
 
