@@ -1,6 +1,6 @@
 """Training throughput of each learner ingredient at several N: difference rewards vs the team reward, the GAT
-(M-AGCDRL) vs AC, all in one process, rounds interleaved (A, B, C, A, B, C, ...) so the ratios survive the
-shared host's drift.
+(M-AGCDRL) vs AC, parallel vs sequential decoding, all in one process, rounds interleaved (A, B, C, A, B, C, ...)
+so the ratios survive the shared host's drift.
 
 Usage::
 
@@ -36,6 +36,8 @@ CASES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("magcdrl, difference rewards (defaults)", {"algo": "magcdrl", "env": {"credit": "difference"}}),
     ("magcdrl, team reward", {"algo": "magcdrl", "env": {"credit": "team"}}),
     ("ac, difference rewards", {"algo": "ac", "env": {"credit": "difference"}}),
+    ("magcdrl, sequential decoding", {"algo": "magcdrl", "env": {"credit": "difference"},
+                                      "network": {"decoding": "sequential"}}),
 )
 
 

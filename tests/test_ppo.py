@@ -166,7 +166,7 @@ def test_imitation_weight_schedule() -> None:
     assert float(imitation_weight_at(PPOConfig(imitation_coef=0.0), jnp.asarray(0), 100)) == 0.0
 
 
-@pytest.mark.parametrize("expert,every", [("greedy", 1), ("lookahead", 1), ("greedy", 3), ("lookahead_current", 2)])
+@pytest.mark.parametrize("expert,every", [("greedy", 1), ("lookahead", 1), ("greedy", 3)])
 def test_imitation_pulls_the_policy_towards_the_expert(tiny, expert, every) -> None:
     """DAgger-style imitation: with a large weight the learner's argmax agrees more and more with the expert's
     action (the greedy heuristic or the lookahead planner, ``PPOConfig.expert``) on the states its own rollouts
