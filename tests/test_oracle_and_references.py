@@ -262,36 +262,6 @@ def test_lookahead_never_lowers_the_slot_and_beats_greedy(scene2):
     assert mean["greedy"] < mean["lookahead"] <= mean["oracle"] + 1e-4
 
 
-def test_lookahead_current_frame_plans_on_the_frame_the_observation_shows():
-    """``reads_next_frame=False`` (the ``lookahead_current`` expert) is the same planner on frame
-    ``start_frame + t``: its moves are ``lookahead_actions`` into that frame, and on grid10, where vehicles move
-    between frames, some differ from the next-frame planner's."""
-    from jaxmec.agents.imitation import make_expert
-    from jaxmec.agents.reference import greedy_targets
-    from jaxmec.sim import rollout
-    from jaxmec.sim.params import map_view
-    from jaxmec.traces import default_trace_path, load
-
-    env = UAVMecEnv(EnvConfig(num_uavs=3), load(default_trace_path("grid10")))
-    params = env.default_params()
-    cfg = env.config
-    obs, es = rollout.reset_batch(env, params, jax.random.PRNGKey(5), 16)
-    batched = jax.vmap(make_expert(cfg, "lookahead_current"), in_axes=(None, 0, 0, None, None))
-    cur = np.asarray(jax.jit(batched)(None, obs, es, params, jax.random.PRNGKey(0)))
-
-    def by_hand(cell, seed, frame):
-        view = map_view(params, seed)
-        tie = greedy_targets(cfg, cell, view.trace.positions[seed, frame], view.trace.present[seed, frame], view)
-        return oracle.lookahead_actions(cfg, jax.random.PRNGKey(0), cell, seed, frame, params, tie)
-
-    frame = es.start_frame + es.t
-    ref = np.asarray(jax.jit(jax.vmap(by_hand))(es.uav_cell, es.trace_seed, frame))
-    np.testing.assert_array_equal(cur, ref)
-    nxt = np.asarray(jax.jit(jax.vmap(oracle.make_lookahead_policy(cfg), in_axes=(None, 0, 0, None, None)))(
-        None, obs, es, params, jax.random.PRNGKey(0)))
-    assert (cur != nxt).any()
-
-
 # ------------------------------------------------------------------------ deployment
 def test_qlearning_deployment_finds_the_best_cell(scene1, brute1):
     env, params = scene1

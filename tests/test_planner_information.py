@@ -1,5 +1,6 @@
-"""benchmarks/planner_information.py's constant-velocity prediction: frame ``f`` of the predicted trace holds what
-is known at frame ``f - 1`` moved one slot ahead, per vehicle id, and nothing of frame ``f`` itself."""
+"""What the lookahead planner knows: the current-frame planner (``reads_next_frame=False``, the ``lookahead_current``
+expert), and benchmarks/planner_information.py's constant-velocity prediction, whose frame ``f`` holds what is known at
+frame ``f - 1`` moved one slot ahead, per vehicle id, and nothing of frame ``f`` itself."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import jax
 import numpy as np
 import pytest
 
+from jaxmec.agents import oracle
 from jaxmec.sim.config import EnvConfig
 from jaxmec.sim.env import UAVMecEnv
 from jaxmec.traces import default_trace_path, load
@@ -58,3 +60,33 @@ def test_prediction_is_the_last_displacement_per_vehicle(script: ModuleType) -> 
     both = pr[:, 2:] & qpr[:, 2:]
     assert np.abs(q[:, 2:] - p[:, 2:])[both].max() > 1.0
     assert jax.tree.structure(pred) == jax.tree.structure(tr)
+
+
+def test_lookahead_current_frame_plans_on_the_frame_the_observation_shows():
+    """``reads_next_frame=False`` (the ``lookahead_current`` expert) is the same planner on frame
+    ``start_frame + t``: its moves are ``lookahead_actions`` into that frame, and on grid10, where vehicles move
+    between frames, some differ from the next-frame planner's."""
+    from jaxmec.agents.imitation import make_expert
+    from jaxmec.agents.reference import greedy_targets
+    from jaxmec.sim import rollout
+    from jaxmec.sim.params import map_view
+    from jaxmec.traces import default_trace_path, load
+
+    env = UAVMecEnv(EnvConfig(num_uavs=3), load(default_trace_path("grid10")))
+    params = env.default_params()
+    cfg = env.config
+    obs, es = rollout.reset_batch(env, params, jax.random.PRNGKey(5), 16)
+    batched = jax.vmap(make_expert(cfg, "lookahead_current"), in_axes=(None, 0, 0, None, None))
+    cur = np.asarray(jax.jit(batched)(None, obs, es, params, jax.random.PRNGKey(0)))
+
+    def by_hand(cell, seed, frame):
+        view = map_view(params, seed)
+        tie = greedy_targets(cfg, cell, view.trace.positions[seed, frame], view.trace.present[seed, frame], view)
+        return oracle.lookahead_actions(cfg, jax.random.PRNGKey(0), cell, seed, frame, params, tie)
+
+    frame = es.start_frame + es.t
+    ref = np.asarray(jax.jit(jax.vmap(by_hand))(es.uav_cell, es.trace_seed, frame))
+    np.testing.assert_array_equal(cur, ref)
+    nxt = np.asarray(jax.jit(jax.vmap(oracle.make_lookahead_policy(cfg), in_axes=(None, 0, 0, None, None)))(
+        None, obs, es, params, jax.random.PRNGKey(0)))
+    assert (cur != nxt).any()
