@@ -90,3 +90,11 @@ def test_lookahead_current_frame_plans_on_the_frame_the_observation_shows():
     nxt = np.asarray(jax.jit(jax.vmap(oracle.make_lookahead_policy(cfg), in_axes=(None, 0, 0, None, None)))(
         None, obs, es, params, jax.random.PRNGKey(0)))
     assert (cur != nxt).any()
+
+
+def test_an_unknown_expert_is_refused_by_name() -> None:
+    from jaxmec.agents.imitation import make_expert
+    from jaxmec.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="ppo.expert: expected one of greedy, lookahead, lookahead_current"):
+        make_expert(EnvConfig(num_uavs=2), "lookahed")

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 
 from jaxmec.agents.oracle import make_lookahead_policy
 from jaxmec.agents.reference import make_greedy_policy
+from jaxmec.errors import ConfigError
 from jaxmec.sim.rollout import Policy
 
 Array = jax.Array
@@ -35,6 +36,8 @@ EXPERTS: tuple[str, ...] = ("greedy", "lookahead", "lookahead_current")
 
 def make_expert(env_cfg: Any, name: str) -> Policy:
     """The expert ``name`` (one of :data:`EXPERTS`) for env config ``env_cfg``, a :data:`~jaxmec.sim.rollout.Policy`."""
+    if name not in EXPERTS:
+        raise ConfigError(f"ppo.expert: expected one of {', '.join(EXPERTS)}, got {name!r}")
     if name == "greedy":
         return make_greedy_policy(env_cfg)
     return make_lookahead_policy(env_cfg, reads_next_frame=name == "lookahead")
