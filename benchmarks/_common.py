@@ -16,15 +16,10 @@ from typing import Any
 
 
 def machine_info() -> dict[str, Any]:
-    """CPU model, core count, memory, OS, Python and library versions."""
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """CPU model (family / model, vector extensions), core count, memory, OS, Python and library versions."""
+    from jaxmec.experiment.machine import cpu_details
+
+    cpu = cpu_details()
     mem_gib = None
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
@@ -41,8 +36,7 @@ def machine_info() -> dict[str, Any]:
     import jax
 
     return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
+        **cpu,
         "memory_gib": mem_gib,
         "platform": platform.platform(),
         "jax_backend": jax.default_backend(),

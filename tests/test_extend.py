@@ -12,6 +12,7 @@ import pytest
 from tiny_cli import TINY_ARGS
 
 from jaxmec.commands import main
+from jaxmec.experiment import machine
 from jaxmec.experiment.evaluate import load_run
 
 #: 4 updates of 4 envs x 5 slots at 80 env slots per seed; 8 at 160.
@@ -57,6 +58,7 @@ def test_extension_continues_the_finished_run(runs: dict[str, Path]) -> None:
     assert cfg["total_steps"] == 160
     info = json.loads((runs["ext"] / "run.json").read_text())
     assert info["status"] == "finished" and info["num_updates"] == 8
+    assert info["host"] == machine.cpu_details()  # the CPU kind the run trained on (jaxmec.experiment.machine)
     assert info["extensions"] == [{"from_total_steps": 80, "to_total_steps": 160, "at_update": 4}]
     ckpts = sorted(int(p.name) for p in (runs["ext"] / "checkpoints").iterdir() if p.name.isdigit())
     assert ckpts[-1] == 8

@@ -9,7 +9,8 @@ imports the agents and the simulator, never the command line.
 * :mod:`~jaxmec.experiment.loop`: the one training loop; :mod:`~jaxmec.experiment.train` (one run
   folder) and :mod:`~jaxmec.experiment.sweep` (many, compiled together) call it;
 * :mod:`~jaxmec.experiment.rundir` (files, lock, metrics, checkpoints), :mod:`~jaxmec.experiment.guards`,
-  :mod:`~jaxmec.experiment.memory`, :mod:`~jaxmec.experiment.devices` (sharding, multi-host);
+  :mod:`~jaxmec.experiment.memory`, :mod:`~jaxmec.experiment.devices` (sharding, multi-host),
+  :mod:`~jaxmec.experiment.machine` (the host's CPU kind, recorded in ``run.json`` and the reports);
 * :mod:`~jaxmec.experiment.evaluate` (through the one rollout), :mod:`~jaxmec.experiment.stats`,
   :mod:`~jaxmec.experiment.render`, :mod:`~jaxmec.experiment.compare`, and the paper's
   reproduction, :mod:`~jaxmec.experiment.reproduce`.

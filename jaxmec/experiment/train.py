@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from jaxmec.errors import ConfigError, TrainingError
-from jaxmec.experiment import devices, loop, programs, rundir, trackers
+from jaxmec.experiment import devices, loop, machine, programs, rundir, trackers
 from jaxmec.experiment.config import TrainConfig, config_dict, save_json
 from jaxmec.experiment.experiment import Experiment
 from jaxmec.experiment.memory import check_memory, estimate_memory
@@ -31,6 +31,7 @@ def run_info(exp: Experiment) -> dict[str, Any]:
         "algo": algo.name, "describe": algo.describe, "num_updates": algo.num_updates,
         "steps_per_update": algo.steps_per_update, "num_agents": exp.env.num_agents,
         "num_actions": exp.env.num_actions, "metric_names": list(algo.metric_names), "versions": rundir.versions(),
+        "host": machine.cpu_details(),
     }
 
 

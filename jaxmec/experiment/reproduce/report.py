@@ -8,12 +8,12 @@ writes the CSV tables, the figures and the report of a reproduction folder.
 from __future__ import annotations
 
 import os
-import platform
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from jaxmec.experiment import machine
 from jaxmec.experiment.files import atomic_write_text
 from jaxmec.experiment.reproduce import claims as cl
 from jaxmec.experiment.reproduce.collect import CURVE_FIELDS, EVAL_FIELDS, write_csv
@@ -140,19 +140,6 @@ def render_report(profile: Any, claims: list[dict], evals: list[dict], figures: 
     return "\n".join(lines)
 
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}"
-
-
 def load_average() -> str:
     """``1-min / 5-min / 15-min`` load averages, or ``?``."""
     try:
@@ -172,7 +159,7 @@ def write_outputs(out: Path, profile: Any, curves: list[dict], evals: list[dict]
     write_csv(out / "claims.csv", claims, ("id", "map", "claim", "verdict", "evidence"))
     figs = all_figures(curves, evals, list(profile.maps), profile.curve_uavs, list(profile.uav_counts),
                        list(profile.reward_maps), out / "figures")
-    meta = {"machine": _machine(), "versions": ", ".join(f"{k} {v}" for k, v in versions().items()), **meta}
+    meta = {"machine": machine.describe(), "versions": ", ".join(f"{k} {v}" for k, v in versions().items()), **meta}
     text = render_report(profile, claims, evals, {k: str(p.relative_to(out)) for k, p in figs.items()}, meta)
     atomic_write_text(out / "report.md", text)
     return out / "report.md"
