@@ -8,6 +8,11 @@ UAVs acting, full observations, random actions) for:
   ``--batches``; also the compile time and the process's peak RSS;
 * ``jax-vmap-step``: the same with plain ``jax.vmap(env.step)`` (reset
   computed every slot, gymnax style) at B = 4096;
+* ``jax-vector-width-512``: the ``jax`` program at B in ``--vector-width-batches``, lowered once and
+  compiled twice in this process, with XLA's defaults and with ``xla_cpu_prefer_vector_width=512``
+  (``Lowered.compile(compiler_options=...)``, the same as ``XLA_FLAGS=--xla_cpu_prefer_vector_width=512``),
+  timed alternately; the row gives both rates, their ratio and whether the two programs' outputs are equal
+  (``tests/test_vector_width.py`` checks every output field bit for bit);
 * ``numpy-batched``: the fair NumPy baseline (``benchmarks/numpy_env.py``): the same step
   (physics, full observations, ``mos`` reward, automatic reset) batched over B envs in float32
   NumPy, no per-env Python loop; one call = reset + 100 slots with random actions (the last slot
@@ -103,6 +108,35 @@ def bench_jax_vmap_step(env, params, b, repeats) -> dict:
     print(f"  jax vmap(step) B={b}: {b * SLOTS / med:,.0f} env-steps/s", flush=True)
     return {"pipeline": "jax-vmap-step", "B": b, "env_steps_per_s": round(b * SLOTS / med),
             "seconds_per_call": round(med, 4)}
+
+
+#: The XLA:CPU option of the ``jax-vector-width-512`` rows (docs/performance.md, "Vector width").
+VECTOR_WIDTH_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
+
+
+def bench_jax_vector_width(env, params, batches, repeats) -> list[dict]:
+    """The ``jax`` program compiled with XLA's defaults and with :data:`VECTOR_WIDTH_OPTIONS`, timed alternately."""
+    rows = []
+    for b in batches:
+        lowered = jax_rollout_fn(env, params, b, batched=True).lower(jax.random.PRNGKey(0))
+        forms = {"default": lowered.compile(), "vw512": lowered.compile(compiler_options=VECTOR_WIDTH_OPTIONS)}
+        outs = {k: float(jax.block_until_ready(c(jax.random.PRNGKey(1)))) for k, c in forms.items()}  # warm-up
+        times: dict[str, list[float]] = {k: [] for k in forms}
+        for _ in range(max(repeats, 3) if b < 16384 else 2):
+            for k, c in forms.items():
+                t0 = time.perf_counter()
+                jax.block_until_ready(c(jax.random.PRNGKey(2)))
+                times[k].append(time.perf_counter() - t0)
+        sps = {k: b * SLOTS / float(np.median(v)) for k, v in times.items()}
+        rows.append({"pipeline": "jax-vector-width-512", "B": b, "env_steps_per_s": round(sps["vw512"]),
+                     "default_env_steps_per_s_same_process": round(sps["default"]),
+                     "ratio_vs_default": round(sps["vw512"] / sps["default"], 3),
+                     "outputs_equal": outs["vw512"] == outs["default"],
+                     "seconds_per_call": round(float(np.median(times["vw512"])), 4)})
+        print(f"  jax B={b}, vector width 512: {sps['vw512']:,.0f} env-steps/s vs {sps['default']:,.0f} with XLA's "
+              f"defaults (x{sps['vw512'] / sps['default']:.2f}, outputs equal: {outs['vw512'] == outs['default']})",
+              flush=True)
+    return rows
 
 
 def bench_numpy_batched(env, params, b, repeats) -> dict:
@@ -216,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096, 16384], help="vmapped envs B")
     ap.add_argument("--numpy-batches", type=int, nargs="+", default=[64, 1024, 4096],
                     help="envs B of the numpy-batched rows")
+    ap.add_argument("--vector-width-batches", type=int, nargs="*", default=[1024, 4096],
+                    help="B of the jax-vector-width-512 rows (none: skip them)")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per JAX / numpy-batched figure (median)")
     ap.add_argument("--quick", action="store_true",
                     help="B in {1, 64, 256} (numpy-batched {64, 256}), fewer slots: a smoke test")
@@ -225,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.batches = [1, 64, 256]
         args.numpy_batches = [64, 256]
+        args.vector_width_batches = [256]
     bank = load(default_trace_path(args.trace))
     if args.slots < bank.num_slots:
         bank = slice_slots(bank, args.slots)
@@ -235,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = bench_jax(env, params, args.batches, args.repeats)
     vb = 4096 if not args.quick else 256
     rows.append(bench_jax_vmap_step(env, params, vb, args.repeats))
+    rows += bench_jax_vector_width(env, params, args.vector_width_batches, args.repeats)
     rows += [bench_numpy_batched(env, params, b, args.repeats) for b in args.numpy_batches]
     rows.append(bench_numpy(env, params, 1, 20 if args.quick else 200))
     rows.append(bench_numpy(env, params, 64, 5 if args.quick else 20))
