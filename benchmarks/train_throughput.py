@@ -269,7 +269,8 @@ def torch_ppo(cfg: TrainConfig, updates: int, warmup: int = 1) -> dict[str, Any]
         with torch.no_grad():
             last_v = net(*obs)[1]
             values = torch.stack(bufs["v"])  # [T, B, N]
-            rew = torch.stack(bufs["r"])[..., None] * pc.reward_scale
+            rew = torch.stack(bufs["r"])  # [T, B, N] difference rewards (EnvConfig.credit) or [T, B] team reward
+            rew = (rew if rew.ndim == 3 else rew[..., None]) * pc.reward_scale
             term_s = torch.stack(bufs["term"])[..., None].float()
             done_s = torch.stack(bufs["done"])[..., None].float()
             vfin_s = torch.stack(bufs["vfin"])

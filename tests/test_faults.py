@@ -50,6 +50,13 @@ TIMEOUT_S = 600.0  # a hang guard, not a timing check: under pytest-xdist the 2 
 
 
 # ----------------------------------------------------------------------------- helpers
+def _with_opt_level_0(flags: str) -> str:
+    """``flags`` with XLA's backend optimisation at level 0, unless they already set a level (the default test
+    selection's conftest adds it: appending it again would only repeat it)."""
+    opt = "--xla_backend_optimization_level"
+    return flags.strip() if opt in flags else f"{flags} {opt}=0".strip()
+
+
 @pytest.fixture(scope="module")
 def xla_env() -> dict[str, str]:
     env = dict(os.environ)  # with the session's compilation cache (tests/conftest.py)
@@ -57,7 +64,7 @@ def xla_env() -> dict[str, str]:
         JAX_PLATFORMS="cpu",
         PYTHONUNBUFFERED="1",
         # Tiny programs: XLA's optimisation passes cost more than they save (~11 s less compile).
-        XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip(),
+        XLA_FLAGS=_with_opt_level_0(os.environ.get("XLA_FLAGS", "")),
     )
     env.pop(FAULT_NAN_ENV, None)
     env.pop(MEMORY_LIMIT_ENV, None)

@@ -4,32 +4,23 @@ frame ``f - 1`` moved one slot ahead, per vehicle id, and nothing of frame ``f``
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 from types import ModuleType
 
 import jax
 import numpy as np
 import pytest
+from bench_scripts import load_script
 
 from jaxmec.agents import oracle
 from jaxmec.sim.config import EnvConfig
 from jaxmec.sim.env import UAVMecEnv
 from jaxmec.traces import default_trace_path, load
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "planner_information.py"
-
 
 @pytest.fixture(scope="module")
 def script() -> ModuleType:
-    """The benchmark script as a module (its folder on ``sys.path`` for its ``_common`` import)."""
-    sys.path.insert(0, str(SCRIPT.parent))
-    spec = importlib.util.spec_from_file_location("planner_information_under_test", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """benchmarks/planner_information.py as a module."""
+    return load_script("planner_information")
 
 
 def test_prediction_is_the_last_displacement_per_vehicle(script: ModuleType) -> None:

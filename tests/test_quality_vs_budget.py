@@ -8,7 +8,6 @@ file handling, not learning (the curves themselves are in docs/training.md).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -16,17 +15,13 @@ from types import ModuleType
 from typing import Any
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "quality_vs_budget.py"
+from bench_scripts import load_script
 
 
 @pytest.fixture
 def qvb(monkeypatch: pytest.MonkeyPatch) -> tuple[ModuleType, list[int]]:
     """The script as a module, with ``train`` / ``evaluate_run`` faked; returns it and the budgets trained."""
-    spec = importlib.util.spec_from_file_location("quality_vs_budget_under_test", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("quality_vs_budget")
     trained: list[int] = []
 
     def fake_train(cfg: Any, run_dir: Path, overwrite: bool, progress: bool) -> dict[str, Any]:
