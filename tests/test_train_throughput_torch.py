@@ -13,6 +13,7 @@ from bench_scripts import load_script
 
 pytest.importorskip("torch")
 
+
 @pytest.fixture(scope="module")
 def script() -> ModuleType:
     """benchmarks/train_throughput.py as a module."""
