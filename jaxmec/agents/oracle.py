@@ -16,7 +16,8 @@ oracle's cells for the frame about to be played (it peeks at the next frame: it 
 
 **BS only**: the same slots with no UAV serving: the ``static`` policy played with
 :func:`bs_only_params`, the env params with a coverage radius of -1 m (no vehicle is ever
-within it; everything else unchanged).
+within it: coverage compares squared distances with the *signed* square,
+:func:`~jaxmec.sim.params.coverage_radius_sq_m2`; everything else unchanged).
 
 **Share of oracle gain** of a method with mean MOS ``m``::
 

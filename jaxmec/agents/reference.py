@@ -31,7 +31,7 @@ from jaxmec.agents.base import MASK_LOGIT, MOVE_RATE, TRAINING_METRICS, Algorith
 from jaxmec.errors import ConfigError
 from jaxmec.sim import lattice
 from jaxmec.sim.config import EnvConfig
-from jaxmec.sim.params import map_view
+from jaxmec.sim.params import coverage_radius_sq_m2, map_view
 from jaxmec.sim.rollout import Policy, batch_policy
 from jaxmec.validation import Validated, setting
 
@@ -83,7 +83,7 @@ def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: A
     col_id = col[:, 0] * gy + col[:, 1]  # [M]
     cells = jnp.stack([jnp.arange(gx * gy) // gy, jnp.arange(gx * gy) % gy, jnp.zeros(gx * gy, jnp.int32)], -1)
     centres = lattice.cell_positions_m(cfg, cells, env_params)[:, :2]  # [G, 2]
-    r2 = env_params.coverage_radius_m**2
+    r2 = coverage_radius_sq_m2(env_params)
 
     def pick(carry: tuple, _: None) -> tuple[tuple, None]:
         covered, assigned, target = carry

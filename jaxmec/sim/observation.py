@@ -21,7 +21,7 @@ import numpy as np
 
 from jaxmec.sim import lattice
 from jaxmec.sim.config import EnvConfig
-from jaxmec.sim.params import EnvParams, vehicle_slots
+from jaxmec.sim.params import EnvParams, coverage_radius_sq_m2, vehicle_slots
 from jaxmec.sim.types import Observation, SlotResult
 
 Array = jax.Array
@@ -133,7 +133,7 @@ def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: 
     blocks = params.trace.block_centres  # [K, 2]
     # Explicit components: a reduction over a size-2 axis is very slow on XLA:CPU.
     dk2 = (blocks[None, :, 0] - res.uav_xyz[:, None, 0]) ** 2 + (blocks[None, :, 1] - res.uav_xyz[:, None, 1]) ** 2
-    shortage = ((dk2 <= params.coverage_radius_m**2) & res.short[None, :]).any(-1)
+    shortage = ((dk2 <= coverage_radius_sq_m2(params)) & res.short[None, :]).any(-1)
     vector = jnp.stack(
         [
             res.uav_xyz[:, 0] / params.trace.area[0],

@@ -232,6 +232,15 @@ def vehicle_slots(params: EnvParams, num_slots: int) -> Any:
     return num_slots if params.maps is None else params.maps.num_slots[_view_index(params)]
 
 
+def coverage_radius_sq_m2(params: EnvParams) -> Any:
+    """The coverage radius squared, signed: ``r |r|`` (m^2). Coverage tests compare squared distances with it, so a
+    negative radius (:func:`jaxmec.agents.oracle.bs_only_params`: no UAV serves) covers nothing, as ``distance <= r``
+    does; ``r ** 2`` would cover every vehicle within ``|r|`` of a UAV. Equal to ``r * r`` bit for bit for
+    ``r >= 0``."""
+    r = params.coverage_radius_m
+    return r * jnp.abs(r)
+
+
 def block_mask(params: EnvParams) -> Any:
     """``[K]`` bool, the viewed map's real blocks (False: padding); ``None`` for one map."""
     return None if params.maps is None else params.maps.block_mask[_view_index(params)]

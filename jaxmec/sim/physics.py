@@ -28,7 +28,7 @@ from jaxmec.sim.channel.geometry import NORM_EPS_M2
 from jaxmec.sim.channel.rates import shared_rate_from_log1p_snr
 from jaxmec.sim.channel.units import INV_LN2, LN10_OVER_10, RAD_TO_DEG
 from jaxmec.sim.config import EnvConfig
-from jaxmec.sim.params import EnvParams, block_mask, map_view
+from jaxmec.sim.params import EnvParams, block_mask, coverage_radius_sq_m2, map_view
 from jaxmec.sim.types import SlotResult
 
 Array = jax.Array
@@ -129,7 +129,8 @@ def eligible_uav_snr(
     :func:`simulate_slot` computes its ``N`` UAV rows with it; the lookahead planner
     (:mod:`jaxmec.agents.oracle`) the rows of a UAV's candidate moves.
     """
-    ok = lambda h2: (h2 <= params.coverage_radius_m**2) & active[:, None] & present[None, :]  # noqa: E731
+    r2 = coverage_radius_sq_m2(params)
+    ok = lambda h2: (h2 <= r2) & active[:, None] & present[None, :]  # noqa: E731
     snr, _ = uav_links(cfg, uav, px, py, ok, params)
     return snr, snr > -1.0
 
