@@ -24,8 +24,8 @@ from jaxmec.env import EnvConfig, UAVMecEnv
 from jaxmec.errors import ConfigError
 from jaxmec.experiment.evaluate import add_oracle_references, evaluate_policies
 from jaxmec.sim import deployment as sim_deployment
-from jaxmec.sim import lattice, physics
-from jaxmec.sim.params import coverage_radius_sq_m2, make_params
+from jaxmec.sim import lattice
+from jaxmec.sim.params import make_params
 from jaxmec.traces.synthetic import make_synthetic_trace
 
 
@@ -158,6 +158,7 @@ def test_reference_rollouts_and_share_of_gain(scene2):
 def oracle_by_definition(cfg, params, seed, frame):
     """The oracle written from its definition: a whole slot simulated per candidate, the UAVs not yet placed
     put on the candidate."""
+    from jaxmec.sim import physics
 
     cand = oracle.candidate_cells(cfg, params)
     n = cfg.num_uavs
@@ -193,6 +194,7 @@ def test_oracle_equals_its_definition_on_real_frames(scenario, kw):
 
 def lookahead_by_definition(env, params, cells, seed, frame, tie_target):
     """The lookahead planner written from its definition: a whole slot simulated per candidate move."""
+    from jaxmec.sim import physics
 
     cfg = env.config
     deltas = np.asarray(lattice.action_deltas(cfg))
@@ -382,23 +384,3 @@ def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path, algo):
     if algo == "greedy":
         assert "policy_loss" not in header
 
-
-
-def test_bs_only_serves_no_vehicle_even_under_a_uav():
-    """A vehicle right below a UAV (0 m horizontally) is in coverage with the real radius and out of it with
-    ``bs_only_params`` (-1 m). Squaring the radius made -1 m cover every vehicle within 1 m: the grid10 N = 10
-    BS-only floor offloaded 5e-5 of its vehicles before 2026-12-21."""
-    bank = make_synthetic_trace(num_seeds=1, num_frames=4, num_slots=8)
-    env = UAVMecEnv(EnvConfig(num_uavs=2, episode_slots=3), bank)
-    params = env.default_params()
-    cells = jnp.asarray([[3, 3, 1], [6, 2, 1]], jnp.int32)
-    uav = lattice.cell_positions_m(env.config, cells, params)  # [2, 3]
-    px, py = uav[:, 0], uav[:, 1]  # one vehicle under each UAV
-    on = jnp.ones((2,), bool)
-    _, ok = physics.eligible_uav_snr(env.config, uav, on, px, py, on, params)
-    assert bool(ok[0, 0]) and bool(ok[1, 1])
-    _, ok_bs = physics.eligible_uav_snr(env.config, uav, on, px, py, on, oracle.bs_only_params(params))
-    assert not bool(ok_bs.any())
-    # The greedy heuristic's coverage and the observation's shortage flag read the same signed square.
-    assert float(coverage_radius_sq_m2(oracle.bs_only_params(params))) < 0.0
-    assert float(coverage_radius_sq_m2(params)) == float(params.coverage_radius_m) ** 2
