@@ -246,7 +246,8 @@ class NumpyUAVMecEnv:
         served = (res["assoc"][:, 1:] * present[:, None, :]).sum(-1)
         n_present = np.maximum(present.sum(-1), 1.0)
         d2 = ((self.blocks[None, None] - res["uav"][:, :, None, :2]) ** 2).sum(-1)  # [B, N, K]
-        shortage = ((d2 <= p["coverage_radius_m"] ** 2) & res["short"][:, None, :]).any(-1)
+        r_sq = p["coverage_radius_m"] * abs(p["coverage_radius_m"])  # signed: a negative radius covers nothing
+        shortage = ((d2 <= r_sq) & res["short"][:, None, :]).any(-1)
         vector = np.stack([res["uav"][..., 0] / self.area[0], res["uav"][..., 1] / self.area[1],
                            res["uav"][..., 2] / p["altitudes_m"][-1],
                            np.broadcast_to((t / cfg.episode_slots)[:, None], (b, n)),
