@@ -45,6 +45,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from jaxmec.agents import attention, network  # noqa: E402
 from jaxmec.experiment.config import train_config  # noqa: E402
+from jaxmec.experiment.machine import cpu_details  # noqa: E402
 
 Array = jax.Array
 DTYPES: tuple[str, ...] = ("float32", "bfloat16")
@@ -86,17 +87,6 @@ def bf16_linen() -> types.SimpleNamespace:
     names = {k: getattr(nn, k) for k in dir(nn) if not k.startswith("_")}
     names["Dense"] = lambda *a, **kw: nn.Dense(*a, dot_general=mixed_dot_general, **kw)
     return types.SimpleNamespace(**names)
-
-
-def cpu_flags() -> set[str]:
-    """The CPU feature flags of ``/proc/cpuinfo`` (empty where it cannot be read)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
 
 
 def kernel_seconds(kind: str, dtype: Any, rows: int = 1000, k: int = 484, n: int = 32, reps: int = 50) -> float:
@@ -167,7 +157,7 @@ def main() -> None:
     for row in rows:
         rate = f"{row['sps_median']:>10,.0f} env-steps/s" if "sps_median" in row else f"{row['us_median']:>8.1f} us"
         print(f"{row['part']:<15} {row.get('num_uavs', ''):>3} {row['case']:<34} {rate}  x{row['x_float32']:.2f}")
-    flags = cpu_flags()
+    flags = set(cpu_details()["simd"])
     write_json(args.out, {"benchmark": "matmul_precision", "command": " ".join(sys.argv), "machine": machine_info(),
                           "cpu_avx512_bf16": "avx512_bf16" in flags, "cpu_amx_bf16": "amx_bf16" in flags,
                           "rounds": args.rounds, "load_average_before": load_before,
