@@ -13,6 +13,7 @@ import pytest
 from jaxmec.agents.base import SEED_AXIS
 from jaxmec.agents.ppo import METRIC_NAMES, action_log_prob
 from jaxmec.env import EnvConfig, UAVMecEnv
+from jaxmec.errors import ConfigError
 from jaxmec.gat import ActorCritic, NetworkConfig
 from jaxmec.ppo import (
     PPOConfig,
@@ -261,3 +262,41 @@ def test_expert_labels_every_kth_env_and_the_loss_averages_over_them() -> None:
     lab = np.asarray(labels) >= 0
     assert float(imitation_loss(logp, jnp.asarray(labels), 3)) == pytest.approx(float(-np.asarray(logp)[lab].mean()))
     assert float(imitation_loss(logp, jnp.asarray(labels), 1)) == pytest.approx(float(-np.asarray(logp).mean()))
+
+
+def test_auto_label_stride_grows_the_labelled_share_with_the_fleet() -> None:
+    """``imitation_label_every = 0`` (the default) labels every 8th env up to 5 UAVs and a share ``N / 40`` beyond
+    (every 4th env at N = 10); an explicit stride wins; bad values are specific ConfigErrors; the stride the
+    update uses is the resolved one (an N = 10 rollout labels envs 0, 4, 8, ...)."""
+    from jaxmec.agents.imitation import label_stride
+
+    assert [label_stride(0, n) for n in range(1, 12)] == [8, 8, 8, 8, 8, 7, 6, 5, 4, 4, 4]
+    assert label_stride(0, 26) == 2 and label_stride(0, 27) == 1 and label_stride(0, 500) == 1
+    assert label_stride(3, 10) == 3 and label_stride(1, 1) == 1
+    assert PPOConfig().imitation_label_every == 0
+    with pytest.raises(ConfigError, match="imitation_label_every"):
+        label_stride(-1, 5)
+    with pytest.raises(ConfigError, match="num_uavs"):
+        label_stride(0, 0)
+    import jaxmec.agents.ppo as ppo_module
+
+    trace = make_synthetic_trace(0, num_seeds=2, num_frames=40, num_slots=20)
+    cfg = PPOConfig(num_envs=8, num_steps=2, update_epochs=1, num_minibatches=2)
+    real, seen = ppo_module.label_states, {}
+
+    def spy(expert, obs, es, env_params, key, every, num_agents):
+        seen[num_agents] = every
+        return real(expert, obs, es, env_params, key, every, num_agents)
+
+    try:
+        ppo_module.label_states = spy
+        for n in (3, 10):
+            env = UAVMecEnv(EnvConfig(num_uavs=n, episode_slots=6), trace)
+            net = ActorCritic(env.num_actions, NetworkConfig(embed_dim=8, local_features=8, global_features=4,
+                                                             gat_head_dim=4, head_hidden=(8,)))
+            update = ppo_module.make_update_step(env, net, cfg, 4)
+            state = make_init(env, net, cfg, 4)(jax.random.PRNGKey(0), env.default_params())
+            jax.eval_shape(update, state, env.default_params())
+    finally:
+        ppo_module.label_states = real
+    assert seen == {3: 8, 10: 4}

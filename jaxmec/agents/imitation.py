@@ -8,8 +8,8 @@ linearly from ``imitation_coef`` to 0 over the first ``imitation_share`` of the 
   frame's true vehicle positions);
 * ``"lookahead"``: the movement-limited one-step planner on the true MOS of the slot about to be played
   (:func:`jaxmec.agents.oracle.make_lookahead_policy`), an order of magnitude dearer than the heuristic or
-  more, so it may label only every ``k``-th env of the rollout (``imitation_label_every``; the loss then
-  averages over the labelled states);
+  more, so it may label only every ``k``-th env of the rollout (``imitation_label_every``, resolved by
+  :func:`label_stride`; the loss then averages over the labelled states);
 * ``"lookahead_current"``: the same planner on the *current* frame (the one the observation shows), so its
   labels depend only on what is known when the move is chosen (``reads_next_frame=False``).
 
@@ -41,6 +41,29 @@ def make_expert(env_cfg: Any, name: str) -> Policy:
     if name == "greedy":
         return make_greedy_policy(env_cfg)
     return make_lookahead_policy(env_cfg, reads_next_frame=name == "lookahead")
+
+
+#: ``imitation_label_every = 0`` ("auto"): the expert labels every ``AUTO_STRIDE_MAX``-th env up to
+#: ``AUTO_LABELS_PER_ENV_SLOT / AUTO_STRIDE_MAX`` UAVs, and beyond that a share ``N / AUTO_LABELS_PER_ENV_SLOT``
+#: of the envs (every 4th at N = 10). Measured (docs/training.md, "More labels at the paper's budget"): every 4th
+#: env instead of every 8th is level at N = 5 (+0.001 at 800k slots, +0.008 +- 0.013 at the paper's 500k) and
+#: helps at N = 10 (+0.014 +- 0.011 M-AGCDRL, +0.009 +- 0.018 AC), where the fleet's coordination is harder.
+AUTO_STRIDE_MAX: int = 8
+AUTO_LABELS_PER_ENV_SLOT: int = 40
+
+
+def label_stride(every: int, num_agents: int) -> int:
+    """The env stride the expert labels at (envs ``0, k, 2k, ...`` of each rollout): ``every`` when it is
+    ``>= 1``; for ``0`` ("auto") ``k = clip(round(40 / N), 1, 8)`` for ``N = num_agents`` UAVs, so ``k = 8`` for
+    ``N <= 5``, 7, 6, 5, 4, 4 for ``N = 6..10`` and 1 from ``N = 27`` (halves round up)."""
+    if every < 0:
+        raise ConfigError(f"ppo.imitation_label_every: expected 0 (auto) or a stride >= 1, got {every}")
+    if every >= 1:
+        return every
+    if num_agents < 1:
+        raise ConfigError(f"env.num_uavs: expected >= 1 to choose the expert's label stride, got {num_agents}")
+    k = (AUTO_LABELS_PER_ENV_SLOT + num_agents // 2) // num_agents
+    return max(1, min(AUTO_STRIDE_MAX, k))
 
 
 def imitation_weight_at(cfg: Any, update: Array, num_updates: int) -> Array:

@@ -32,7 +32,7 @@ from flax import struct
 
 from jaxmec.agents.base import SEED_AXIS, TRAINING_METRICS, Algorithm
 from jaxmec.agents.gae import bootstrap_values, compute_gae
-from jaxmec.agents.imitation import imitation_loss, imitation_weight_at, label_states, make_expert
+from jaxmec.agents.imitation import imitation_loss, imitation_weight_at, label_states, label_stride, make_expert
 from jaxmec.agents.network import ActorCritic, NetworkConfig, forward_flops_per_agent, init_params, param_count
 from jaxmec.errors import ConfigError
 from jaxmec.sim import rollout
@@ -92,8 +92,9 @@ class PPOConfig(Validated):
     #: The expert labelling the states (:mod:`jaxmec.agents.imitation`): greedy heuristic, lookahead planner
     #: (reading the next frame), or the lookahead planner reading the current frame.
     expert: Literal["greedy", "lookahead", "lookahead_current"] = "lookahead"
-    #: The expert labels envs ``0, k, 2k, ...`` of each rollout (1: all); the imitation loss averages over those.
-    imitation_label_every: int = setting(8, lo=1, hi=1 << 20)
+    #: The expert labels envs ``0, k, 2k, ...`` of each rollout (1: all; 0: by fleet size, 8 up to N = 5 and 4 at
+    #: N = 10, :func:`~jaxmec.agents.imitation.label_stride`); the imitation loss averages over the labelled ones.
+    imitation_label_every: int = setting(0, lo=0, hi=1 << 20)
 
     def check_minibatches(self) -> None:
         """ConfigError unless ``num_minibatches`` divides ``num_envs`` (a minibatch is a block of whole envs)."""
@@ -202,7 +203,7 @@ def make_update_step(
     tx = make_optimizer(cfg, num_updates)
     mb_envs = cfg.num_envs // cfg.num_minibatches
     imitate = cfg.imitation_coef > 0
-    every = cfg.imitation_label_every
+    every = label_stride(cfg.imitation_label_every, env.num_agents)
     expert = make_expert(env.config, cfg.expert) if imitate else None
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
