@@ -131,10 +131,13 @@ def bench_jax_vector_width(env, params, batches, repeats) -> list[dict]:
         rows.append({"pipeline": "jax-vector-width-512", "B": b, "env_steps_per_s": round(sps["vw512"]),
                      "default_env_steps_per_s_same_process": round(sps["default"]),
                      "ratio_vs_default": round(sps["vw512"] / sps["default"], 3),
-                     "outputs_equal": outs["vw512"] == outs["default"],
+                     # The rollout returns one float32 sum over every output, not the outputs: equal sums are
+                     # evidence of the same results, not proof (bit-equal outputs would need them all kept).
+                     "checksums_equal": outs["vw512"] == outs["default"],
                      "seconds_per_call": round(float(np.median(times["vw512"])), 4)})
         print(f"  jax B={b}, vector width 512: {sps['vw512']:,.0f} env-steps/s vs {sps['default']:,.0f} with XLA's "
-              f"defaults (x{sps['vw512'] / sps['default']:.2f}, outputs equal: {outs['vw512'] == outs['default']})",
+              f"defaults (x{sps['vw512'] / sps['default']:.2f}, "
+              f"output checksums equal: {outs['vw512'] == outs['default']})",
               flush=True)
     return rows
 
