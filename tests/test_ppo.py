@@ -300,3 +300,6 @@ def test_auto_label_stride_grows_the_labelled_share_with_the_fleet() -> None:
     finally:
         ppo_module.label_states = real
     assert seen == {3: 8, 10: 4}
+    algo = ppo_module.build(env, env.default_params(), 1000, cfg, NetworkConfig(embed_dim=8, local_features=8,
+                            global_features=4, gat_head_dim=4, head_hidden=(8,)), True, "magcdrl")
+    assert algo.describe["imitation_label_stride"] == 4  # what run.json records for an N = 10 run

@@ -384,8 +384,8 @@ def build(
     n_up = num_updates_for(total_steps, ppo)
     obs0, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), env_params)
     shapes = jax.eval_shape(lambda k, o: init_params(net, k, o), jax.random.PRNGKey(0), obs0)
-    describe = {
-        "parameters": param_count(shapes),
+    describe = {"parameters": param_count(shapes),  # and the expert's env stride this run labels at (run.json)
+        "imitation_label_stride": label_stride(ppo.imitation_label_every, env.num_agents),
         "flops_per_agent_forward": forward_flops_per_agent(
             net.config, env.num_actions, env.num_agents, tuple(obs0.local.shape[-3:]),
             tuple(obs0.global_map.shape[-3:]), int(obs0.vector.shape[-1])),
