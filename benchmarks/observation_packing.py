@@ -15,8 +15,14 @@ every output consumed, as ``benchmarks/env_throughput.py`` does:
 * ``current``: today's observation;
 * ``packed_local``: the local window as words ``[N, L, L]``, the global map as today;
 * ``packed``: both maps as words (``[N, L, L]`` and ``[N, G, G]``);
+* ``channels_first``: both maps as today's float values, channel-major (``[N, 4, L, L]`` and ``[N, 4, G, G]``: four
+  contiguous planes per map instead of the channel-minor ``[..., 4]``; nineteenth round);
+* ``float_raster_slice``: the local window cut from a float raster unpacked once per env (``[R, R, 4]``) instead of
+  unpacked per window (nineteenth round);
 * ``no_maps``: the same step with neither map consumed (XLA removes them): the physics, the vector features and
   the rewards, the floor of what any observation format can reach.
+
+The two float forms are checked to hold today's values bit for bit before they are timed.
 
 Usage::
 
@@ -84,6 +90,88 @@ def packed_observe(cfg: EnvConfig, res: Any, uav_cell: Any, t: Any, params: Any,
     ug = uc // k
     mine = (ug[:, 0:1] * g + ug[:, 1:2] == jnp.arange(g * g)[None, :]).astype(jnp.int32)
     return obs.replace(local=local, global_map=(pooled[None] + mine * own).reshape(n, g, g))
+
+
+def _raster_words(cfg: EnvConfig, res: Any, params: Any) -> tuple[Any, Any, np.ndarray, np.ndarray]:
+    """``(raster [R*R] int32 words, UAV raster cells [N, 2], shift [3], mask [3])``: today's packed raster
+    (``observation.raster_words``' layout, one word per cell)."""
+    r, n = cfg.raster_size, cfg.num_uavs
+    word, shift, mask = observation.raster_words(res.present.shape[0], n)
+    if word.max() != 0:
+        raise ValueError(f"M = {res.present.shape[0]}, N = {n}: the counts need more than one word; "
+                         "the probe covers one")
+    present = res.present.astype(jnp.int32)
+    poor = present * (res.mos < params.poor_mos).astype(jnp.int32)
+    vc = observation.raster_cells(cfg, res.vehicle_xy, params)
+    uc = observation.raster_cells(cfg, res.uav_xyz[:, :2], params)
+    cells = jnp.concatenate([vc[:, 0] * r + vc[:, 1], uc[:, 0] * r + uc[:, 1]])
+    words = jnp.concatenate([present + jnp.left_shift(poor, int(shift[1])),
+                             jnp.full((n,), 1 << int(shift[2]), jnp.int32)])
+    return jnp.zeros((r * r,), jnp.int32).at[cells].add(words), uc, shift, mask
+
+
+def channels_first_observe(cfg: EnvConfig, res: Any, uav_cell: Any, t: Any, params: Any) -> Any:
+    """Today's observation with both maps channel-major, ``[N, 4, L, L]`` / ``[N, 4, G, G]`` float32, the same values
+    (each channel written as one contiguous plane). ``observe_others=True`` only."""
+    obs = TODAY(cfg, res, uav_cell, t, params)
+    r, w, g, n = cfg.raster_size, cfg.window_size, cfg.global_size, cfg.num_uavs
+    k = r // g
+    raster, uc, shift, mask = _raster_words(cfg, res, params)
+    count = lambda x, c: (jnp.right_shift(x, int(shift[c])) & int(mask[c])).astype(jnp.float32)  # noqa: E731
+    scale = (r * r) / vehicle_slots(params, res.present.shape[0])
+    p = w // 2
+    padded = jnp.pad(raster.reshape(r, r), ((p, p), (p, p)))
+    win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1]), (w, w)))(uc)  # [N, w, w]
+    centre = np.zeros((w, w), np.float32)
+    centre[p, p] = 1.0
+    local = jnp.stack([count(win, 0) * scale, count(win, 1) * scale, count(win, 2) - centre,
+                       jnp.broadcast_to(centre, win.shape)], axis=1)
+    pooled = raster.reshape(g, k, g, k).sum((1, 3)).reshape(g * g)
+    ug = uc // k
+    own = (ug[:, 0:1] * g + ug[:, 1:2] == jnp.arange(g * g)[None, :]).astype(jnp.float32) * (1.0 / (k * k))
+    inv = 1.0 / (k * k)
+    planes = [jnp.broadcast_to(count(pooled, 0) * scale * inv, (n, g * g)),
+              jnp.broadcast_to(count(pooled, 1) * scale * inv, (n, g * g)), (count(pooled, 2) * inv)[None] - own, own]
+    return obs.replace(local=local, global_map=jnp.stack(planes, 1).reshape(n, 4, g, g))
+
+
+def float_slice_observe(cfg: EnvConfig, res: Any, uav_cell: Any, t: Any, params: Any) -> Any:
+    """Today's observation with the local window cut from a float raster ``[R, R, 4]`` unpacked once per env (the
+    same values). ``observe_others=True`` only."""
+    obs = TODAY(cfg, res, uav_cell, t, params)
+    r, w = cfg.raster_size, cfg.window_size
+    raster, uc, shift, mask = _raster_words(cfg, res, params)
+    scale = (r * r) / vehicle_slots(params, res.present.shape[0])
+    ch_scale = jnp.stack([jnp.asarray(scale, jnp.float32)] * 2 + [jnp.float32(1.0), jnp.float32(0.0)])
+    ch_shift, ch_mask = np.append(shift, 0).astype(np.int32), np.append(mask, 0).astype(np.int32)
+    floats = (jnp.right_shift(raster[:, None], ch_shift) & ch_mask).astype(jnp.float32) * ch_scale  # [R*R, 4]
+    p = w // 2
+    padded = jnp.pad(floats.reshape(r, r, 4), ((p, p), (p, p), (0, 0)))
+    win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1], 0), (w, w, 4)))(uc)
+    adjust = np.zeros((w, w, 4), np.float32)
+    adjust[p, p, 2], adjust[p, p, 3] = -1.0, 1.0
+    return obs.replace(local=win + adjust)
+
+
+def check_float_layouts(env: UAVMecEnv, params: Any, batch: int = 64, steps: int = 4) -> None:
+    """Asserts that :func:`channels_first_observe` (transposed back) and :func:`float_slice_observe` give today's
+    maps bit for bit, for ``steps`` steps of ``batch`` envs with random actions."""
+    cfg = env.config
+    step = jax.jit(env.step_batch)
+    forms = {name: traced_with(observation, "observe", fn, lambda: jax.jit(lambda *a: env.step_batch(*a))
+                               .lower(*example(env, params, batch)).compile())
+             for name, fn in (("channels_first", channels_first_observe), ("float_raster_slice", float_slice_observe))}
+    _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(3), batch), params)
+    for i in range(steps):
+        keys = jax.random.split(jax.random.PRNGKey(100 + i), batch)
+        acts = jax.random.randint(jax.random.PRNGKey(i), (batch, cfg.num_uavs), 0, env.num_actions)
+        today, next_state, *_ = step(keys, state, acts, params)
+        cf, *_ = forms["channels_first"](keys, state, acts, params)
+        fs, *_ = forms["float_raster_slice"](keys, state, acts, params)
+        np.testing.assert_array_equal(np.moveaxis(np.asarray(cf.local), -3, -1), np.asarray(today.local))
+        np.testing.assert_array_equal(np.moveaxis(np.asarray(cf.global_map), -3, -1), np.asarray(today.global_map))
+        np.testing.assert_array_equal(np.asarray(fs.local), np.asarray(today.local))
+        state = next_state
 
 
 def decode_words(words: Any, num_slots: int, num_uavs: int, count_scale: Any, pool: int) -> Any:
@@ -154,9 +242,10 @@ def rollout_fn(env: UAVMecEnv, params: Any, batch: int, maps: bool) -> Any:
 
 
 def cases(env: UAVMecEnv, params: Any, batch: int) -> dict[tuple[str, str], Any]:
-    """The four timed programs (module docstring), each compiled with its ``observe`` bound."""
+    """The six timed programs (module docstring), each compiled with its ``observe`` bound."""
     forms = {"current": (TODAY, True), "packed_local": (lambda *a: packed_observe(*a, maps="local"), True),
-             "packed": (packed_observe, True), "no_maps": (TODAY, False)}
+             "packed": (packed_observe, True), "channels_first": (channels_first_observe, True),
+             "float_raster_slice": (float_slice_observe, True), "no_maps": (TODAY, False)}
     out = {}
     for name, (observe, maps) in forms.items():
         def build(maps: bool = maps) -> Any:
@@ -185,6 +274,8 @@ def main() -> None:
     params = env.default_params()
     worst = check_lossless(env, params)
     print(f"lossless: local windows bit for bit; global maps max |difference| {worst}", flush=True)
+    check_float_layouts(env, params)
+    print("channels_first and float_raster_slice: today's maps bit for bit", flush=True)
     rows = interleaved_rows(cases(env, params, args.batch), args.uavs, args.batch * SLOTS, args.rounds)
     for row in rows:
         row.update(B=args.batch, trace=args.trace, num_slots_m=int(bank.num_slots), global_map_max_abs_difference=worst)

@@ -41,3 +41,20 @@ def test_layout_refuses_multiword_counts(script: ModuleType) -> None:
     shift, mask = script.word_layout(100, 5)
     assert shift.tolist() == [0, 7, 14, 17] and mask.tolist() == [127, 127, 7, 1]
     assert jax.numpy.asarray(shift).dtype == np.int32
+
+
+@pytest.mark.parametrize("trace, uavs", [("grid10", 5), ("berlin", 3)])
+def test_the_float_layouts_carry_todays_maps(script: ModuleType, trace: str, uavs: int) -> None:
+    """The channel-major maps and the window cut from a float raster hold today's values bit for bit."""
+    env = UAVMecEnv(EnvConfig(num_uavs=uavs), load(default_trace_path(trace)))
+    script.check_float_layouts(env, env.default_params(), batch=8, steps=2)
+
+
+def test_the_layout_check_sees_a_wrong_plane(script: ModuleType, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A channel-major form that drops the own-UAV plane must fail the comparison."""
+    env = UAVMecEnv(EnvConfig(num_uavs=2), load(default_trace_path("grid10")))
+    form = script.channels_first_observe
+    monkeypatch.setattr(script, "channels_first_observe",
+                        lambda *a: (o := form(*a)).replace(local=o.local.at[..., 3, :, :].set(0.0)))
+    with pytest.raises(AssertionError):
+        script.check_float_layouts(env, env.default_params(), batch=4, steps=1)

@@ -33,7 +33,9 @@ from jaxmec.sim.types import EPISODE_METRICS
 
 Array = jax.Array
 
-#: ``axis_name`` of the vmap over training replicas (seeds; sweep cells x seeds).
+#: ``axis_name`` of the vmap over training replicas (seeds; sweep cells x seeds). A reduction over it may only
+#: decide whether a ``lax.cond`` branch runs, never a value: with the seeds sharded over devices the experiment
+#: layer runs each device's replicas on their own (``shard_map``), so it reduces over *some* of the replicas.
 SEED_AXIS: str = "seed"
 
 #: Metrics every algorithm reports per update: the mean return of the episodes finished in the

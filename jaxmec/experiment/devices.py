@@ -15,7 +15,8 @@ Design (docs/scaling.md):
   partitionable, same minibatch blocks over the global env axis), up to float reassociation in the
   cross-device reductions: the PPO loss is a mean over the global minibatch, so the replicated
   parameters receive the all-reduced (averaged) gradient without any change to :mod:`jaxmec.ppo`.
-  Seed shards need no communication but the "any env truncated/reset?" ``pmax`` over seeds.
+  Seed shards need no communication: with the seeds alone sharded the chunk runs under ``jax.shard_map``
+  (:func:`seed_local`), so even the "any env truncated/reset?" ``pmax`` over the seed ``vmap`` stays on each device.
 * **Layout choice** (:func:`make_layout`, ``--shard``): ``auto`` puts ``gcd(num_seeds, D)`` devices on
   seeds (no gradient traffic) and the rest on envs when ``num_envs`` divides evenly, else falls back
   to the devices it can use (a note on stderr); on CPU host devices (which share the cores) ``auto``
@@ -265,6 +266,38 @@ def state_shardings(abstract_state: Any, layout: Layout) -> Any:
             parts[f.name] = jax.tree_util.tree_map_with_path(lambda p, x, e=is_env: leaf(p, x, e), sub)
         return abstract_state.replace(**parts)
     return jax.tree_util.tree_map_with_path(lambda p, x: leaf(p, x, False), abstract_state)
+
+
+def seed_local(fn: Any, layout: Layout, shardings: Any, params_axes: Any = None) -> Any:
+    """The seed-vmapped chunk ``fn(state, params)`` under ``jax.shard_map`` over the seed mesh axis, or ``None``
+    where that does not apply (the layout shards envs, or a state leaf is not sharded over seeds).
+
+    Each device then runs the program of its own seeds: the reductions over the seed ``vmap`` (the env's "any env
+    done?" and PPO's "any truncation?" ``pmax``, which only decide whether a ``lax.cond`` branch runs) stay on the
+    device instead of being an all-reduce across the devices every slot. The results are the same bit for bit
+    (a branch skipped on a device is one none of its envs needs; ``tests/test_seed_local.py``), and on a busy host
+    the devices no longer wait for each other every slot (docs/performance.md, nineteenth round). ``params_axes``:
+    the ``vmap`` axes of ``params`` (``0``: one entry per replica, sharded like the seeds; ``None``: shared).
+    """
+    if layout.mesh is None or layout.env_shards != 1:
+        return None
+    state_specs = jax.tree.map(lambda sh: sh.spec, shardings)
+    if any(not spec or spec[0] != SEED_MESH_AXIS for spec in jax.tree.leaves(state_specs, is_leaf=_is_spec)):
+        return None
+
+    def spec_of(axis: Any) -> PartitionSpec:
+        if axis not in (0, None):
+            raise ValueError(f"seed_local: params must be mapped on axis 0 or not at all, got {axis!r}")
+        return PartitionSpec() if axis is None else PartitionSpec(SEED_MESH_AXIS)
+
+    params_specs = spec_of(None) if params_axes is None else jax.tree.map(spec_of, params_axes,
+                                                                           is_leaf=lambda a: a is None)
+    return jax.shard_map(fn, mesh=layout.mesh, in_specs=(state_specs, params_specs),
+                         out_specs=(state_specs, PartitionSpec(SEED_MESH_AXIS)), check_vma=False)
+
+
+def _is_spec(x: Any) -> bool:
+    return isinstance(x, PartitionSpec)
 
 
 def with_shardings(abstract_state: Any, shardings: Any) -> Any:

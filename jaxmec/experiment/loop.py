@@ -89,7 +89,10 @@ def jit_chunk(
     params_axes: Any = None, label: str = "train", donate: bool = True,
 ) -> Any:
     """``jit(vmap(algo.make_chunk(k), in_axes=(0, params_axes), axis_name=SEED_AXIS))``, partitioned over
-    ``layout`` when it has a mesh (``shardings``: the state's; the metrics come back replicated)."""
+    ``layout`` when it has a mesh (``shardings``: the state's; the metrics come back replicated). With the seeds
+    alone sharded, the vmapped chunk runs per device under ``shard_map`` (:func:`~jaxmec.experiment.devices.
+    seed_local`: no collective inside the chunk); with envs sharded, XLA's SPMD partitioner splits the global
+    program."""
     inner = algo.make_chunk(k)
 
     def counted(state: Any, params: Any) -> Any:
@@ -103,7 +106,9 @@ def jit_chunk(
     if shardings is None:
         raise ValueError("jit_chunk: a sharded layout needs the state's shardings")
     rep = devices.replicated(layout)
-    return jax.jit(fn, in_shardings=(shardings, rep), out_shardings=(shardings, rep), donate_argnums=donate_argnums)
+    local = devices.seed_local(fn, layout, shardings, params_axes)
+    return jax.jit(fn if local is None else local, in_shardings=(shardings, rep), out_shardings=(shardings, rep),
+                   donate_argnums=donate_argnums)
 
 
 def target_update(schedule: Schedule, start_update: int) -> int:
