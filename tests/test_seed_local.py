@@ -3,8 +3,8 @@
 With the seeds alone sharded, :func:`jaxmec.experiment.loop.jit_chunk` wraps the seed-vmapped chunk in
 ``jax.shard_map``, so the ``pmax`` over the seed ``vmap`` (the env's "any env done?", PPO's "any truncation?")
 reduces over each device's own seeds instead of all-reducing across devices every slot. That changes which
-devices run a ``lax.cond`` branch, never a result. Two host devices must be set before JAX starts, so the checks
-run in a subprocess:
+devices run a ``lax.cond`` branch, never a result. The host devices (4 here) must be set before JAX starts, so
+the checks run in a subprocess:
 
 * ``step``: ``env.step_batch`` over 2 seeds x 3 envs where only seed 0's envs end their episode this slot, so
   device 0 takes the reset branch and device 1 does not: the same observations and states as the SPMD program
