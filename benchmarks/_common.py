@@ -125,31 +125,62 @@ def compiled_case(module: Any, name: str, value: Any, fn: Callable[[Any], Any]) 
     return seconds_per_call(traced_with(module, name, value, build))
 
 
-def training_chunk_rows(time_chunk: Callable[[Any], dict[str, Any]], config: Any, overrides: dict[str, Any],
-                        module: Any, name: str, forms: dict[str, Any], num_uavs: int, rounds: int,
-                        part: str) -> list[dict[str, Any]]:
+def training_chunk_rows(
+    time_chunk: Callable[[Any], dict[str, Any]],
+    config: Any,
+    overrides: dict[str, Any],
+    module: Any,
+    name: str,
+    forms: dict[str, Any],
+    num_uavs: int,
+    rounds: int,
+    part: str,
+) -> list[dict[str, Any]]:
     """:func:`interleaved_training_rows` with each row's ``overrides`` (the config's) recorded."""
-    return [{**row, "overrides": overrides} for row in interleaved_training_rows(
-        time_chunk, config, module, name, forms, num_uavs, rounds, part)]
+    return [
+        {**row, "overrides": overrides}
+        for row in interleaved_training_rows(time_chunk, config, module, name, forms, num_uavs, rounds, part)
+    ]
 
 
-def finish_ab(benchmark: str, rows: list[dict[str, Any]], baseline_case: str, ratio_key: str, out: str,
-              rounds: int, load_before: tuple[float, float, float]) -> None:
+def finish_ab(
+    benchmark: str,
+    rows: list[dict[str, Any]],
+    baseline_case: str,
+    ratio_key: str,
+    out: str,
+    rounds: int,
+    load_before: tuple[float, float, float],
+) -> None:
     """Each row's ``sps_median`` over the ``baseline_case`` row's at the same ``part`` and ``num_uavs`` (as
     ``ratio_key``), printed as a table and written with the machine and load to ``out``."""
     for row in rows:
-        ref = next(r for r in rows if r["part"] == row["part"] and r["num_uavs"] == row["num_uavs"]
-                   and r["case"] == baseline_case)
+        ref = next(
+            r
+            for r in rows
+            if r["part"] == row["part"] and r["num_uavs"] == row["num_uavs"] and r["case"] == baseline_case
+        )
         row[ratio_key] = row["sps_median"] / ref["sps_median"]
     pw = max(len(r["part"]) for r in rows)
     cw = max(len(r["case"]) for r in rows)
     print(f"\n{'part':<{pw}} {'N':>3}  {'case':<{cw}} {'env-steps/s':>12} {ratio_key:>12}")
     for row in rows:
-        print(f"{row['part']:<{pw}} {row['num_uavs']:>3}  {row['case']:<{cw}} {row['sps_median']:>12,.0f} "
-              f"{row[ratio_key]:>12.2f}")
-    write_json(out, {"benchmark": benchmark, "command": " ".join(sys.argv), "rows": rows, "rounds": rounds,
-                     "machine": machine_info(), "load_average_before": load_before,
-                     "load_average_after": os.getloadavg()})
+        print(
+            f"{row['part']:<{pw}} {row['num_uavs']:>3}  {row['case']:<{cw}} {row['sps_median']:>12,.0f} "
+            f"{row[ratio_key]:>12.2f}"
+        )
+    write_json(
+        out,
+        {
+            "benchmark": benchmark,
+            "command": " ".join(sys.argv),
+            "rows": rows,
+            "rounds": rounds,
+            "machine": machine_info(),
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+        },
+    )
     print(f"wrote {out}")
 
 
@@ -166,8 +197,9 @@ def ab_arguments(doc: str, out: str, rows_help: str, batch: int = 256) -> Any:
     return args
 
 
-def interleaved_rows(cases: dict[tuple[str, str], Callable[[int], float]], num_uavs: int, envs_slots: int,
-                     rounds: int) -> list[dict[str, Any]]:
+def interleaved_rows(
+    cases: dict[tuple[str, str], Callable[[int], float]], num_uavs: int, envs_slots: int, rounds: int
+) -> list[dict[str, Any]]:
     """Time every ``(part, case) -> run(seed) -> seconds`` once per round, the cases interleaved within each
     round; one result row per case (``envs_slots`` env-steps per run), printed as it is made."""
     secs: dict[tuple[str, str], list[float]] = {k: [] for k in cases}
@@ -177,17 +209,35 @@ def interleaved_rows(cases: dict[tuple[str, str], Callable[[int], float]], num_u
     rows = []
     for (part, case), s in secs.items():
         sps = [envs_slots / x for x in s]
-        rows.append({"part": part, "num_uavs": num_uavs, "case": case, "sps_rounds": sps,
-                     "sps_median": float(statistics.median(sps)),
-                     "us_per_env_step": statistics.median(s) / envs_slots * 1e6})
-        print(f"{part:<16} N = {num_uavs:>2}  {case:<26} {rows[-1]['sps_median']:>10,.0f} env-steps/s "
-              f"({rows[-1]['us_per_env_step']:.2f} us)", flush=True)
+        rows.append(
+            {
+                "part": part,
+                "num_uavs": num_uavs,
+                "case": case,
+                "sps_rounds": sps,
+                "sps_median": float(statistics.median(sps)),
+                "us_per_env_step": statistics.median(s) / envs_slots * 1e6,
+            }
+        )
+        print(
+            f"{part:<16} N = {num_uavs:>2}  {case:<26} {rows[-1]['sps_median']:>10,.0f} env-steps/s "
+            f"({rows[-1]['us_per_env_step']:.2f} us)",
+            flush=True,
+        )
     return rows
 
 
-def interleaved_training_rows(time_chunk: Callable[[Any], dict[str, Any]], config: Any, module: Any, name: str,
-                              forms: dict[str, Any], num_uavs: int, rounds: int, part: str,
-                              case_prefix: str = "") -> list[dict[str, Any]]:
+def interleaved_training_rows(
+    time_chunk: Callable[[Any], dict[str, Any]],
+    config: Any,
+    module: Any,
+    name: str,
+    forms: dict[str, Any],
+    num_uavs: int,
+    rounds: int,
+    part: str,
+    case_prefix: str = "",
+) -> list[dict[str, Any]]:
     """The training chunk (``time_chunk(config)``'s ``sps``) with ``module.name`` bound to each of ``forms`` in
     turn, the forms interleaved within each of ``rounds`` rounds; one row per form."""
     sps: dict[str, list[float]] = {k: [] for k in forms}
@@ -195,14 +245,30 @@ def interleaved_training_rows(time_chunk: Callable[[Any], dict[str, Any]], confi
         for label, form in forms.items():
             sps[label].append(traced_with(module, name, form, lambda: time_chunk(config))["sps"])
             print(f"{part} N = {num_uavs:>2}  round {r}  {label:<18} {sps[label][-1]:>10,.0f} env-steps/s", flush=True)
-    return [{"part": part, "num_uavs": num_uavs, "case": case_prefix + label, "sps_rounds": s,
-             "sps_median": float(statistics.median(s))} for label, s in sps.items()]
+    return [
+        {
+            "part": part,
+            "num_uavs": num_uavs,
+            "case": case_prefix + label,
+            "sps_rounds": s,
+            "sps_median": float(statistics.median(s)),
+        }
+        for label, s in sps.items()
+    ]
 
 
-def run_ab(benchmark: str, doc: str, out: str, rows_help: str,
-           env_cases: Callable[[int, int], dict[tuple[str, str], Callable[[int], float]]], slots: int,
-           train_rows: Callable[[int, int], list[dict[str, Any]]], baseline_case: str, ratio_key: str,
-           batch: int = 256) -> None:
+def run_ab(
+    benchmark: str,
+    doc: str,
+    out: str,
+    rows_help: str,
+    env_cases: Callable[[int, int], dict[tuple[str, str], Callable[[int], float]]],
+    slots: int,
+    train_rows: Callable[[int, int], list[dict[str, Any]]],
+    baseline_case: str,
+    ratio_key: str,
+    batch: int = 256,
+) -> None:
     """An in-process A/B benchmark's whole run: parse :func:`ab_arguments`; for each ``N``, time
     ``env_cases(N, batch)`` (:func:`interleaved_rows`, ``batch * slots`` env-steps per run), then unless
     ``--no-train`` add ``train_rows(N, rounds)``; :func:`finish_ab` against ``baseline_case``. ``batch``: the
@@ -211,8 +277,10 @@ def run_ab(benchmark: str, doc: str, out: str, rows_help: str,
     load_before = os.getloadavg()
     rows: list[dict[str, Any]] = []
     for n in args.uavs:
-        rows += [{**row, "B": args.batch} for row in
-                 interleaved_rows(env_cases(n, args.batch), n, args.batch * slots, args.rounds)]
+        rows += [
+            {**row, "B": args.batch}
+            for row in interleaved_rows(env_cases(n, args.batch), n, args.batch * slots, args.rounds)
+        ]
     if not args.no_train:
         for n in args.uavs:
             rows += train_rows(n, args.rounds)

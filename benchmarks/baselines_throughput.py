@@ -75,8 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trace", default="grid10")
     ap.add_argument("--uavs", type=int, default=5)
     ap.add_argument("--batches", type=int, nargs="+", default=[1024, 4096])
-    ap.add_argument("--algos", nargs="+", default=["qlearning", "om-qlearning"],
-                    choices=["qlearning", "om-qlearning"])
+    ap.add_argument("--algos", nargs="+", default=["qlearning", "om-qlearning"], choices=["qlearning", "om-qlearning"])
     ap.add_argument("--chunk", type=int, default=1, help="iterations per timed jitted call")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
@@ -93,13 +92,35 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(bench(algo, env, params, b, args.chunk, args.repeats))
             print(f"  {algo} B={b}: {rows[-1]['episodes_per_s']} episodes/s", flush=True)
     info = machine_info()
-    print(f"\n{info['cpu']} ({info['cores']} cores), jax {info['versions'].get('jax')}, "
-          f"trace {args.trace}, N = {args.uavs}, T = {env.config.episode_slots} slots, "
-          f"{env.num_slots_m} vehicle slots")
-    print_table(rows, ["algo", "num_envs", "compile_s", "iteration_s", "episodes_per_s", "env_steps_per_s",
-                       "paper_iterations", "paper_5000_episodes_s"])
-    out = write_json(args.out, {"benchmark": "baselines_throughput", "machine": info, "trace": args.trace,
-                                "num_uavs": args.uavs, "episode_slots": env.config.episode_slots, "rows": rows})
+    print(
+        f"\n{info['cpu']} ({info['cores']} cores), jax {info['versions'].get('jax')}, "
+        f"trace {args.trace}, N = {args.uavs}, T = {env.config.episode_slots} slots, "
+        f"{env.num_slots_m} vehicle slots"
+    )
+    print_table(
+        rows,
+        [
+            "algo",
+            "num_envs",
+            "compile_s",
+            "iteration_s",
+            "episodes_per_s",
+            "env_steps_per_s",
+            "paper_iterations",
+            "paper_5000_episodes_s",
+        ],
+    )
+    out = write_json(
+        args.out,
+        {
+            "benchmark": "baselines_throughput",
+            "machine": info,
+            "trace": args.trace,
+            "num_uavs": args.uavs,
+            "episode_slots": env.config.episode_slots,
+            "rows": rows,
+        },
+    )
     print(f"\nwrote {out}")
     return 0
 

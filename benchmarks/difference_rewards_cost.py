@@ -49,9 +49,11 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
     """``("env step", label) -> run(seed) -> seconds`` of one compiled 100-slot rollout per case (compiled here)."""
     bank = load(default_trace_path("grid10"))
     cases = {}
-    for label, credit, form in (("team reward", "team", CLOSED_FORM),
-                                ("difference, definition", "difference", DEFINITION),
-                                ("difference, closed form", "difference", CLOSED_FORM)):
+    for label, credit, form in (
+        ("team reward", "team", CLOSED_FORM),
+        ("difference, definition", "difference", DEFINITION),
+        ("difference, closed form", "difference", CLOSED_FORM),
+    ):
         env = UAVMecEnv(EnvConfig(num_uavs=n, episode_slots=100, credit=credit), bank)
         params = env.default_params()
 
@@ -74,14 +76,35 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
 def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
     """The training chunk at ``N = n``, defaults with imitation off, each form in turn over ``rounds`` rounds."""
     over = {"scenario": "grid10", "ppo": {"imitation_coef": 0.0}, "env": {"num_uavs": n}}
-    return [{**row, "overrides": over} for row in interleaved_training_rows(
-        lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), physics, "total_mos_without_each_uav",
-        FORMS, n, rounds, "training chunk", case_prefix="difference, ")]
+    return [
+        {**row, "overrides": over}
+        for row in interleaved_training_rows(
+            lambda cfg: tt.time_chunk(cfg, repeats=3),
+            train_config(over),
+            physics,
+            "total_mos_without_each_uav",
+            FORMS,
+            n,
+            rounds,
+            "training chunk",
+            case_prefix="difference, ",
+        )
+    ]
 
 
 def main() -> None:
-    run_ab("difference_rewards_cost", __doc__, "benchmarks/results/difference_rewards_cost.json", "env-step rows",
-           env_cases, SLOTS, training_rows, "difference, definition", "x_definition")
+    run_ab(
+        "difference_rewards_cost",
+        __doc__,
+        "benchmarks/results/difference_rewards_cost.json",
+        "env-step rows",
+        env_cases,
+        SLOTS,
+        training_rows,
+        "difference, definition",
+        "x_definition",
+    )
+
 
 if __name__ == "__main__":
     main()

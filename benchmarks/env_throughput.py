@@ -56,8 +56,12 @@ SLOTS = 100
 
 def slice_slots(bank, m: int):
     """The bank restricted to its first ``m`` vehicle slots (the lowest slots fill first)."""
-    return bank.replace(positions=bank.positions[:, :, :m], present=bank.present[:, :, :m],
-                        speeds=bank.speeds[:, :, :m], vehicle_ids=bank.vehicle_ids[:, :, :m])
+    return bank.replace(
+        positions=bank.positions[:, :, :m],
+        present=bank.present[:, :, :m],
+        speeds=bank.speeds[:, :, :m],
+        vehicle_ids=bank.vehicle_ids[:, :, :m],
+    )
 
 
 def jax_rollout_fn(env: UAVMecEnv, params, b: int, batched: bool):
@@ -93,9 +97,16 @@ def bench_jax(env, params, batches, repeats) -> list[dict]:
         compile_s = time.perf_counter() - t0
         jax.block_until_ready(compiled(jax.random.PRNGKey(1)))  # warm-up
         med, _ = timed(lambda c=compiled: jax.block_until_ready(c(jax.random.PRNGKey(2))), repeats if b < 16384 else 2)
-        rows.append({"pipeline": "jax", "B": b, "env_steps_per_s": round(b * SLOTS / med),
-                     "seconds_per_call": round(med, 4), "compile_s": round(compile_s, 2),
-                     "peak_rss_mib": round(peak_rss_mib())})
+        rows.append(
+            {
+                "pipeline": "jax",
+                "B": b,
+                "env_steps_per_s": round(b * SLOTS / med),
+                "seconds_per_call": round(med, 4),
+                "compile_s": round(compile_s, 2),
+                "peak_rss_mib": round(peak_rss_mib()),
+            }
+        )
         print(f"  jax B={b}: {b * SLOTS / med:,.0f} env-steps/s (compile {compile_s:.1f} s)", flush=True)
     return rows
 
@@ -106,8 +117,12 @@ def bench_jax_vmap_step(env, params, b, repeats) -> dict:
     jax.block_until_ready(compiled(jax.random.PRNGKey(1)))
     med, _ = timed(lambda: jax.block_until_ready(compiled(jax.random.PRNGKey(2))), repeats)
     print(f"  jax vmap(step) B={b}: {b * SLOTS / med:,.0f} env-steps/s", flush=True)
-    return {"pipeline": "jax-vmap-step", "B": b, "env_steps_per_s": round(b * SLOTS / med),
-            "seconds_per_call": round(med, 4)}
+    return {
+        "pipeline": "jax-vmap-step",
+        "B": b,
+        "env_steps_per_s": round(b * SLOTS / med),
+        "seconds_per_call": round(med, 4),
+    }
 
 
 #: The XLA:CPU option of the ``jax-vector-width-512`` rows (docs/performance.md, "Vector width").
@@ -128,17 +143,25 @@ def bench_jax_vector_width(env, params, batches, repeats) -> list[dict]:
                 jax.block_until_ready(c(jax.random.PRNGKey(2)))
                 times[k].append(time.perf_counter() - t0)
         sps = {k: b * SLOTS / float(np.median(v)) for k, v in times.items()}
-        rows.append({"pipeline": "jax-vector-width-512", "B": b, "env_steps_per_s": round(sps["vw512"]),
-                     "default_env_steps_per_s_same_process": round(sps["default"]),
-                     "ratio_vs_default": round(sps["vw512"] / sps["default"], 3),
-                     # The rollout returns one float32 sum over every output, not the outputs: equal sums are
-                     # evidence of the same results, not proof (bit-equal outputs would need them all kept).
-                     "checksums_equal": outs["vw512"] == outs["default"],
-                     "seconds_per_call": round(float(np.median(times["vw512"])), 4)})
-        print(f"  jax B={b}, vector width 512: {sps['vw512']:,.0f} env-steps/s vs {sps['default']:,.0f} with XLA's "
-              f"defaults (x{sps['vw512'] / sps['default']:.2f}, "
-              f"output checksums equal: {outs['vw512'] == outs['default']})",
-              flush=True)
+        rows.append(
+            {
+                "pipeline": "jax-vector-width-512",
+                "B": b,
+                "env_steps_per_s": round(sps["vw512"]),
+                "default_env_steps_per_s_same_process": round(sps["default"]),
+                "ratio_vs_default": round(sps["vw512"] / sps["default"], 3),
+                # The rollout returns one float32 sum over every output, not the outputs: equal sums are
+                # evidence of the same results, not proof (bit-equal outputs would need them all kept).
+                "checksums_equal": outs["vw512"] == outs["default"],
+                "seconds_per_call": round(float(np.median(times["vw512"])), 4),
+            }
+        )
+        print(
+            f"  jax B={b}, vector width 512: {sps['vw512']:,.0f} env-steps/s vs {sps['default']:,.0f} with XLA's "
+            f"defaults (x{sps['vw512'] / sps['default']:.2f}, "
+            f"output checksums equal: {outs['vw512'] == outs['default']})",
+            flush=True,
+        )
     return rows
 
 
@@ -155,15 +178,21 @@ def bench_numpy_batched(env, params, b, repeats) -> dict:
         for _ in range(SLOTS):
             acts = rng.integers(0, env.num_actions, (b, env.num_agents))
             obs, state, r, _, info = npe.step(state, acts, rng)
-            acc += float(r.sum() + info["mean_mos"].sum() + obs["local"].sum() + obs["global_map"].sum()
-                         + obs["vector"].sum())
+            acc += float(
+                r.sum() + info["mean_mos"].sum() + obs["local"].sum() + obs["global_map"].sum() + obs["vector"].sum()
+            )
         return acc
 
     rollout()  # warm-up: allocates the reused buffers
     med, _ = timed(rollout, repeats)
     print(f"  numpy-batched B={b}: {b * SLOTS / med:,.0f} env-steps/s", flush=True)
-    return {"pipeline": "numpy-batched", "B": b, "env_steps_per_s": round(b * SLOTS / med),
-            "seconds_per_call": round(med, 4), "slots_timed": SLOTS}
+    return {
+        "pipeline": "numpy-batched",
+        "B": b,
+        "env_steps_per_s": round(b * SLOTS / med),
+        "seconds_per_call": round(med, 4),
+        "slots_timed": SLOTS,
+    }
 
 
 def bench_numpy(env, params, b, slots) -> dict:
@@ -238,11 +267,19 @@ def bench_live_sumo(env_config: EnvConfig, slots: int) -> dict:
         finally:
             libsumo.close()
     total = t_sumo + t_api + t_np
-    print(f"  live-sumo B=1: {slots / total:,.0f} env-steps/s (SUMO {t_sumo / slots * 1e3:.2f} ms, "
-          f"API {t_api / slots * 1e3:.2f} ms, NumPy step {t_np / slots * 1e3:.2f} ms per slot)", flush=True)
-    return {"pipeline": "live-sumo", "B": 1, "env_steps_per_s": round(slots / total),
-            "sumo_ms_per_slot": round(t_sumo / slots * 1e3, 3), "api_ms_per_slot": round(t_api / slots * 1e3, 3),
-            "numpy_step_ms_per_slot": round(t_np / slots * 1e3, 3)}
+    print(
+        f"  live-sumo B=1: {slots / total:,.0f} env-steps/s (SUMO {t_sumo / slots * 1e3:.2f} ms, "
+        f"API {t_api / slots * 1e3:.2f} ms, NumPy step {t_np / slots * 1e3:.2f} ms per slot)",
+        flush=True,
+    )
+    return {
+        "pipeline": "live-sumo",
+        "B": 1,
+        "env_steps_per_s": round(slots / total),
+        "sumo_ms_per_slot": round(t_sumo / slots * 1e3, 3),
+        "api_ms_per_slot": round(t_api / slots * 1e3, 3),
+        "numpy_step_ms_per_slot": round(t_np / slots * 1e3, 3),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -251,13 +288,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slots", type=int, default=100, help="vehicle slots M (the trace is cut to its first M)")
     ap.add_argument("--uavs", type=int, default=5, help="number of UAVs N")
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096, 16384], help="vmapped envs B")
-    ap.add_argument("--numpy-batches", type=int, nargs="+", default=[64, 1024, 4096],
-                    help="envs B of the numpy-batched rows")
-    ap.add_argument("--vector-width-batches", type=int, nargs="*", default=[1024, 4096],
-                    help="B of the jax-vector-width-512 rows (none: skip them)")
+    ap.add_argument(
+        "--numpy-batches", type=int, nargs="+", default=[64, 1024, 4096], help="envs B of the numpy-batched rows"
+    )
+    ap.add_argument(
+        "--vector-width-batches",
+        type=int,
+        nargs="*",
+        default=[1024, 4096],
+        help="B of the jax-vector-width-512 rows (none: skip them)",
+    )
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per JAX / numpy-batched figure (median)")
-    ap.add_argument("--quick", action="store_true",
-                    help="B in {1, 64, 256} (numpy-batched {64, 256}), fewer slots: a smoke test")
+    ap.add_argument(
+        "--quick", action="store_true", help="B in {1, 64, 256} (numpy-batched {64, 256}), fewer slots: a smoke test"
+    )
     ap.add_argument("--no-sumo", action="store_true", help="skip the live libsumo coupling")
     ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "env_throughput.json"))
     args = ap.parse_args(argv)
@@ -287,14 +331,22 @@ def main(argv: list[str] | None = None) -> int:
         r["x_vs_best_numpy"] = round(r["env_steps_per_s"] / best_np, 2)
     print()
     print_table(rows, ["pipeline", "B", "env_steps_per_s", "x_vs_best_numpy", "compile_s", "peak_rss_mib"])
-    payload = {"benchmark": "env_throughput", "machine": machine_info(),
-               "setup": {"num_uavs": args.uavs, "num_slots_m": int(bank.num_slots), "trace": args.trace,
-                         "slots_per_call": SLOTS, "observation": "full (local 11x11x4, global 5x5x4, vector 6)",
-                         "actions": "uniform random, drawn inside the scan (numpy: per slot)",
-                         "x_vs_best_numpy": "env_steps_per_s over the best numpy-batched row "
-                                            "(benchmarks/numpy_env.py), not the numpy-reference rows",
-                         "numpy_reference": "jaxmec.sim.reference.env_np, the float64 exactness code of the tests"},
-               "rows": rows}
+    payload = {
+        "benchmark": "env_throughput",
+        "machine": machine_info(),
+        "setup": {
+            "num_uavs": args.uavs,
+            "num_slots_m": int(bank.num_slots),
+            "trace": args.trace,
+            "slots_per_call": SLOTS,
+            "observation": "full (local 11x11x4, global 5x5x4, vector 6)",
+            "actions": "uniform random, drawn inside the scan (numpy: per slot)",
+            "x_vs_best_numpy": "env_steps_per_s over the best numpy-batched row "
+            "(benchmarks/numpy_env.py), not the numpy-reference rows",
+            "numpy_reference": "jaxmec.sim.reference.env_np, the float64 exactness code of the tests",
+        },
+        "rows": rows,
+    }
     out = write_json(args.output, payload)
     print(f"\nwrote {out}")
     return 0

@@ -65,21 +65,44 @@ def main() -> None:
                 sps[case].append(tt.time_chunk(cfg, repeats=3)["sps"])
                 print(f"N = {n:>2}  round {r}  {case:<26} {sps[case][-1]:>10,.0f} env-steps/s", flush=True)
         med = {c: float(statistics.median(s)) for c, s in sps.items()}
-        rows += [{"part": "training chunk", "num_uavs": n, "case": c, "sps_rounds": sps[c], "sps_median": med[c]}
-                 for c in cases]
+        rows += [
+            {"part": "training chunk", "num_uavs": n, "case": c, "sps_rounds": sps[c], "sps_median": med[c]}
+            for c in cases
+        ]
         before = 1.0 / (0.3 / med["greedy expert"] + 0.7 / med["no expert"])
         every8 = med["lookahead every 8th env"]
         after = med.get("lookahead, default stride", every8)
-        rows += [{"part": "run", "num_uavs": n, "case": "eighth round's defaults (greedy, 30%)", "sps_median": before},
-                 {"part": "run", "num_uavs": n, "case": "ninth round's defaults (lookahead, every 8th env)",
-                  "sps_median": every8, "x_previous": every8 / before},
-                 {"part": "run", "num_uavs": n, "case": f"defaults (lookahead, every {label_stride(0, n)}th env)",
-                  "sps_median": after, "x_previous": after / every8}]
+        rows += [
+            {"part": "run", "num_uavs": n, "case": "eighth round's defaults (greedy, 30%)", "sps_median": before},
+            {
+                "part": "run",
+                "num_uavs": n,
+                "case": "ninth round's defaults (lookahead, every 8th env)",
+                "sps_median": every8,
+                "x_previous": every8 / before,
+            },
+            {
+                "part": "run",
+                "num_uavs": n,
+                "case": f"defaults (lookahead, every {label_stride(0, n)}th env)",
+                "sps_median": after,
+                "x_previous": after / every8,
+            },
+        ]
     for row in rows:
         extra = f"  x{row['x_previous']:.2f}" if "x_previous" in row else ""
         print(f"{row['part']:<15} N = {row['num_uavs']:>2}  {row['case']:<50} {row['sps_median']:>10,.0f}{extra}")
-    write_json(args.out, {"benchmark": "expert_cost", "machine": machine_info(), "rounds": args.rounds,
-                          "load_average_before": load_before, "load_average_after": os.getloadavg(), "rows": rows})
+    write_json(
+        args.out,
+        {
+            "benchmark": "expert_cost",
+            "machine": machine_info(),
+            "rounds": args.rounds,
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":

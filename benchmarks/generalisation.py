@@ -97,7 +97,8 @@ def add_shares(table: dict[str, Any], ref: dict[str, Any]) -> None:
         if len(reps) > len(o):
             raise SystemExit(f"{len(reps)} replicates but only {len(o)} oracle replicates")
         row["share_of_oracle_gain"] = mean_ci(
-            [share_of_oracle_gain(r["mean_mos"], b[i], o[i]) for i, r in enumerate(reps)])
+            [share_of_oracle_gain(r["mean_mos"], b[i], o[i]) for i, r in enumerate(reps)]
+        )
     for name, row in ref["policies"].items():
         table["policies"].setdefault(name, row)
 
@@ -128,19 +129,31 @@ def markdown(maps: dict[str, str], runs: dict[str, list[str]], evals: dict[str, 
         lines.append(f"| {' + '.join(train_maps)} | " + " | ".join(cells) + " |")
     first = next(iter(runs))
     lines.append("| greedy heuristic | " + " | ".join(cell(evals[first][m], "greedy") for m in names) + " |")
-    lines.append("| mean MOS: oracle / BS only | " + " | ".join(
-        f"{evals[first][m]['policies']['oracle']['mean_mos']['mean']:.3f} / "
-        f"{evals[first][m]['policies']['bs_only']['mean_mos']['mean']:.3f}" for m in names) + " |")
+    lines.append(
+        "| mean MOS: oracle / BS only | "
+        + " | ".join(
+            f"{evals[first][m]['policies']['oracle']['mean_mos']['mean']:.3f} / "
+            f"{evals[first][m]['policies']['bs_only']['mean_mos']['mean']:.3f}"
+            for m in names
+        )
+        + " |"
+    )
     return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--map", action="append", required=True, metavar="NAME[=PATH]",
-                    help="a map: a shipped name, or NAME=PATH of a bank (repeat; at least two)")
+    ap.add_argument(
+        "--map",
+        action="append",
+        required=True,
+        metavar="NAME[=PATH]",
+        help="a map: a shipped name, or NAME=PATH of a bank (repeat; at least two)",
+    )
     ap.add_argument("--plans", default="single,loo", help="comma-separated: single, loo, all (default single,loo)")
-    ap.add_argument("--loo", default=None, metavar="A,B", help="with plan loo: the maps left out in turn "
-                    "(default every map)")
+    ap.add_argument(
+        "--loo", default=None, metavar="A,B", help="with plan loo: the maps left out in turn (default every map)"
+    )
     ap.add_argument("--work", required=True, help="folder of the run folders, evaluation files and logs")
     ap.add_argument("--out", required=True, help="result JSON")
     ap.add_argument("--algo", default="magcdrl", help="algorithm (default magcdrl)")
@@ -168,9 +181,23 @@ def main() -> None:
         run_dir = work / label
         if not finished(run_dir):
             resume = ["--resume"] if (run_dir / "config.json").is_file() else ["--overwrite"]
-            cmd = [*exe, "train", "--algo", args.algo, "--scenario", ",".join(maps[m] for m in train_maps),
-                   "--seeds", str(args.seeds), "--total-steps", str(args.total_steps), "--out", str(run_dir),
-                   "--no-progress", *resume, *[x for s in args.set for x in ("--set", s)]]
+            cmd = [
+                *exe,
+                "train",
+                "--algo",
+                args.algo,
+                "--scenario",
+                ",".join(maps[m] for m in train_maps),
+                "--seeds",
+                str(args.seeds),
+                "--total-steps",
+                str(args.total_steps),
+                "--out",
+                str(run_dir),
+                "--no-progress",
+                *resume,
+                *[x for s in args.set for x in ("--set", s)],
+            ]
             walls[f"train {label}"] = round(run(cmd, log), 1)
             print(f"trained {label} on {'+'.join(train_maps)} in {walls[f'train {label}']} s", flush=True)
         evals[label] = {}
@@ -181,8 +208,20 @@ def main() -> None:
             full = m not in references
             f = work / f"eval_{label}_on_{m}.json"
             if not f.is_file():
-                cmd = [*exe, "eval", "--run", str(run_dir), "--scenario", path, "--episodes", str(args.episodes),
-                       "-o", str(f), "--no-log", *([] if full else ["--no-references", "--no-oracle"])]
+                cmd = [
+                    *exe,
+                    "eval",
+                    "--run",
+                    str(run_dir),
+                    "--scenario",
+                    path,
+                    "--episodes",
+                    str(args.episodes),
+                    "-o",
+                    str(f),
+                    "--no-log",
+                    *([] if full else ["--no-references", "--no-oracle"]),
+                ]
                 walls[f"eval {label} on {m}"] = round(run(cmd, log), 1)
             table = json.loads(f.read_text())
             if full:
@@ -192,11 +231,23 @@ def main() -> None:
             evals[label][m] = table
     table = markdown(maps, runs, evals)
     print(table)
-    write_json(Path(args.out), {
-        "benchmark": "generalisation", "machine": machine_info(), "maps": maps, "runs": runs,
-        "algo": args.algo, "seeds": args.seeds, "total_steps": args.total_steps, "episodes": args.episodes,
-        "set": args.set, "wall_s": walls, "table_markdown": table, "evaluations": evals,
-    })
+    write_json(
+        Path(args.out),
+        {
+            "benchmark": "generalisation",
+            "machine": machine_info(),
+            "maps": maps,
+            "runs": runs,
+            "algo": args.algo,
+            "seeds": args.seeds,
+            "total_steps": args.total_steps,
+            "episodes": args.episodes,
+            "set": args.set,
+            "wall_s": walls,
+            "table_markdown": table,
+            "evaluations": evals,
+        },
+    )
 
 
 if __name__ == "__main__":

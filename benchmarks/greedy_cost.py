@@ -73,8 +73,9 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
         def heuristic(key: jax.Array) -> jax.Array:
             def body(t: jax.Array, k: jax.Array) -> tuple[jax.Array, jax.Array]:
                 st = states.replace(t=jnp.minimum(states.t + t, SLOTS - 1))
-                acts = jax.vmap(greedy, in_axes=(None, None, 0, None, 0))(None, None, st, params,
-                                                                          jax.random.split(k, batch))
+                acts = jax.vmap(greedy, in_axes=(None, None, 0, None, 0))(
+                    None, None, st, params, jax.random.split(k, batch)
+                )
                 return t + 1, acts.sum()
 
             return jax.lax.scan(body, jnp.int32(0), jax.random.split(key, SLOTS))[1]
@@ -94,13 +95,32 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
 def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
     """The training chunk at ``N = n``, defaults (imitation on), each form in turn over ``rounds`` rounds."""
     over = {"scenario": "grid10", "env": {"num_uavs": n}}
-    return training_chunk_rows(lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), over, reference,
-                               "within_coverage", FORMS, n, rounds, "training chunk, imitation on")
+    return training_chunk_rows(
+        lambda cfg: tt.time_chunk(cfg, repeats=3),
+        train_config(over),
+        over,
+        reference,
+        "within_coverage",
+        FORMS,
+        n,
+        rounds,
+        "training chunk, imitation on",
+    )
 
 
 def main() -> None:
-    run_ab("greedy_cost", __doc__, "benchmarks/results/greedy_cost.json", "heuristic and episode rows", env_cases,
-           SLOTS, training_rows, "sum over the pair", "x_baseline")
+    run_ab(
+        "greedy_cost",
+        __doc__,
+        "benchmarks/results/greedy_cost.json",
+        "heuristic and episode rows",
+        env_cases,
+        SLOTS,
+        training_rows,
+        "sum over the pair",
+        "x_baseline",
+    )
+
 
 if __name__ == "__main__":
     main()

@@ -36,8 +36,10 @@ CASES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("magcdrl, difference rewards (defaults)", {"algo": "magcdrl", "env": {"credit": "difference"}}),
     ("magcdrl, team reward", {"algo": "magcdrl", "env": {"credit": "team"}}),
     ("ac, difference rewards", {"algo": "ac", "env": {"credit": "difference"}}),
-    ("magcdrl, sequential decoding", {"algo": "magcdrl", "env": {"credit": "difference"},
-                                      "network": {"decoding": "sequential"}}),
+    (
+        "magcdrl, sequential decoding",
+        {"algo": "magcdrl", "env": {"credit": "difference"}, "network": {"decoding": "sequential"}},
+    ),
 )
 
 
@@ -62,8 +64,11 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="config overrides for every case (KEY=VALUE)")
     args = ap.parse_args()
     base = merge({"scenario": args.scenario, "ppo": {"imitation_coef": 0.0}}, parse_set(args.set))
-    cases = [(n, label, merge(merge(base, over), {"env": {"num_uavs": n}}))
-             for n in uavs_of(args.uavs) for label, over in CASES]
+    cases = [
+        (n, label, merge(merge(base, over), {"env": {"num_uavs": n}}))
+        for n in uavs_of(args.uavs)
+        for label, over in CASES
+    ]
     load_before = os.getloadavg()
     runs: dict[str, list[float]] = {f"N = {n}: {label}": [] for n, label, _ in cases}
     for r in range(args.rounds):
@@ -75,14 +80,32 @@ def main() -> None:
     for n, label, over in cases:
         med = float(np.median(runs[f"N = {n}: {label}"]))
         ref = float(np.median(runs[f"N = {n}: {CASES[0][0]}"]))
-        rows.append({"num_uavs": n, "case": label, "overrides": over, "sps_rounds": runs[f"N = {n}: {label}"],
-                     "sps_median": med, "ratio_to_defaults": med / ref})
+        rows.append(
+            {
+                "num_uavs": n,
+                "case": label,
+                "overrides": over,
+                "sps_rounds": runs[f"N = {n}: {label}"],
+                "sps_median": med,
+                "ratio_to_defaults": med / ref,
+            }
+        )
     print(f"\n{'N':>3}  {'case':<40} {'env-steps/s':>12} {'x defaults':>10}")
     for row in rows:
         print(f"{row['num_uavs']:>3}  {row['case']:<40} {row['sps_median']:>12,.0f} {row['ratio_to_defaults']:>10.2f}")
-    write_json(args.out, {"benchmark": "ingredient_cost", "command": " ".join(sys.argv), "rows": rows,
-                          "rounds": args.rounds, "repeats": args.repeats, "machine": machine_info(),
-                          "load_average_before": load_before, "load_average_after": os.getloadavg()})
+    write_json(
+        args.out,
+        {
+            "benchmark": "ingredient_cost",
+            "command": " ".join(sys.argv),
+            "rows": rows,
+            "rounds": args.rounds,
+            "repeats": args.repeats,
+            "machine": machine_info(),
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+        },
+    )
     print(f"wrote {args.out}")
 
 

@@ -51,6 +51,7 @@ from jaxmec.experiment.config import TrainConfig  # noqa: E402
 
 def previous_all_finite(tree: Any, layout: devices.Layout) -> bool:
     """The check before: a fresh jitted closure per call."""
+
     def fin(t: Any) -> Any:
         oks = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(t) if jnp.issubdtype(x.dtype, jnp.inexact)]
         return jnp.all(jnp.stack(oks)) if oks else jnp.asarray(True)
@@ -82,9 +83,14 @@ def one_run(updates: int, work: Path) -> dict[str, Any]:
     between = [(b - a) - c for a, b, c in zip(walls[:-1], walls[1:], calls, strict=True)]
     # wall_time_s counts from the loop's start; the call's start is `elapsed - train_wall` earlier.
     start = walls[0] + elapsed - summary["wall_time_s"]
-    return {"start_s": start, "layout_devices": len(jax.devices()), "between_chunks_ms": 1e3 * statistics.mean(between),
-            "chunk_call_s": statistics.median(calls), "train_wall_s": summary["wall_time_s"],
-            "chunks": len(walls)}
+    return {
+        "start_s": start,
+        "layout_devices": len(jax.devices()),
+        "between_chunks_ms": 1e3 * statistics.mean(between),
+        "chunk_call_s": statistics.median(calls),
+        "train_wall_s": summary["wall_time_s"],
+        "chunks": len(walls),
+    }
 
 
 def main() -> None:
@@ -99,30 +105,58 @@ def main() -> None:
         for r in range(args.rounds):
             for form in runs:
                 if form == "previous":
-                    got = traced_with(devices, "all_finite", previous_all_finite, lambda: traced_with(
-                        train, "initial_state_and_first_chunk", previous_start,
-                        lambda: one_run(args.updates, Path(work))))
+                    got = traced_with(
+                        devices,
+                        "all_finite",
+                        previous_all_finite,
+                        lambda: traced_with(
+                            train,
+                            "initial_state_and_first_chunk",
+                            previous_start,
+                            lambda: one_run(args.updates, Path(work)),
+                        ),
+                    )
                 else:
                     got = one_run(args.updates, Path(work))
                 runs[form].append(got)
-                print(f"round {r}  {form:<9} start {got['start_s']:6.1f} s   between chunks "
-                      f"{got['between_chunks_ms']:6.0f} ms   chunk call {got['chunk_call_s']:.2f} s", flush=True)
+                print(
+                    f"round {r}  {form:<9} start {got['start_s']:6.1f} s   between chunks "
+                    f"{got['between_chunks_ms']:6.0f} ms   chunk call {got['chunk_call_s']:.2f} s",
+                    flush=True,
+                )
     rows = []
     for form, rs in runs.items():
-        rows.append({"case": form, "rounds": rs,
-                     "start_s_median": statistics.median(r["start_s"] for r in rs),
-                     "between_chunks_ms_median": statistics.median(r["between_chunks_ms"] for r in rs),
-                     "chunk_call_s_median": statistics.median(r["chunk_call_s"] for r in rs)})
+        rows.append(
+            {
+                "case": form,
+                "rounds": rs,
+                "start_s_median": statistics.median(r["start_s"] for r in rs),
+                "between_chunks_ms_median": statistics.median(r["between_chunks_ms"] for r in rs),
+                "chunk_call_s_median": statistics.median(r["chunk_call_s"] for r in rs),
+            }
+        )
     prev, now = rows
     for row in rows:
-        row["loop_share_of_wall"] = row["between_chunks_ms_median"] / 1e3 / (
-            row["between_chunks_ms_median"] / 1e3 + row["chunk_call_s_median"])
-    print(f"\nstart: {prev['start_s_median']:.1f} -> {now['start_s_median']:.1f} s;  between chunks: "
-          f"{prev['between_chunks_ms_median']:.0f} -> {now['between_chunks_ms_median']:.0f} ms per chunk "
-          f"({100 * prev['loop_share_of_wall']:.1f}% -> {100 * now['loop_share_of_wall']:.1f}% of the wall)")
-    write_json(args.out, {"benchmark": "loop_overhead", "command": " ".join(sys.argv), "updates": args.updates,
-                          "rows": rows, "machine": machine_info(), "load_average_before": load_before,
-                          "load_average_after": os.getloadavg()})
+        row["loop_share_of_wall"] = (
+            row["between_chunks_ms_median"] / 1e3 / (row["between_chunks_ms_median"] / 1e3 + row["chunk_call_s_median"])
+        )
+    print(
+        f"\nstart: {prev['start_s_median']:.1f} -> {now['start_s_median']:.1f} s;  between chunks: "
+        f"{prev['between_chunks_ms_median']:.0f} -> {now['between_chunks_ms_median']:.0f} ms per chunk "
+        f"({100 * prev['loop_share_of_wall']:.1f}% -> {100 * now['loop_share_of_wall']:.1f}% of the wall)"
+    )
+    write_json(
+        args.out,
+        {
+            "benchmark": "loop_overhead",
+            "command": " ".join(sys.argv),
+            "updates": args.updates,
+            "rows": rows,
+            "machine": machine_info(),
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+        },
+    )
     print(f"wrote {args.out}")
 
 

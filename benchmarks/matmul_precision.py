@@ -66,15 +66,18 @@ def _fwd(x: Array, w: Array) -> tuple[Array, tuple[Array, Array]]:
 def _bwd(res: tuple[Array, Array], g: Array) -> tuple[Array, Array]:
     xb, wb = res
     gb = g.astype(jnp.bfloat16)
-    return (jax.lax.dot(gb, wb.T, preferred_element_type=jnp.float32),
-            jax.lax.dot(xb.T, gb, preferred_element_type=jnp.float32))
+    return (
+        jax.lax.dot(gb, wb.T, preferred_element_type=jnp.float32),
+        jax.lax.dot(xb.T, gb, preferred_element_type=jnp.float32),
+    )
 
 
 bf16_matmul.defvjp(_fwd, _bwd)
 
 
-def mixed_dot_general(lhs: Array, rhs: Array, dimension_numbers: Any, precision: Any = None,
-                      preferred_element_type: Any = None) -> Array:
+def mixed_dot_general(
+    lhs: Array, rhs: Array, dimension_numbers: Any, precision: Any = None, preferred_element_type: Any = None
+) -> Array:
     """A ``flax.linen.Dense`` ``dot_general``: ``lhs [..., I] @ rhs [I, O]`` by :func:`bf16_matmul`."""
     (lc, rc), (lb, rb) = dimension_numbers
     if tuple(lc) != (lhs.ndim - 1,) or tuple(rc) != (0,) or lb or rb or rhs.ndim != 2:
@@ -105,6 +108,7 @@ def kernel_seconds(kind: str, dtype: Any, rows: int = 1000, k: int = 484, n: int
             else:
                 r = jax.lax.dot(xx.T, gg, preferred_element_type=jnp.float32)
             return acc + r.sum() * 1e-30
+
         return jax.lax.fori_loop(0, reps, body, jnp.zeros(()))
 
     f = jax.jit(loop)
@@ -123,8 +127,9 @@ def chunk_sps(n: int, dtype: str) -> float:
     if dtype == "float32":
         return tt.time_chunk(cfg, repeats=3)["sps"]
     linen = bf16_linen()
-    return traced_with(network, "nn", linen, lambda: traced_with(
-        attention, "nn", linen, lambda: tt.time_chunk(cfg, repeats=3)))["sps"]
+    return traced_with(
+        network, "nn", linen, lambda: traced_with(attention, "nn", linen, lambda: tt.time_chunk(cfg, repeats=3))
+    )["sps"]
 
 
 def main() -> None:
@@ -142,9 +147,15 @@ def main() -> None:
             secs[key].append(kernel_seconds(key[0], dt[key[1]]))
     for (kind, d), s in secs.items():
         base = statistics.median(secs[(kind, "float32")])
-        rows.append({"part": "kernel", "case": f"{kind}, {d}", "us_median": statistics.median(s) * 1e6,
-                     "gflops": 2 * 1000 * 484 * 32 / statistics.median(s) / 1e9,
-                     "x_float32": base / statistics.median(s)})
+        rows.append(
+            {
+                "part": "kernel",
+                "case": f"{kind}, {d}",
+                "us_median": statistics.median(s) * 1e6,
+                "gflops": 2 * 1000 * 484 * 32 / statistics.median(s) / 1e9,
+                "x_float32": base / statistics.median(s),
+            }
+        )
     for n in (int(x) for x in args.uavs.split(",")):
         sps: dict[str, list[float]] = {d: [] for d in DTYPES}
         for r in range(args.rounds):
@@ -152,16 +163,35 @@ def main() -> None:
                 sps[d].append(chunk_sps(n, d))
                 print(f"training chunk N = {n:>2}  round {r}  {d:<9} {sps[d][-1]:>10,.0f} env-steps/s", flush=True)
         med = {d: float(statistics.median(s)) for d, s in sps.items()}
-        rows += [{"part": "training chunk", "num_uavs": n, "case": d, "sps_rounds": sps[d], "sps_median": med[d],
-                  "x_float32": med[d] / med["float32"]} for d in DTYPES]
+        rows += [
+            {
+                "part": "training chunk",
+                "num_uavs": n,
+                "case": d,
+                "sps_rounds": sps[d],
+                "sps_median": med[d],
+                "x_float32": med[d] / med["float32"],
+            }
+            for d in DTYPES
+        ]
     for row in rows:
         rate = f"{row['sps_median']:>10,.0f} env-steps/s" if "sps_median" in row else f"{row['us_median']:>8.1f} us"
         print(f"{row['part']:<15} {row.get('num_uavs', ''):>3} {row['case']:<34} {rate}  x{row['x_float32']:.2f}")
     flags = set(cpu_details()["simd"])
-    write_json(args.out, {"benchmark": "matmul_precision", "command": " ".join(sys.argv), "machine": machine_info(),
-                          "cpu_avx512_bf16": "avx512_bf16" in flags, "cpu_amx_bf16": "amx_bf16" in flags,
-                          "rounds": args.rounds, "load_average_before": load_before,
-                          "load_average_after": os.getloadavg(), "rows": rows})
+    write_json(
+        args.out,
+        {
+            "benchmark": "matmul_precision",
+            "command": " ".join(sys.argv),
+            "machine": machine_info(),
+            "cpu_avx512_bf16": "avx512_bf16" in flags,
+            "cpu_amx_bf16": "amx_bf16" in flags,
+            "rounds": args.rounds,
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+            "rows": rows,
+        },
+    )
     print(f"wrote {args.out}")
 
 

@@ -34,8 +34,16 @@ from jaxmec.sim.params import EnvParams
 
 F32 = np.float32
 #: The configuration branches this baseline implements (field -> the only supported value).
-SUPPORTED: dict[str, object] = {"reward": "mos", "credit": "team", "activation": "always", "los_model": "liu",
-                                "bs_model": "psd", "association": "max-snr", "observe_others": True, "shadowing": False}
+SUPPORTED: dict[str, object] = {
+    "reward": "mos",
+    "credit": "team",
+    "activation": "always",
+    "los_model": "liu",
+    "bs_model": "psd",
+    "association": "max-snr",
+    "observe_others": True,
+    "shadowing": False,
+}
 DEPLOYMENTS = ("margin", "random")
 
 
@@ -62,16 +70,21 @@ class BatchedNumpyEnv:
     def __init__(self, config: EnvConfig, params: EnvParams, chunk: int = 256, seed: int = 0) -> None:
         for name, value in SUPPORTED.items():
             if getattr(config, name) != value:
-                raise ValueError(f"{name}: the batched NumPy baseline supports only {value!r}, "
-                                 f"got {getattr(config, name)!r}")
+                raise ValueError(
+                    f"{name}: the batched NumPy baseline supports only {value!r}, got {getattr(config, name)!r}"
+                )
         if config.deployment not in DEPLOYMENTS:
-            raise ValueError(f"deployment: the batched NumPy baseline supports {DEPLOYMENTS}, "
-                             f"got {config.deployment!r}")
+            raise ValueError(
+                f"deployment: the batched NumPy baseline supports {DEPLOYMENTS}, got {config.deployment!r}"
+            )
         if params.maps is not None:
             raise ValueError("params.maps: the batched NumPy baseline supports one map only")
         self.cfg, self.chunk, self.rng = config, int(chunk), np.random.default_rng(seed)
-        p = {k: float(np.asarray(v)) for k, v in vars(params).items()
-             if k not in ("trace", "maps") and v is not None and np.ndim(v) == 0}
+        p = {
+            k: float(np.asarray(v))
+            for k, v in vars(params).items()
+            if k not in ("trace", "maps") and v is not None and np.ndim(v) == 0
+        }
         self.p = p
         tr = params.trace
         s, nf, m = np.shape(tr.present)
@@ -96,8 +109,11 @@ class BatchedNumpyEnv:
         # Constants of the fused channel formulas (jaxmec.sim.physics), folded once.
         dh_bs = p["bs_height_m"] - p["vehicle_height_m"]
         self.bs_d2_add = F32(NORM_EPS_M2 + dh_bs * dh_bs + NORM_EPS_M2)
-        self.bs_log_c = F32(-LN10_OVER_10 * 128.1 + 1.88 * math.log(1e6)
-                            + math.log(p["bs_power_w"] / (p["bs_noise_psd_w_hz"] * p["bs_bandwidth_hz"])))
+        self.bs_log_c = F32(
+            -LN10_OVER_10 * 128.1
+            + 1.88 * math.log(1e6)
+            + math.log(p["bs_power_w"] / (p["bs_noise_psd_w_hz"] * p["bs_bandwidth_hz"]))
+        )
         k0 = (4.0 * math.pi * p["carrier_hz"] / SPEED_OF_LIGHT_M_S) ** 2
         self.uav_scale = F32(p["uav_power_w"] / (k0 * p["uav_noise_psd_w_hz"] * p["uav_bandwidth_hz"]))
         self.los_c = F32(p["liu_b1"] * RAD_TO_DEG ** p["liu_b2"])  # b1 (theta_deg)^b2 = los_c theta_rad^b2
@@ -122,8 +138,9 @@ class BatchedNumpyEnv:
         self.cell_pad = self.cell_win + (self.w // 2) * (self.pad + 1)  # the UAV's cell in the padded raster
         nxt = cells[:, None, :] + self.deltas[None]
         self.cell_mask = ((nxt >= 0) & (nxt <= self.hi)).all(-1)  # [C, A]
-        dk2 = ((blocks[None, :, 0] - self.cell_xyz[:, None, 0]) ** 2
-               + (blocks[None, :, 1] - self.cell_xyz[:, None, 1]) ** 2)
+        dk2 = (blocks[None, :, 0] - self.cell_xyz[:, None, 0]) ** 2 + (
+            blocks[None, :, 1] - self.cell_xyz[:, None, 1]
+        ) ** 2
         self.cell_near = np.packbits(dk2 <= F32(self.p["coverage_radius_m"]) ** 2, axis=1)  # [C, ceil(K / 8)]
         w = self.w
         self.win_off = (np.arange(w)[:, None] * self.pad + np.arange(w)[None, :]).astype(np.intp)  # [w, w]
@@ -148,16 +165,22 @@ class BatchedNumpyEnv:
         seed, frame, cell = self._draw(rng, b)
         return self.reset_to(cell, seed, frame)
 
-    def reset_to(self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray
-                 ) -> tuple[dict[str, np.ndarray], NumpyEnvState]:
+    def reset_to(
+        self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], NumpyEnvState]:
         """Start episodes at ``cell [B, N, 3]``, trace seeds ``[B]`` and start frames ``[B]``: ``(obs, state)``."""
-        state = NumpyEnvState(np.asarray(cell, np.int32), np.asarray(seed, np.int32), np.asarray(frame, np.int32),
-                              np.zeros(len(seed), np.int32))
+        state = NumpyEnvState(
+            np.asarray(cell, np.int32),
+            np.asarray(seed, np.int32),
+            np.asarray(frame, np.int32),
+            np.zeros(len(seed), np.int32),
+        )
         obs, _ = self.slots(state.uav_cell, state.trace_seed, state.start_frame, state.t)
         return obs, state
 
-    def step(self, state: NumpyEnvState, actions: np.ndarray, rng: np.random.Generator | None = None
-             ) -> tuple[dict[str, np.ndarray], NumpyEnvState, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    def step(
+        self, state: NumpyEnvState, actions: np.ndarray, rng: np.random.Generator | None = None
+    ) -> tuple[dict[str, np.ndarray], NumpyEnvState, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """One slot of every env (``actions [B, N]`` int): ``(obs, state, reward [B], truncated [B], metrics)``.
 
         ``obs``: ``local [B, N, L, L, 4]``, ``global_map [B, N, G, G, 4]``, ``vector [B, N, 6]`` float32,
@@ -191,8 +214,9 @@ class BatchedNumpyEnv:
         return seed, frame, cell
 
     # ----------------------------------------------------------------------- slots
-    def slots(self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray, t: np.ndarray, buffers: bool = True
-              ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    def slots(
+        self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray, t: np.ndarray, buffers: bool = True
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Physics + observation of ``B`` slots (``cell [B, N, 3]``, ``seed``/``frame``/``t [B]``), no reset.
 
         Returns ``(obs, metrics)`` (see :meth:`step`); ``buffers``: write the observation into this
@@ -201,9 +225,13 @@ class BatchedNumpyEnv:
         b, n, w, g = len(seed), self.n, self.w, self.g
         obs = self._obs_bufs.get(b) if buffers else None
         if obs is None:
-            obs = {"local": np.empty((b, n, w, w, 4), F32), "global_map": np.empty((b, n, g, g, 4), F32),
-                   "vector": np.empty((b, n, 6), F32), "action_mask": np.empty((b, n, len(self.deltas)), bool),
-                   "uav_positions_m": np.empty((b, n, 3), F32)}
+            obs = {
+                "local": np.empty((b, n, w, w, 4), F32),
+                "global_map": np.empty((b, n, g, g, 4), F32),
+                "vector": np.empty((b, n, 6), F32),
+                "action_mask": np.empty((b, n, len(self.deltas)), bool),
+                "uav_positions_m": np.empty((b, n, 3), F32),
+            }
             if buffers:
                 self._obs_bufs[b] = obs
         names = ("mean_mos", "total_mos", "offloading_rate", "uavs_offloading", "outage_share", "short_blocks")
@@ -212,12 +240,19 @@ class BatchedNumpyEnv:
         cid = self.cell_ids(cell).astype(np.intp)
         for lo in range(0, b, self.chunk):
             sl = slice(lo, min(lo + self.chunk, b))
-            self._chunk(rows[sl], cid[sl], t[sl], {k: v[sl] for k, v in obs.items()},
-                        {k: v[sl] for k, v in metrics.items()})
+            self._chunk(
+                rows[sl], cid[sl], t[sl], {k: v[sl] for k, v in obs.items()}, {k: v[sl] for k, v in metrics.items()}
+            )
         return obs, metrics
 
-    def _chunk(self, rows: np.ndarray, cid: np.ndarray, t: np.ndarray, obs: dict[str, np.ndarray],
-               metrics: dict[str, np.ndarray]) -> None:
+    def _chunk(
+        self,
+        rows: np.ndarray,
+        cid: np.ndarray,
+        t: np.ndarray,
+        obs: dict[str, np.ndarray],
+        metrics: dict[str, np.ndarray],
+    ) -> None:
         """Envs of one chunk: trace rows ``[b]``, cell ids ``[b, N]``, slots ``[b]``; writes ``obs``, ``metrics``."""
         p, n, m = self.p, self.n, self.m
         b = len(rows)
@@ -273,8 +308,12 @@ class BatchedNumpyEnv:
         ws = self._ws.get(b)
         if ws is None:
             shape = (self.n, b, self.m)
-            ws = self._ws[b] = {"h2": np.empty(shape, F32), "tmp": np.empty(shape, F32),
-                                "eligible": np.empty(shape, bool), "padded": np.zeros((b * self.pad**2, 4), F32)}
+            ws = self._ws[b] = {
+                "h2": np.empty(shape, F32),
+                "tmp": np.empty(shape, F32),
+                "eligible": np.empty(shape, bool),
+                "padded": np.zeros((b * self.pad**2, 4), F32),
+            }
         return ws
 
     def _uav_snr(self, px: np.ndarray, py: np.ndarray, present: np.ndarray, xyz: np.ndarray) -> np.ndarray:
@@ -344,9 +383,20 @@ class BatchedNumpyEnv:
         z *= served  # MOS 1 where nothing is received
         return np.add(z, F32(1.0), out=z)
 
-    def _observe(self, obs: dict[str, np.ndarray], px: np.ndarray, py: np.ndarray, present: np.ndarray,
-                 mos: np.ndarray, counts: np.ndarray, short: np.ndarray, cid: np.ndarray, xyz: np.ndarray,
-                 t: np.ndarray, n_present: np.ndarray) -> None:
+    def _observe(
+        self,
+        obs: dict[str, np.ndarray],
+        px: np.ndarray,
+        py: np.ndarray,
+        present: np.ndarray,
+        mos: np.ndarray,
+        counts: np.ndarray,
+        short: np.ndarray,
+        cid: np.ndarray,
+        xyz: np.ndarray,
+        t: np.ndarray,
+        n_present: np.ndarray,
+    ) -> None:
         """Write the chunk's observation (``observation.observe``) into ``obs``."""
         b, n, r, k, g, w, pad = len(t), self.n, self.r, self.k, self.g, self.w, self.pad
         ix, iy = self._raster_axis(px, 0), self._raster_axis(py, 1)  # [b, M]
@@ -362,7 +412,7 @@ class BatchedNumpyEnv:
         uav_cell = (self.cell_pad[cid] + env_p).ravel()
         padded = self._work(b)["padded"]
         h = w // 2
-        padded.reshape(b, pad, pad, 4)[:, h:h + r, h:h + r] = 0.0  # the border is never written
+        padded.reshape(b, pad, pad, 4)[:, h : h + r, h : h + r] = 0.0  # the border is never written
         np.add.at(padded[:, 0], cell, veh)
         np.add.at(padded[:, 1], cell, poor)
         np.add.at(padded[:, 2], uav_cell, F32(1.0))

@@ -98,15 +98,17 @@ def _raster_words(cfg: EnvConfig, res: Any, params: Any) -> tuple[Any, Any, np.n
     r, n = cfg.raster_size, cfg.num_uavs
     word, shift, mask = observation.raster_words(res.present.shape[0], n)
     if word.max() != 0:
-        raise ValueError(f"M = {res.present.shape[0]}, N = {n}: the counts need more than one word; "
-                         "the probe covers one")
+        raise ValueError(
+            f"M = {res.present.shape[0]}, N = {n}: the counts need more than one word; the probe covers one"
+        )
     present = res.present.astype(jnp.int32)
     poor = present * (res.mos < params.poor_mos).astype(jnp.int32)
     vc = observation.raster_cells(cfg, res.vehicle_xy, params)
     uc = observation.raster_cells(cfg, res.uav_xyz[:, :2], params)
     cells = jnp.concatenate([vc[:, 0] * r + vc[:, 1], uc[:, 0] * r + uc[:, 1]])
-    words = jnp.concatenate([present + jnp.left_shift(poor, int(shift[1])),
-                             jnp.full((n,), 1 << int(shift[2]), jnp.int32)])
+    words = jnp.concatenate(
+        [present + jnp.left_shift(poor, int(shift[1])), jnp.full((n,), 1 << int(shift[2]), jnp.int32)]
+    )
     return jnp.zeros((r * r,), jnp.int32).at[cells].add(words), uc, shift, mask
 
 
@@ -124,14 +126,20 @@ def channels_first_observe(cfg: EnvConfig, res: Any, uav_cell: Any, t: Any, para
     win = jax.vmap(lambda c: jax.lax.dynamic_slice(padded, (c[0], c[1]), (w, w)))(uc)  # [N, w, w]
     centre = np.zeros((w, w), np.float32)
     centre[p, p] = 1.0
-    local = jnp.stack([count(win, 0) * scale, count(win, 1) * scale, count(win, 2) - centre,
-                       jnp.broadcast_to(centre, win.shape)], axis=1)
+    local = jnp.stack(
+        [count(win, 0) * scale, count(win, 1) * scale, count(win, 2) - centre, jnp.broadcast_to(centre, win.shape)],
+        axis=1,
+    )
     pooled = raster.reshape(g, k, g, k).sum((1, 3)).reshape(g * g)
     ug = uc // k
     own = (ug[:, 0:1] * g + ug[:, 1:2] == jnp.arange(g * g)[None, :]).astype(jnp.float32) * (1.0 / (k * k))
     inv = 1.0 / (k * k)
-    planes = [jnp.broadcast_to(count(pooled, 0) * scale * inv, (n, g * g)),
-              jnp.broadcast_to(count(pooled, 1) * scale * inv, (n, g * g)), (count(pooled, 2) * inv)[None] - own, own]
+    planes = [
+        jnp.broadcast_to(count(pooled, 0) * scale * inv, (n, g * g)),
+        jnp.broadcast_to(count(pooled, 1) * scale * inv, (n, g * g)),
+        (count(pooled, 2) * inv)[None] - own,
+        own,
+    ]
     return obs.replace(local=local, global_map=jnp.stack(planes, 1).reshape(n, 4, g, g))
 
 
@@ -158,9 +166,15 @@ def check_float_layouts(env: UAVMecEnv, params: Any, batch: int = 64, steps: int
     maps bit for bit, for ``steps`` steps of ``batch`` envs with random actions."""
     cfg = env.config
     step = jax.jit(env.step_batch)
-    forms = {name: traced_with(observation, "observe", fn, lambda: jax.jit(lambda *a: env.step_batch(*a))
-                               .lower(*example(env, params, batch)).compile())
-             for name, fn in (("channels_first", channels_first_observe), ("float_raster_slice", float_slice_observe))}
+    forms = {
+        name: traced_with(
+            observation,
+            "observe",
+            fn,
+            lambda: jax.jit(lambda *a: env.step_batch(*a)).lower(*example(env, params, batch)).compile(),
+        )
+        for name, fn in (("channels_first", channels_first_observe), ("float_raster_slice", float_slice_observe))
+    }
     _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(3), batch), params)
     for i in range(steps):
         keys = jax.random.split(jax.random.PRNGKey(100 + i), batch)
@@ -192,9 +206,12 @@ def check_lossless(env: UAVMecEnv, params: Any, batch: int = 64, steps: int = 5)
     m = env.num_slots_m
     scale = cfg.raster_size**2 / vehicle_slots(params, m)
     step = jax.jit(env.step_batch)
-    packed_step = traced_with(observation, "observe", packed_observe,
-                              lambda: jax.jit(lambda *a: env.step_batch(*a)).lower(*example(env, params, batch))
-                              .compile())
+    packed_step = traced_with(
+        observation,
+        "observe",
+        packed_observe,
+        lambda: jax.jit(lambda *a: env.step_batch(*a)).lower(*example(env, params, batch)).compile(),
+    )
     key = jax.random.PRNGKey(3)
     _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, batch), params)
     worst = 0.0
@@ -243,15 +260,22 @@ def rollout_fn(env: UAVMecEnv, params: Any, batch: int, maps: bool) -> Any:
 
 def cases(env: UAVMecEnv, params: Any, batch: int) -> dict[tuple[str, str], Any]:
     """The six timed programs (module docstring), each compiled with its ``observe`` bound."""
-    forms = {"current": (TODAY, True), "packed_local": (lambda *a: packed_observe(*a, maps="local"), True),
-             "packed": (packed_observe, True), "channels_first": (channels_first_observe, True),
-             "float_raster_slice": (float_slice_observe, True), "no_maps": (TODAY, False)}
+    forms = {
+        "current": (TODAY, True),
+        "packed_local": (lambda *a: packed_observe(*a, maps="local"), True),
+        "packed": (packed_observe, True),
+        "channels_first": (channels_first_observe, True),
+        "float_raster_slice": (float_slice_observe, True),
+        "no_maps": (TODAY, False),
+    }
     out = {}
     for name, (observe, maps) in forms.items():
+
         def build(maps: bool = maps) -> Any:
             compiled = jax.jit(rollout_fn(env, params, batch, maps)).lower(jax.random.PRNGKey(0)).compile()
             jax.block_until_ready(compiled(jax.random.PRNGKey(0)))
             return compiled
+
         out[("env step", name)] = seconds_per_call(traced_with(observation, "observe", observe, build))
     return out
 
@@ -262,8 +286,12 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=9, help="interleaved rounds (default 9)")
     ap.add_argument("--uavs", type=int, default=5)
     ap.add_argument("--trace", default="grid10")
-    ap.add_argument("--slots", type=int, default=100, help="vehicle slots M (the trace cut to its first M, as "
-                    "benchmarks/env_throughput.py does)")
+    ap.add_argument(
+        "--slots",
+        type=int,
+        default=100,
+        help="vehicle slots M (the trace cut to its first M, as benchmarks/env_throughput.py does)",
+    )
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "observation_packing.json"))
     args = ap.parse_args()
     load_before = os.getloadavg()

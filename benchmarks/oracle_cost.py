@@ -66,8 +66,9 @@ SPLIT = oracle.lookahead_actions
 SPLIT_ORACLE = oracle.oracle_cells
 
 
-def every_row(cfg: Any, key: jax.Array, uav_cell: jax.Array, seed: jax.Array, frame: jax.Array, params: Any,
-              tie_target: jax.Array) -> jax.Array:
+def every_row(
+    cfg: Any, key: jax.Array, uav_cell: jax.Array, seed: jax.Array, frame: jax.Array, params: Any, tie_target: jax.Array
+) -> jax.Array:
     """The baseline: the planner before, each candidate row written into the UAV rows and associated by
     ``serve_rows``' running pass over all ``N + 1`` access points."""
     params = map_view(params, seed)
@@ -81,12 +82,14 @@ def every_row(cfg: Any, key: jax.Array, uav_cell: jax.Array, seed: jax.Array, fr
         snr, ok = rows
         cand = jnp.clip(uav_cell[k][None, :] + deltas, 0, lattice.lattice_max(cfg))
         active = jnp.broadcast_to(res.active[k], (deltas.shape[0],))
-        c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, params), active,
-                                               px, py, res.present, params)
+        c_snr, c_ok = physics.eligible_uav_snr(
+            cfg, lattice.cell_positions_m(cfg, cand, params), active, px, py, res.present, params
+        )
 
         def total_mos(s: jax.Array, o: jax.Array) -> jax.Array:
-            mos = physics.serve_rows(cfg, res.snr[0], snr.at[k].set(s), res.eligible[0], ok.at[k].set(o),
-                                     res.bs_gain, params)[2]
+            mos = physics.serve_rows(
+                cfg, res.snr[0], snr.at[k].set(s), res.eligible[0], ok.at[k].set(o), res.bs_gain, params
+            )[2]
             return (mos * present_f).sum()
 
         scores = jax.vmap(total_mos)(c_snr, c_ok)
@@ -98,8 +101,9 @@ def every_row(cfg: Any, key: jax.Array, uav_cell: jax.Array, seed: jax.Array, fr
     return jax.lax.scan(pick, (res.snr[1:], res.eligible[1:]), jnp.arange(cfg.num_uavs))[1]
 
 
-def oracle_every_row(cfg: Any, key: jax.Array, seed: jax.Array, frame: jax.Array, params: Any,
-                     all_altitudes: bool | None = None) -> jax.Array:
+def oracle_every_row(
+    cfg: Any, key: jax.Array, seed: jax.Array, frame: jax.Array, params: Any, all_altitudes: bool | None = None
+) -> jax.Array:
     """The baseline: the oracle before, a whole slot simulated per candidate (the UAVs not yet placed on it)."""
     cand = oracle.candidate_cells(cfg, params, all_altitudes)
     agent = jnp.arange(cfg.num_uavs)
@@ -133,8 +137,9 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
         def planner(key: jax.Array) -> jax.Array:
             def body(t: jax.Array, k: jax.Array) -> tuple[jax.Array, jax.Array]:
                 st = states.replace(t=jnp.minimum(states.t + t, SLOTS - 2))
-                acts = jax.vmap(policy, in_axes=(None, None, 0, None, 0))(None, None, st, params,
-                                                                          jax.random.split(k, batch))
+                acts = jax.vmap(policy, in_axes=(None, None, 0, None, 0))(
+                    None, None, st, params, jax.random.split(k, batch)
+                )
                 return t + 1, acts.sum()
 
             return jax.lax.scan(body, jnp.int32(0), jax.random.split(key, SLOTS))[1]
@@ -145,9 +150,11 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
     for label, form in FORMS.items():
         cases[("planner", label)] = compiled_case(oracle, "lookahead_actions", form, planner_program())
     for label, form in ORACLE_FORMS.items():
+
         def episodes(k: jax.Array) -> Any:
-            return rollout.episode_rollout(env, params, k, batch, oracle.oracle_placement(env.config, params),
-                                           place=True)[1]
+            return rollout.episode_rollout(
+                env, params, k, batch, oracle.oracle_placement(env.config, params), place=True
+            )[1]
 
         cases[("oracle episodes", label)] = compiled_case(oracle, "oracle_cells", form, episodes)
     return cases
@@ -156,13 +163,32 @@ def env_cases(n: int, batch: int) -> dict[tuple[str, str], Callable[[int], float
 def training_rows(n: int, rounds: int) -> list[dict[str, Any]]:
     """The training chunk at ``N = n``, defaults (the planner labelling every 8th env), each form in turn."""
     over = {"scenario": "grid10", "env": {"num_uavs": n}}
-    return training_chunk_rows(lambda cfg: tt.time_chunk(cfg, repeats=3), train_config(over), over, oracle,
-                               "lookahead_actions", FORMS, n, rounds, "training chunk, defaults")
+    return training_chunk_rows(
+        lambda cfg: tt.time_chunk(cfg, repeats=3),
+        train_config(over),
+        over,
+        oracle,
+        "lookahead_actions",
+        FORMS,
+        n,
+        rounds,
+        "training chunk, defaults",
+    )
 
 
 def main() -> None:
-    run_ab("oracle_cost", __doc__, "benchmarks/results/oracle_cost.json", "planner rows", env_cases,
-           SLOTS, training_rows, "every row", "x_baseline", batch=16)
+    run_ab(
+        "oracle_cost",
+        __doc__,
+        "benchmarks/results/oracle_cost.json",
+        "planner rows",
+        env_cases,
+        SLOTS,
+        training_rows,
+        "every row",
+        "x_baseline",
+        batch=16,
+    )
 
 
 if __name__ == "__main__":

@@ -79,8 +79,9 @@ def extrapolating_planner(cfg: Any, predicted: Any) -> Any:
     def act(policy_params: Any, obs: Any, env_state: Any, env_params: Any, key: Any) -> Any:
         seed, frame = env_state.trace_seed, env_state.start_frame + env_state.t
         view = map_view(env_params, seed)
-        tie = greedy_targets(cfg, env_state.uav_cell, view.trace.positions[seed, frame],
-                             view.trace.present[seed, frame], view)
+        tie = greedy_targets(
+            cfg, env_state.uav_cell, view.trace.positions[seed, frame], view.trace.present[seed, frame], view
+        )
         return oracle.lookahead_actions(cfg, k_eval, env_state.uav_cell, seed, frame + 1, predicted, tie)
 
     return act
@@ -89,23 +90,29 @@ def extrapolating_planner(cfg: Any, predicted: Any) -> Any:
 def measure(scenario: str, uavs: int, episodes: int) -> dict[str, Any]:
     """The rows of one map and fleet size (``add_oracle_references`` adds oracle, lookahead and BS only)."""
     base = TrainConfig()
-    exp = Experiment.build(dataclasses.replace(base, scenario=scenario,
-                                               env=dataclasses.replace(base.env, num_uavs=uavs)))
+    exp = Experiment.build(
+        dataclasses.replace(base, scenario=scenario, env=dataclasses.replace(base.env, num_uavs=uavs))
+    )
     env, params = exp.eval_env
     cfg = env.config
     policies = {
         "greedy": (make_greedy_policy(cfg), [None] * REPLICATES),
         "lookahead_current": (oracle.make_lookahead_policy(cfg, reads_next_frame=False), [None] * REPLICATES),
-        "lookahead_extrapolated": (extrapolating_planner(cfg, extrapolated_trace_params(params)),
-                                   [None] * REPLICATES),
+        "lookahead_extrapolated": (extrapolating_planner(cfg, extrapolated_trace_params(params)), [None] * REPLICATES),
     }
     t0 = time.perf_counter()
     res = evaluate_policies(env, params, policies, episodes, EVAL_SEED)
     add_oracle_references(env, params, res, episodes, EVAL_SEED, REPLICATES)
-    return {"scenario": scenario, "uavs": uavs, "episodes_per_replicate": episodes,
-            "held_out_trace_seeds": exp.held_out_trace_seeds, "wall_s": round(time.perf_counter() - t0, 1),
-            "policies": {k: {"mean_mos": v["mean_mos"], "share_of_oracle_gain": v["share_of_oracle_gain"]}
-                         for k, v in res.items()}}
+    return {
+        "scenario": scenario,
+        "uavs": uavs,
+        "episodes_per_replicate": episodes,
+        "held_out_trace_seeds": exp.held_out_trace_seeds,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "policies": {
+            k: {"mean_mos": v["mean_mos"], "share_of_oracle_gain": v["share_of_oracle_gain"]} for k, v in res.items()
+        },
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -117,11 +124,18 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     cases = [measure(s, int(n), args.episodes) for s in args.scenarios.split(",") for n in args.uavs.split(",")]
     order = ("greedy", "lookahead_extrapolated", "lookahead_current", "lookahead", "oracle")
-    rows = [{"map": c["scenario"], "N": c["uavs"], "policy": k,
-             "mean MOS": f"{c['policies'][k]['mean_mos']['mean']:.4f} +- {c['policies'][k]['mean_mos']['ci95']:.4f}",
-             "share": f"{c['policies'][k]['share_of_oracle_gain']['mean']:.3f} +- "
-                      f"{c['policies'][k]['share_of_oracle_gain']['ci95']:.3f}"}
-            for c in cases for k in order]
+    rows = [
+        {
+            "map": c["scenario"],
+            "N": c["uavs"],
+            "policy": k,
+            "mean MOS": f"{c['policies'][k]['mean_mos']['mean']:.4f} +- {c['policies'][k]['mean_mos']['ci95']:.4f}",
+            "share": f"{c['policies'][k]['share_of_oracle_gain']['mean']:.3f} +- "
+            f"{c['policies'][k]['share_of_oracle_gain']['ci95']:.3f}",
+        }
+        for c in cases
+        for k in order
+    ]
     print_table(rows, ["map", "N", "policy", "mean MOS", "share"])
     print("wrote", write_json(args.out, {"machine": machine_info(), "cases": cases}))
 

@@ -70,12 +70,15 @@ def resumed_points(out: Path, header: dict[str, Any]) -> list[dict[str, Any]]:
         old = json.loads(out.read_text())
         points = list(old["points"])
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise SystemExit(f"{out}: cannot resume from it ({e}); expected a result file of "
-                         "`quality_vs_budget.py run`") from None
+        raise SystemExit(
+            f"{out}: cannot resume from it ({e}); expected a result file of `quality_vs_budget.py run`"
+        ) from None
     for key in CURVE_KEYS:
         if old.get(key) != header[key]:
-            raise SystemExit(f"{out}: cannot resume: its {key!r} is {old.get(key)!r}, this call's is "
-                             f"{header[key]!r} (use another --out, or the same flags)")
+            raise SystemExit(
+                f"{out}: cannot resume: its {key!r} is {old.get(key)!r}, this call's is "
+                f"{header[key]!r} (use another --out, or the same flags)"
+            )
     return points
 
 
@@ -90,17 +93,30 @@ def run(args: argparse.Namespace) -> None:
     budgets = budgets_of(args.budgets)
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="jaxmec-qvb-"))
     header: dict[str, Any] = {
-        "benchmark": "quality_vs_budget", "label": args.label, "scenario": args.scenario, "num_uavs": args.uavs,
-        "num_seeds": args.seeds, "episodes": args.episodes, "set": args.set,
+        "benchmark": "quality_vs_budget",
+        "label": args.label,
+        "scenario": args.scenario,
+        "num_uavs": args.uavs,
+        "num_seeds": args.seeds,
+        "episodes": args.episodes,
+        "set": args.set,
     }
     out = Path(args.out)
     points = resumed_points(out, header) if args.resume else []
     done = {p["env_steps_per_seed"] for p in points}
 
     def save(references: dict[str, Any] | None) -> None:
-        write_json(out, {**header, "command": " ".join(sys.argv), "machine": machine_info(),
-                         "points": sorted(points, key=lambda p: p["env_steps_per_seed"]),
-                         "complete": references is not None, "references": references})
+        write_json(
+            out,
+            {
+                **header,
+                "command": " ".join(sys.argv),
+                "machine": machine_info(),
+                "points": sorted(points, key=lambda p: p["env_steps_per_seed"]),
+                "complete": references is not None,
+                "references": references,
+            },
+        )
 
     last_run = None
     for budget in budgets:
@@ -114,16 +130,25 @@ def run(args: argparse.Namespace) -> None:
         train_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         pol = evaluate_run(run_dir, episodes=args.episodes, references=False, oracle_rows=False)["policies"]
-        points.append({
-            "env_steps_per_seed": budget, "updates": summary["num_updates"], "train_wall_s": train_s,
-            "eval_s": time.perf_counter() - t1, "config": config_dict(cfg),
-            "mean_mos": pol["trained"]["mean_mos"], "mean_mos_sampled": pol["trained_sampled"]["mean_mos"],
-        })
+        points.append(
+            {
+                "env_steps_per_seed": budget,
+                "updates": summary["num_updates"],
+                "train_wall_s": train_s,
+                "eval_s": time.perf_counter() - t1,
+                "config": config_dict(cfg),
+                "mean_mos": pol["trained"]["mean_mos"],
+                "mean_mos_sampled": pol["trained_sampled"]["mean_mos"],
+            }
+        )
         save(None)
-        print(f"{args.label}: {budget:>9,} slots/seed ({summary['num_updates']} updates, {train_s:.0f} s): "
-              f"deterministic {pol['trained']['mean_mos']['mean']:.4f} +- {pol['trained']['mean_mos']['ci95']:.4f}"
-              f", sampled {pol['trained_sampled']['mean_mos']['mean']:.4f} +- "
-              f"{pol['trained_sampled']['mean_mos']['ci95']:.4f}", flush=True)
+        print(
+            f"{args.label}: {budget:>9,} slots/seed ({summary['num_updates']} updates, {train_s:.0f} s): "
+            f"deterministic {pol['trained']['mean_mos']['mean']:.4f} +- {pol['trained']['mean_mos']['ci95']:.4f}"
+            f", sampled {pol['trained_sampled']['mean_mos']['mean']:.4f} +- "
+            f"{pol['trained_sampled']['mean_mos']['ci95']:.4f}",
+            flush=True,
+        )
         last_run = run_dir
     if last_run is None:  # everything was resumed: the references need one trained run of this curve
         cfg = train_config(merge(merge(base, {"total_steps": budgets[0]}), overrides))
@@ -132,8 +157,10 @@ def run(args: argparse.Namespace) -> None:
     refs = evaluate_run(last_run, episodes=args.episodes, sampled=False)["policies"]
     scale = {k: refs[k]["mean_mos"] for k in ("greedy", "oracle", "bs_only", "random")}
     save(scale)
-    print(f"{args.label}: greedy heuristic {scale['greedy']['mean']:.4f}, oracle {scale['oracle']['mean']:.4f}, "
-          f"BS only {scale['bs_only']['mean']:.4f}; wrote {out}")
+    print(
+        f"{args.label}: greedy heuristic {scale['greedy']['mean']:.4f}, oracle {scale['oracle']['mean']:.4f}, "
+        f"BS only {scale['bs_only']['mean']:.4f}; wrote {out}"
+    )
 
 
 def load_results(paths: list[str]) -> list[dict[str, Any]]:
@@ -146,8 +173,10 @@ def load_results(paths: list[str]) -> list[dict[str, Any]]:
             raise SystemExit(f"{path}: not a readable result file ({e})") from None
         if not r.get("references"):
             have = ", ".join(f"{p['env_steps_per_seed']:,}" for p in r.get("points", [])) or "none"
-            raise SystemExit(f"{path}: incomplete curve (points for budgets {have}, no references yet); "
-                             "finish it with `quality_vs_budget.py run --resume` and the same flags")
+            raise SystemExit(
+                f"{path}: incomplete curve (points for budgets {have}, no references yet); "
+                "finish it with `quality_vs_budget.py run --resume` and the same flags"
+            )
         results.append(r)
     return results
 
@@ -193,8 +222,11 @@ def table(args: argparse.Namespace) -> None:
         ref = mine[0]["references"]
         lo, hi = ref["bs_only"]["mean"], ref["oracle"]["mean"]
         print(f"\n{scen}, N = {n} (greedy heuristic {ref['greedy']['mean']:.3f}, oracle {hi:.3f}, BS only {lo:.3f})\n")
-        print("| env slots per seed | " + " | ".join(f"{r['label']}: deterministic (share) | sampled | train s"
-                                               for r in mine) + " |")
+        print(
+            "| env slots per seed | "
+            + " | ".join(f"{r['label']}: deterministic (share) | sampled | train s" for r in mine)
+            + " |"
+        )
         print("|---" * (1 + 3 * len(mine)) + "|")
         budgets = sorted({p["env_steps_per_seed"] for r in mine for p in r["points"]})
         for b in budgets:
@@ -205,8 +237,11 @@ def table(args: argparse.Namespace) -> None:
                     cells += ["", "", ""]
                     continue
                 d, s = p["mean_mos"], p["mean_mos_sampled"]
-                cells += [f"{d['mean']:.3f} +- {d['ci95']:.3f} ({(d['mean'] - lo) / (hi - lo):.2f})",
-                          f"{s['mean']:.3f} +- {s['ci95']:.3f}", f"{p['train_wall_s']:.0f}"]
+                cells += [
+                    f"{d['mean']:.3f} +- {d['ci95']:.3f} ({(d['mean'] - lo) / (hi - lo):.2f})",
+                    f"{s['mean']:.3f} +- {s['ci95']:.3f}",
+                    f"{p['train_wall_s']:.0f}",
+                ]
             print(f"| {b:,} | " + " | ".join(cells) + " |")
 
 
@@ -217,16 +252,22 @@ def main() -> None:
     r.add_argument("--scenario", default="grid10", help="map (default grid10)")
     r.add_argument("--uavs", type=int, default=5, help="N (default 5)")
     r.add_argument("--seeds", type=int, default=4, help="training seeds (default 4)")
-    r.add_argument("--budgets", default="100000,200000,400000,800000,1600000",
-                   help="env slots per seed, one run each (default 100000,...,1600000)")
+    r.add_argument(
+        "--budgets",
+        default="100000,200000,400000,800000,1600000",
+        help="env slots per seed, one run each (default 100000,...,1600000)",
+    )
     r.add_argument("--episodes", type=int, default=32, help="evaluation episodes per replicate (default 32)")
     r.add_argument("--label", default="run", help="name of this configuration in the results")
     r.add_argument("--out", required=True, help="result JSON")
     r.add_argument("--keep", default=None, help="keep the run folders under here (default: a temporary folder)")
     r.add_argument("--set", action="append", default=[], help="config overrides (KEY=VALUE, as jaxmec train)")
-    r.add_argument("--resume", action="store_true",
-                   help="keep the points already in --out (same label, map, N, seeds, episodes, --set) and run "
-                        "only the missing budgets")
+    r.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the points already in --out (same label, map, N, seeds, episodes, --set) and run "
+        "only the missing budgets",
+    )
     p = sub.add_parser("plot", help="plot result files")
     p.add_argument("results", nargs="+", help="result JSONs of `run`")
     p.add_argument("--out", required=True, help="figure (.png)")

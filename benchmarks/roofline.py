@@ -105,15 +105,25 @@ def measure_machine(quick: bool) -> dict[str, float]:
     # exp(b log x), the physics' pattern: 2 transcendentals per element (longer chains measured slower).
     trans = 2 * x.size / per_iter(lambda c: jnp.log(jnp.exp(c) * 0.5 + 1.0), x)
     sqrt_rate = 4 * x.size / per_iter(lambda c: jnp.sqrt(jnp.sqrt(jnp.sqrt(jnp.sqrt(c) + 1) + 1) + 1) + 1, x)
-    return {"matmul_gflops": gflops, "matmul_n": n, "bandwidth_gbs": gbs, "stream_mb": big.nbytes / 1e6,
-            "transcendentals_per_s": trans, "sqrt_per_s": sqrt_rate}
+    return {
+        "matmul_gflops": gflops,
+        "matmul_n": n,
+        "bandwidth_gbs": gbs,
+        "stream_mb": big.nbytes / 1e6,
+        "transcendentals_per_s": trans,
+        "sqrt_per_s": sqrt_rate,
+    }
 
 
 def make_env(b: int, slots: int) -> tuple[UAVMecEnv, Any, Any]:
     """grid10 cut to M = 100, N = 5, episodes of ``slots`` slots; ``(env, params, reset state [B])``."""
     bank, m = load(default_trace_path("grid10")), 100  # as benchmarks/env_throughput.py's slice_slots
-    bank = bank.replace(positions=bank.positions[:, :, :m], present=bank.present[:, :, :m],
-                        speeds=bank.speeds[:, :, :m], vehicle_ids=bank.vehicle_ids[:, :, :m])
+    bank = bank.replace(
+        positions=bank.positions[:, :, :m],
+        present=bank.present[:, :, :m],
+        speeds=bank.speeds[:, :, :m],
+        vehicle_ids=bank.vehicle_ids[:, :, :m],
+    )
     env = UAVMecEnv(EnvConfig(num_uavs=5, episode_slots=slots), bank)
     params = env.default_params()
     _, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), b), params)
@@ -168,16 +178,29 @@ def env_rows(b: int, slots: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
         ca = cost(prog)
         if part == "physics":  # same flops for the long and the short scan: the body is counted once
             ratio = ca["flops"] / max(cost(short)["flops"], 1.0)
-            check = {"flops_ratio_long_over_short": ratio, "slots": [slots, max(slots // 10, 2)], "body_once":
-                     abs(ratio - 1.0) < 0.05, "treatment": "loop body counted once (trip count ignored)"
-                     if abs(ratio - 1.0) < 0.05 else "multiplied by the trip count"}
+            check = {
+                "flops_ratio_long_over_short": ratio,
+                "slots": [slots, max(slots // 10, 2)],
+                "body_once": abs(ratio - 1.0) < 0.05,
+                "treatment": "loop body counted once (trip count ignored)"
+                if abs(ratio - 1.0) < 0.05
+                else "multiplied by the trip count",
+            }
         per, note = (b if check["body_once"] else b * slots), ""
         if part == "full step":  # cost_analysis takes a cond as its costliest branch: the reset, every slot
             bare = cost(scan_program(env_body(env, params, b, "step_env"), state, slots))
             ca = {k: bare[k] + (ca[k] - bare[k]) / slots for k in KEYS}
             note = "reset branch counted once per episode"
-        rows.append({"part": part, "B": b, "compile_s": round(compile_s, 2), "note": note,
-                     "job": (prog, (state, key), b * slots), **{k: ca[k] / per for k in KEYS}})
+        rows.append(
+            {
+                "part": part,
+                "B": b,
+                "compile_s": round(compile_s, 2),
+                "note": note,
+                "job": (prog, (state, key), b * slots),
+                **{k: ca[k] / per for k in KEYS},
+            }
+        )
     return rows, check
 
 
@@ -194,15 +217,24 @@ def learner_rows(quick: bool) -> list[dict[str, Any]]:
 
     def fake(sd: Any, i: int) -> jax.Array:  # leaves [S, T, B, ...] shaped like sd: uniform, masks all True
         shape = (s, t, b, *sd.shape)
-        return jnp.ones(shape, bool) if sd.dtype == jnp.bool_ else jax.random.uniform(
-            jax.random.PRNGKey(i), shape).astype(sd.dtype)
+        return (
+            jnp.ones(shape, bool)
+            if sd.dtype == jnp.bool_
+            else jax.random.uniform(jax.random.PRNGKey(i), shape).astype(sd.dtype)
+        )
 
     leaves, tree = jax.tree.flatten(obs1)
     obs = jax.tree.unflatten(tree, [fake(sd, i) for i, sd in enumerate(leaves)])
     ks = jax.random.split(jax.random.PRNGKey(99), 4)
     a = jax.random.randint(ks[0], (s, t, b, env.num_agents), 0, env.num_actions)
-    data = (obs, a, jnp.full(a.shape, -2.0), jax.random.normal(ks[1], a.shape), jax.random.normal(ks[2], a.shape),
-            (a + 1) % env.num_actions)
+    data = (
+        obs,
+        a,
+        jnp.full(a.shape, -2.0),
+        jax.random.normal(ks[1], a.shape),
+        jax.random.normal(ks[2], a.shape),
+        (a + 1) % env.num_actions,
+    )
     p0 = jax.vmap(lambda k: init_params(net, k, jax.tree.map(lambda x: x[0, 0], obs)))(jax.random.split(ks[3], s))
     opt0 = jax.vmap(tx.init)(p0)
 
@@ -226,24 +258,40 @@ def learner_rows(quick: bool) -> list[dict[str, Any]]:
 
     # Straight-line programs (no loop): cost_analysis is exact, no trip-count question.
     mb_data = jax.tree.map(lambda x: x[:, :, :mb], data)
-    progs = {"learner: policy fwd (rollout)": (jax.jit(jax.vmap(fwd)), (p0, obs), s * t * b),
-             "learner: minibatch grad+Adam": (jax.jit(jax.vmap(grad_step)), (p0, opt0, mb_data), s * t * mb)}
+    progs = {
+        "learner: policy fwd (rollout)": (jax.jit(jax.vmap(fwd)), (p0, obs), s * t * b),
+        "learner: minibatch grad+Adam": (jax.jit(jax.vmap(grad_step)), (p0, opt0, mb_data), s * t * mb),
+    }
     rows: list[dict[str, Any]] = []
     for part, (fn, args, steps) in progs.items():
         prog = fn.lower(*args).compile()
-        rows.append({"part": part, "B": steps, "note": "B = env-steps per call", "job": (prog, args, steps),
-                     **{k: v / steps for k, v in cost(prog).items()}})
+        rows.append(
+            {
+                "part": part,
+                "B": steps,
+                "note": "B = env-steps per call",
+                "job": (prog, args, steps),
+                **{k: v / steps for k, v in cost(prog).items()},
+            }
+        )
     # The real trainer (one device): the chunk, without imitation, without epochs. With epochs = 0 the DAgger
     # expert's labels are dead code too, so "chunk - rollout-only" would count them as learning.
-    variants = {"train chunk (real, 1 device)": cfg,  # main() takes the last three rows in this order
-                "  chunk without imitation": dataclasses.replace(cfg, ppo=dataclasses.replace(pc, imitation_coef=0.0)),
-                "  chunk without epochs (rollout only)": dataclasses.replace(cfg, ppo=dataclasses.replace(
-                    pc, update_epochs=0))}
+    variants = {
+        "train chunk (real, 1 device)": cfg,  # main() takes the last three rows in this order
+        "  chunk without imitation": dataclasses.replace(cfg, ppo=dataclasses.replace(pc, imitation_coef=0.0)),
+        "  chunk without epochs (rollout only)": dataclasses.replace(cfg, ppo=dataclasses.replace(pc, update_epochs=0)),
+    }
     for name, c in variants.items():
         e = exp if c is cfg else Experiment.build(c)
         fn, st = jit_chunk(e.algo, c.updates_per_chunk, donate=False), e.init_state()
-        rows.append({"part": name, "B": s * b, "note": "timed only (nested loops)",
-                     "job": (fn, (st, e.env_params), c.updates_per_chunk * e.algo.steps_per_update * s)})
+        rows.append(
+            {
+                "part": name,
+                "B": s * b,
+                "note": "timed only (nested loops)",
+                "job": (fn, (st, e.env_params), c.updates_per_chunk * e.algo.steps_per_update * s),
+            }
+        )
     return rows
 
 
@@ -252,29 +300,41 @@ def roofline(row: dict[str, Any], m: dict[str, float]) -> dict[str, Any]:
     if "flops" not in row:
         return row
     sec = row["us_per_step"] * 1e-6
-    bounds = {"flops": row["flops"] / (m["matmul_gflops"] * 1e9),
-              "bytes": row["bytes accessed"] / (m["bandwidth_gbs"] * 1e9),
-              "transcendentals": row["transcendentals"] / m["transcendentals_per_s"]}
+    bounds = {
+        "flops": row["flops"] / (m["matmul_gflops"] * 1e9),
+        "bytes": row["bytes accessed"] / (m["bandwidth_gbs"] * 1e9),
+        "transcendentals": row["transcendentals"] / m["transcendentals_per_s"],
+    }
     binding = max(bounds, key=bounds.__getitem__)
-    return {**row, "gflops": row["flops"] / sec / 1e9, "gbs": row["bytes accessed"] / sec / 1e9,
-            "flop_per_byte": row["flops"] / max(row["bytes accessed"], 1.0), "bound_us": bounds[binding] * 1e6,
-            "bounds_us": {k: v * 1e6 for k, v in bounds.items()}, "binding": binding,
-            "measured_over_bound": sec / max(bounds[binding], 1e-15)}
+    return {
+        **row,
+        "gflops": row["flops"] / sec / 1e9,
+        "gbs": row["bytes accessed"] / sec / 1e9,
+        "flop_per_byte": row["flops"] / max(row["bytes accessed"], 1.0),
+        "bound_us": bounds[binding] * 1e6,
+        "bounds_us": {k: v * 1e6 for k, v in bounds.items()},
+        "binding": binding,
+        "measured_over_bound": sec / max(bounds[binding], 1e-15),
+    }
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The table for docs/performance.md."""
-    head = ("| part | B | kFLOP/step | k transc./step | KB/step | us/step | GFLOP/s | GB/s | flop/B "
-            "| bound us/step | binding | measured/bound |\n|" + "---|" * 12)
+    head = (
+        "| part | B | kFLOP/step | k transc./step | KB/step | us/step | GFLOP/s | GB/s | flop/B "
+        "| bound us/step | binding | measured/bound |\n|" + "---|" * 12
+    )
     lines = [head]
     for r in rows:  # timed-only rows leave the cost columns empty
         if "flops" not in r:
             lines.append(f"| {r['part']} | {r['B']} | | | | {r['us_per_step']:.2f} | | | | | | |")
             continue
-        lines.append(f"| {r['part']} | {r['B']} | {r['flops'] / 1e3:.1f} | {r['transcendentals'] / 1e3:.2f} "
-                     f"| {r['bytes accessed'] / 1e3:.1f} | {r['us_per_step']:.2f} | {r['gflops']:.1f} | {r['gbs']:.1f} "
-                     f"| {r['flop_per_byte']:.2f} | {r['bound_us']:.3f} | {r['binding']} "
-                     f"| {r['measured_over_bound']:.1f}x |")
+        lines.append(
+            f"| {r['part']} | {r['B']} | {r['flops'] / 1e3:.1f} | {r['transcendentals'] / 1e3:.2f} "
+            f"| {r['bytes accessed'] / 1e3:.1f} | {r['us_per_step']:.2f} | {r['gflops']:.1f} | {r['gbs']:.1f} "
+            f"| {r['flop_per_byte']:.2f} | {r['bound_us']:.3f} | {r['binding']} "
+            f"| {r['measured_over_bound']:.1f}x |"
+        )
     return "\n".join(lines)
 
 
@@ -287,31 +347,59 @@ def main(argv: list[str] | None = None) -> int:
     b, slots = (256, 10) if args.quick else (args.batch, 100)
     info = machine_info()
     m = measure_machine(args.quick)
-    print(f"machine: {m['matmul_gflops']:.0f} GFLOP/s FP32 matmul ({m['matmul_n']}^3), {m['bandwidth_gbs']:.1f} GB/s "
-          f"stream (read + write, {m['stream_mb']:.0f} MB), {m['transcendentals_per_s'] / 1e9:.2f} G exp/log per s, "
-          f"{m['sqrt_per_s'] / 1e9:.2f} G sqrt per s; load average {info['load_average_1_5_15min']}", flush=True)
+    print(
+        f"machine: {m['matmul_gflops']:.0f} GFLOP/s FP32 matmul ({m['matmul_n']}^3), {m['bandwidth_gbs']:.1f} GB/s "
+        f"stream (read + write, {m['stream_mb']:.0f} MB), {m['transcendentals_per_s'] / 1e9:.2f} G exp/log per s, "
+        f"{m['sqrt_per_s'] / 1e9:.2f} G sqrt per s; load average {info['load_average_1_5_15min']}",
+        flush=True,
+    )
     rows, check = env_rows(b, slots)
     rows += learner_rows(args.quick)
     print("compiled; timing every part round-robin", flush=True)
     time_jobs(rows)
     full, no_imitation, acting = (r["us_per_step"] for r in rows[-3:])
-    for part, v in (("  expert labels = chunk - without imitation", full - no_imitation),
-                    ("  learning = without imitation - rollout only", no_imitation - acting)):
+    for part, v in (
+        ("  expert labels = chunk - without imitation", full - no_imitation),
+        ("  learning = without imitation - rollout only", no_imitation - acting),
+    ):
         rows.append({"part": part, "B": rows[-1]["B"], "us_per_step": v, "note": "difference of the two above"})
     rows = [roofline(r, m) for r in rows]
-    print(f"\ncost_analysis and while loops: {check['treatment']} "
-          f"(flops ratio {check['slots'][0]} / {check['slots'][1]} slots = {check['flops_ratio_long_over_short']:.3f})")
+    print(
+        f"\ncost_analysis and while loops: {check['treatment']} "
+        f"(flops ratio {check['slots'][0]} / {check['slots'][1]} slots = {check['flops_ratio_long_over_short']:.3f})"
+    )
     print(f"load average now {[round(x, 2) for x in os.getloadavg()]}\n")
     print(markdown(rows) + "\n")
-    timed_rows = [{"env-steps/s": f"{1e6 / r['us_per_step']:,.0f}", "cpu/wall": f"{r['cpu_over_wall']:.2f}"}
-                  if "cpu_over_wall" in r else {} for r in rows]
+    timed_rows = [
+        {"env-steps/s": f"{1e6 / r['us_per_step']:,.0f}", "cpu/wall": f"{r['cpu_over_wall']:.2f}"}
+        if "cpu_over_wall" in r
+        else {}
+        for r in rows
+    ]
     cols = ["part", "env-steps/s", "cpu/wall", "flops bound us", "bytes bound us", "transcendentals bound us", "note"]
-    print_table([{**r, **t, **{f"{k} bound us": round(v, 3) for k, v in r.get("bounds_us", {}).items()}}
-                 for r, t in zip(rows, timed_rows, strict=True)], cols)
-    payload = {"benchmark": "roofline", "machine": info, "measured_machine": m, "scan_trip_count": check,
-               "setup": {"B": b, "slots_per_call": slots, "num_uavs": 5, "num_slots_m": 100, "trace": "grid10",
-                         "units": "per env-step (one slot of one env, N agents)"},
-               "load_average_after": [round(x, 2) for x in os.getloadavg()], "rows": rows}
+    print_table(
+        [
+            {**r, **t, **{f"{k} bound us": round(v, 3) for k, v in r.get("bounds_us", {}).items()}}
+            for r, t in zip(rows, timed_rows, strict=True)
+        ],
+        cols,
+    )
+    payload = {
+        "benchmark": "roofline",
+        "machine": info,
+        "measured_machine": m,
+        "scan_trip_count": check,
+        "setup": {
+            "B": b,
+            "slots_per_call": slots,
+            "num_uavs": 5,
+            "num_slots_m": 100,
+            "trace": "grid10",
+            "units": "per env-step (one slot of one env, N agents)",
+        },
+        "load_average_after": [round(x, 2) for x in os.getloadavg()],
+        "rows": rows,
+    }
     print(f"\nwrote {write_json(args.output, payload)}")
     return 0
 

@@ -37,8 +37,12 @@ LAYOUTS: dict[str, dict] = {
     "1dev": {"what": "1 device", "host_devices": 1, "shard": "none", "processes": 1},
     "2dev-env": {"what": "2 devices, envs sharded", "host_devices": 2, "shard": "env", "processes": 1},
     "2dev-seed": {"what": "2 devices, seeds sharded", "host_devices": 2, "shard": "seed", "processes": 1},
-    "2proc-env": {"what": "2 processes x 1 device, envs sharded (gloo)", "host_devices": 1, "shard": "env",
-                  "processes": 2},
+    "2proc-env": {
+        "what": "2 processes x 1 device, envs sharded (gloo)",
+        "host_devices": 1,
+        "shard": "env",
+        "processes": 2,
+    },
 }
 
 
@@ -55,12 +59,23 @@ def worker(args: argparse.Namespace) -> None:
     from jaxmec.experiment.experiment import Experiment
     from jaxmec.experiment.loop import jit_chunk
 
-    cfg = train_config({"scenario": args.scenario, "num_seeds": args.seeds, "ppo": {"num_envs": args.envs},
-                        "updates_per_chunk": args.chunk})
+    cfg = train_config(
+        {
+            "scenario": args.scenario,
+            "num_seeds": args.seeds,
+            "ppo": {"num_envs": args.envs},
+            "updates_per_chunk": args.chunk,
+        }
+    )
     exp = Experiment.build(cfg)
     algo, params, abstract = exp.algo, exp.env_params, exp.abstract_state
-    layout = distributed.make_layout(cfg.num_seeds, cfg.ppo.num_envs, args.shard,
-                                     None if args.shard != "none" else 1, distributed.env_shardable(abstract))
+    layout = distributed.make_layout(
+        cfg.num_seeds,
+        cfg.ppo.num_envs,
+        args.shard,
+        None if args.shard != "none" else 1,
+        distributed.env_shardable(abstract),
+    )
     shardings = None
     if layout.mesh is not None:
         shardings = distributed.state_shardings(abstract, layout)
@@ -80,12 +95,22 @@ def worker(args: argparse.Namespace) -> None:
     steps = cfg.updates_per_chunk * algo.steps_per_update * cfg.num_seeds
     med = float(np.median(times))
     if distributed.is_primary():
-        print("RESULT " + json.dumps({
-            "env_steps_per_s": steps / med, "env_steps_per_s_best": steps / min(times), "chunk_s_median": med,
-            "chunk_s": times, "first_call_s": first, "env_steps_per_chunk": steps,
-            "layout": layout.describe() if layout.mesh is not None else {"devices": 1},
-            "mean_mos_last_chunk": float(np.nanmean(np.asarray(m["mean_mos"]))),
-        }), flush=True)
+        print(
+            "RESULT "
+            + json.dumps(
+                {
+                    "env_steps_per_s": steps / med,
+                    "env_steps_per_s_best": steps / min(times),
+                    "chunk_s_median": med,
+                    "chunk_s": times,
+                    "first_call_s": first,
+                    "env_steps_per_chunk": steps,
+                    "layout": layout.describe() if layout.mesh is not None else {"devices": 1},
+                    "mean_mos_last_chunk": float(np.nanmean(np.asarray(m["mean_mos"]))),
+                }
+            ),
+            flush=True,
+        )
 
 
 def _free_port() -> int:
@@ -96,27 +121,52 @@ def _free_port() -> int:
 
 def run_layout(name: str, spec: dict, args: argparse.Namespace) -> dict:
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={spec['host_devices']}")
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={spec['host_devices']}"
     for k in ("JAXMEC_COORDINATOR", "JAXMEC_NUM_PROCESSES", "JAXMEC_PROCESS_ID"):
         env.pop(k, None)
-    base = [sys.executable, __file__, "--worker", "--shard", spec["shard"], "--envs", str(args.envs),
-            "--seeds", str(args.seeds), "--repeats", str(args.repeats), "--chunk", str(args.chunk),
-            "--scenario", args.scenario, "--processes", str(spec["processes"])]
+    base = [
+        sys.executable,
+        __file__,
+        "--worker",
+        "--shard",
+        spec["shard"],
+        "--envs",
+        str(args.envs),
+        "--seeds",
+        str(args.seeds),
+        "--repeats",
+        str(args.repeats),
+        "--chunk",
+        str(args.chunk),
+        "--scenario",
+        args.scenario,
+        "--processes",
+        str(spec["processes"]),
+    ]
     if spec["processes"] > 1:
         base += ["--coordinator", f"127.0.0.1:{_free_port()}"]
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    procs = [subprocess.Popen(base + ["--process-id", str(i)], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for i in range(spec["processes"])]
+    procs = [
+        subprocess.Popen(
+            base + ["--process-id", str(i)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for i in range(spec["processes"])
+    ]
     outs = [p.communicate(timeout=1800) for p in procs]
     for p, (_, err) in zip(procs, outs, strict=True):
         if p.returncode != 0:
             raise SystemExit(f"{name}: worker failed ({p.returncode}):\n{err[-3000:]}")
     line = next(x for x in outs[0][0].splitlines() if x.startswith("RESULT "))
-    res = json.loads(line[len("RESULT "):])
-    res.update(what=spec["what"], wall_s=time.perf_counter() - t0, host_devices_per_process=spec["host_devices"],
-               processes=spec["processes"], shard=spec["shard"],
-               load_average_1min_before_after=[round(load0[0], 2), round(os.getloadavg()[0], 2)])
+    res = json.loads(line[len("RESULT ") :])
+    res.update(
+        what=spec["what"],
+        wall_s=time.perf_counter() - t0,
+        host_devices_per_process=spec["host_devices"],
+        processes=spec["processes"],
+        shard=spec["shard"],
+        load_average_1min_before_after=[round(load0[0], 2), round(os.getloadavg()[0], 2)],
+    )
     return res
 
 
@@ -150,14 +200,24 @@ def main() -> None:
     print(f"\n{'layout':45s} {'env-steps/s':>12s} {'vs 1 device':>12s} {'first call s':>13s} {'load 1 min':>12s}")
     for name, r in results.items():
         rel = f"{r['env_steps_per_s'] / base:.2f}x" if base else "-"
-        print(f"{LAYOUTS[name]['what']:45s} {r['env_steps_per_s']:12,.0f} {rel:>12s} {r['first_call_s']:13.1f} "
-              f"{str(r['load_average_1min_before_after']):>12s}")
+        print(
+            f"{LAYOUTS[name]['what']:45s} {r['env_steps_per_s']:12,.0f} {rel:>12s} {r['first_call_s']:13.1f} "
+            f"{str(r['load_average_1min_before_after']):>12s}"
+        )
     out = {
         "what": "train env-steps/s of the runner's jitted chunk, same global batch, 1 vs 2 devices/processes",
-        "note": ("CPU only: the 2 forced host devices (or 2 processes) share the same cores, so this is the "
-                 "overhead of the partitioned program and its collectives, not a speed-up"),
-        "config": {"scenario": args.scenario, "num_envs": args.envs, "num_seeds": args.seeds,
-                   "updates_per_chunk": args.chunk, "repeats": args.repeats, "other": "TrainConfig defaults"},
+        "note": (
+            "CPU only: the 2 forced host devices (or 2 processes) share the same cores, so this is the "
+            "overhead of the partitioned program and its collectives, not a speed-up"
+        ),
+        "config": {
+            "scenario": args.scenario,
+            "num_envs": args.envs,
+            "num_seeds": args.seeds,
+            "updates_per_chunk": args.chunk,
+            "repeats": args.repeats,
+            "other": "TrainConfig defaults",
+        },
         "machine": machine_info(),
         "results": results,
     }

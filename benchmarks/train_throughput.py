@@ -75,8 +75,9 @@ def time_chunk(cfg: TrainConfig, repeats: int, devices: int | None = None) -> di
     exp = Experiment.build(cfg)
     algo, params = exp.algo, exp.env_params
     k = cfg.updates_per_chunk
-    layout = distributed.make_layout(cfg.num_seeds, cfg.ppo.num_envs, "auto", devices,
-                                     distributed.env_shardable(exp.abstract_state), quiet=True)
+    layout = distributed.make_layout(
+        cfg.num_seeds, cfg.ppo.num_envs, "auto", devices, distributed.env_shardable(exp.abstract_state), quiet=True
+    )
     shardings = None
     if layout.mesh is not None:
         shardings = distributed.state_shardings(exp.abstract_state, layout)
@@ -96,9 +97,17 @@ def time_chunk(cfg: TrainConfig, repeats: int, devices: int | None = None) -> di
         cpu.append(time.process_time() - c0)
     steps = k * algo.steps_per_update * cfg.num_seeds
     med = float(np.median(times))
-    return {"sps": steps / med, "chunk_s": med, "steps_per_chunk": steps, "updates_per_call": k,
-            "first_call_s": compile_s, "describe": algo.describe, "times_s": times, "cpu_s": cpu,
-            "layout": layout.describe() if layout.mesh is not None else {"devices": 1}}
+    return {
+        "sps": steps / med,
+        "chunk_s": med,
+        "steps_per_chunk": steps,
+        "updates_per_call": k,
+        "first_call_s": compile_s,
+        "describe": algo.describe,
+        "times_s": times,
+        "cpu_s": cpu,
+        "layout": layout.describe() if layout.mesh is not None else {"devices": 1},
+    }
 
 
 def python_loop_sps(cfg: TrainConfig, slots: int) -> float:
@@ -262,8 +271,20 @@ def torch_ppo(cfg: TrainConfig, updates: int, warmup: int = 1) -> dict[str, Any]
             if bool(boot.any()):
                 with torch.no_grad():
                     vfin = torch.where(boot[:, None], net(*to_t(fin))[1], 0.0)
-            for k, x in zip(bufs, (obs, a, lp, v, torch.from_numpy(np.array(r)), term_t,
-                                   term_t | torch.from_numpy(np.array(trunc, bool)), vfin), strict=True):
+            for k, x in zip(
+                bufs,
+                (
+                    obs,
+                    a,
+                    lp,
+                    v,
+                    torch.from_numpy(np.array(r)),
+                    term_t,
+                    term_t | torch.from_numpy(np.array(trunc, bool)),
+                    vfin,
+                ),
+                strict=True,
+            ):
                 bufs[k].append(x)
             obs = to_t(obs_j)
         with torch.no_grad():
@@ -290,7 +311,7 @@ def torch_ppo(cfg: TrainConfig, updates: int, warmup: int = 1) -> dict[str, Any]
         for _ in range(pc.update_epochs):
             perm = torch.randperm(b)
             for m in range(pc.num_minibatches):
-                idx = perm[m * mb_envs:(m + 1) * mb_envs]
+                idx = perm[m * mb_envs : (m + 1) * mb_envs]
                 logits, v = net(*(o[:, idx] for o in obs_s))
                 logp_all = torch.log_softmax(logits, -1)
                 logp = logp_all.gather(-1, act_s[:, idx, ..., None])[..., 0]
@@ -310,9 +331,15 @@ def torch_ppo(cfg: TrainConfig, updates: int, warmup: int = 1) -> dict[str, Any]
         t_roll += t1 - t0
         t_learn += t2 - t1
     steps = updates * b * t_len
-    return {"sps": steps / (t_roll + t_learn), "seeds": 1, "updates_timed": updates,
-            "rollout_s_per_env_step": t_roll / steps, "learning_s_per_env_step": t_learn / steps,
-            "parameters": int(sum(p.numel() for p in net.parameters())), "torch_threads": torch.get_num_threads()}
+    return {
+        "sps": steps / (t_roll + t_learn),
+        "seeds": 1,
+        "updates_timed": updates,
+        "rollout_s_per_env_step": t_roll / steps,
+        "learning_s_per_env_step": t_learn / steps,
+        "parameters": int(sum(p.numel() for p in net.parameters())),
+        "torch_threads": torch.get_num_threads(),
+    }
 
 
 def main() -> None:
@@ -328,12 +355,19 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="config overrides (KEY=VALUE)")
     args = ap.parse_args()
 
-    base = merge({"scenario": args.scenario, "num_seeds": args.seeds, "updates_per_chunk": args.chunk,
-                  "total_steps": 10**9}, parse_set(args.set))
+    base = merge(
+        {"scenario": args.scenario, "num_seeds": args.seeds, "updates_per_chunk": args.chunk, "total_steps": 10**9},
+        parse_set(args.set),
+    )
     cfg = train_config(base)
-    res: dict[str, Any] = {"command": " ".join(sys.argv), "machine": machine_info(), "config": config_dict(cfg),
-                           "versions": versions(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-                           "load_average_before": os.getloadavg()}
+    res: dict[str, Any] = {
+        "command": " ".join(sys.argv),
+        "machine": machine_info(),
+        "config": config_dict(cfg),
+        "versions": versions(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "load_average_before": os.getloadavg(),
+    }
     res["cpu_host_devices"] = CPU_DEVICES
     res["jitted"] = time_chunk(cfg, args.repeats)
     # Baseline in the same process: the same chunk as one single-device program.
@@ -380,15 +414,21 @@ def main() -> None:
     if res["torch_ppo"] is not None:
         tp = res["torch_ppo"]
         print(f"{'CleanRL-style PyTorch PPO, same net (1 seed)':<58}{tp['sps']:>14,.0f}")
-        print(f"{'  split rollout / learning (s per 1M env-steps)':<58}"
-              f"{tp['rollout_s_per_env_step'] * 1e6:>7.1f} / {tp['learning_s_per_env_step'] * 1e6:.1f}")
+        print(
+            f"{'  split rollout / learning (s per 1M env-steps)':<58}"
+            f"{tp['rollout_s_per_env_step'] * 1e6:>7.1f} / {tp['learning_s_per_env_step'] * 1e6:.1f}"
+        )
         print(f"{'  ratio jitted / torch':<58}{res['ratio_jitted_over_torch']:>13.1f}x")
     else:
         print(f"PyTorch row skipped: {res['torch_skipped']}")
-    print(f"paper run (5000 x 100 slots) per seed: {res['paper_run_minutes_per_seed']:.1f} min "
-          f"jitted, {res['paper_run_minutes_per_seed_python_loop']:.1f} min python loop")
-    print(f"jitted chunk CPU time / wall time: {cpu_ratio:.2f}; load average before {res['load_average_before']}, "
-          f"after {res['load_average_after']}; wrote {args.out}")
+    print(
+        f"paper run (5000 x 100 slots) per seed: {res['paper_run_minutes_per_seed']:.1f} min "
+        f"jitted, {res['paper_run_minutes_per_seed_python_loop']:.1f} min python loop"
+    )
+    print(
+        f"jitted chunk CPU time / wall time: {cpu_ratio:.2f}; load average before {res['load_average_before']}, "
+        f"after {res['load_average_after']}; wrote {args.out}"
+    )
 
 
 if __name__ == "__main__":

@@ -106,33 +106,50 @@ def compile_variants(lowered: Any, options: dict[str, dict[str, Any]]) -> dict[s
 def same_outputs(a: Any, b: Any) -> bool:
     """Whether two pytrees of arrays are equal bit for bit, NaN equal to NaN."""
     la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
-                                      for x, y in zip(la, lb, strict=True))
+    return len(la) == len(lb) and all(
+        np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True) for x, y in zip(la, lb, strict=True)
+    )
 
 
 def kernel_rows(repeats: int) -> list[dict[str, Any]]:
     """The ``kernels`` part: one row per (matmul, compile variant), and the large matmul's rate."""
     s, r, k, f = 2, 1000, 484, 32
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
-    x, g, w = (jax.random.normal(keys[0], (s, r, k)), jax.random.normal(keys[1], (s, r, f)),
-               jax.random.normal(keys[2], (s, k, f)))
+    x, g, w = (
+        jax.random.normal(keys[0], (s, r, k)),
+        jax.random.normal(keys[1], (s, r, f)),
+        jax.random.normal(keys[2], (s, k, f)),
+    )
     big = jax.random.normal(keys[0], (2048, 2048))
     peak_s = median_seconds(jax.jit(jnp.dot), (big, big), repeats)
     peak = 2 * 2048**3 / peak_s / 1e9
     rows = [{"part": "kernels", "case": "2048^3 matmul (defaults)", "us": peak_s * 1e6, "gflop_s": peak}]
-    fns = {"forward x w": lambda x, g, w: jnp.einsum("srk,skf->srf", x, w),
-           "input gradient g w^T": lambda x, g, w: jnp.einsum("srf,skf->srk", g, w),
-           "weight gradient x^T g": lambda x, g, w: jnp.einsum("srk,srf->skf", x, g)}
+    fns = {
+        "forward x w": lambda x, g, w: jnp.einsum("srk,skf->srf", x, w),
+        "input gradient g w^T": lambda x, g, w: jnp.einsum("srf,skf->srk", g, w),
+        "weight gradient x^T g": lambda x, g, w: jnp.einsum("srk,srf->skf", x, g),
+    }
     for name, fn in fns.items():
         variants = compile_variants(jax.jit(fn).lower(x, g, w), KERNEL_OPTIONS)
         ref = variants["defaults"](x, g, w)
         for label, c in variants.items():
             sec = median_seconds(c, (x, g, w), repeats)
             gf = 2 * s * r * k * f / sec / 1e9
-            rows.append({"part": "kernels", "case": f"{name} ({label})", "us": sec * 1e6, "gflop_s": gf,
-                         "share_of_2048_matmul": gf / peak, "bit_identical_to_defaults": same_outputs(c(x, g, w), ref)})
-            print(f"kernels  {name:<24} {label:<20} {sec * 1e6:8.1f} us  {gf:6.1f} GFLOP/s ({gf / peak:.0%} of the "
-                  f"2048^3 matmul's {peak:.0f})", flush=True)
+            rows.append(
+                {
+                    "part": "kernels",
+                    "case": f"{name} ({label})",
+                    "us": sec * 1e6,
+                    "gflop_s": gf,
+                    "share_of_2048_matmul": gf / peak,
+                    "bit_identical_to_defaults": same_outputs(c(x, g, w), ref),
+                }
+            )
+            print(
+                f"kernels  {name:<24} {label:<20} {sec * 1e6:8.1f} us  {gf:6.1f} GFLOP/s ({gf / peak:.0%} of the "
+                f"2048^3 matmul's {peak:.0f})",
+                flush=True,
+            )
     return rows
 
 
@@ -141,8 +158,7 @@ def env_rows(batch: int, rounds: int) -> list[dict[str, Any]]:
     bank = slice_slots(load(default_trace_path("grid10")), 100)
     env = UAVMecEnv(EnvConfig(num_uavs=5, episode_slots=100), bank)
     params = env.default_params()
-    variants = compile_variants(jax.jit(rollout_fn(env, params, batch, True)).lower(jax.random.PRNGKey(0)),
-                                ENV_OPTIONS)
+    variants = compile_variants(jax.jit(rollout_fn(env, params, batch, True)).lower(jax.random.PRNGKey(0)), ENV_OPTIONS)
     ref = variants["defaults"](jax.random.PRNGKey(5))
     secs: dict[str, list[float]] = {k: [] for k in variants}
     for i in range(rounds):
@@ -152,11 +168,21 @@ def env_rows(batch: int, rounds: int) -> list[dict[str, Any]]:
     rows = []
     for label, s in secs.items():
         med = statistics.median(s)
-        rows.append({"part": "env options", "case": label, "sps_median": batch * 100 / med,
-                     "sps_rounds": [batch * 100 / x for x in s], "x_vs_defaults": base / med,
-                     "bit_identical_to_defaults": same_outputs(variants[label](jax.random.PRNGKey(5)), ref)})
-        print(f"env      {label:<28} {rows[-1]['sps_median']:>10,.0f} env-steps/s  x{base / med:.2f}  "
-              f"same outputs: {rows[-1]['bit_identical_to_defaults']}", flush=True)
+        rows.append(
+            {
+                "part": "env options",
+                "case": label,
+                "sps_median": batch * 100 / med,
+                "sps_rounds": [batch * 100 / x for x in s],
+                "x_vs_defaults": base / med,
+                "bit_identical_to_defaults": same_outputs(variants[label](jax.random.PRNGKey(5)), ref),
+            }
+        )
+        print(
+            f"env      {label:<28} {rows[-1]['sps_median']:>10,.0f} env-steps/s  x{base / med:.2f}  "
+            f"same outputs: {rows[-1]['bit_identical_to_defaults']}",
+            flush=True,
+        )
     return rows
 
 
@@ -167,8 +193,9 @@ def training_chunk(k: int, options: dict[str, Any] | None = None) -> tuple[Any, 
     nineteenth round; ``None`` when ``options`` are given)."""
     cfg = train_config({"scenario": "grid10", "updates_per_chunk": k})
     exp = Experiment.build(cfg)
-    layout = devices.make_layout(cfg.num_seeds, cfg.ppo.num_envs, "auto", None,
-                                 devices.env_shardable(exp.abstract_state), quiet=True)
+    layout = devices.make_layout(
+        cfg.num_seeds, cfg.ppo.num_envs, "auto", None, devices.env_shardable(exp.abstract_state), quiet=True
+    )
     if layout.mesh is None or layout.env_shards != 1:
         raise SystemExit(f"seed reductions: needs seeds sharded over >= 2 host devices, got {layout.describe()}")
     shardings = devices.state_shardings(exp.abstract_state, layout)
@@ -179,8 +206,11 @@ def training_chunk(k: int, options: dict[str, Any] | None = None) -> tuple[Any, 
     if options is not None:
         return shipped.compile(compiler_options=options) if options else shipped.compile(), None, state, params, steps
     rep = devices.replicated(layout)
-    spmd = jax.jit(jax.vmap(exp.algo.make_chunk(k), in_axes=(0, None), axis_name=SEED_AXIS),
-                   in_shardings=(shardings, rep), out_shardings=(shardings, rep))
+    spmd = jax.jit(
+        jax.vmap(exp.algo.make_chunk(k), in_axes=(0, None), axis_name=SEED_AXIS),
+        in_shardings=(shardings, rep),
+        out_shardings=(shardings, rep),
+    )
     return shipped.compile(), spmd.lower(state, params).compile(), state, params, steps
 
 
@@ -209,11 +239,21 @@ def train_option_rows(rounds: int) -> list[dict[str, Any]]:
         med = statistics.median(s)
         v = variants[label]
         same = same_outputs(chained(v[0], v[2], v[3]), ref)
-        rows.append({"part": "train options", "case": label, "sps_median": steps / med,
-                     "sps_rounds": [steps / x for x in s], "x_vs_defaults": base / med,
-                     "bit_identical_after_2_chunks": same})
-        print(f"train    {label:<28} {steps / med:>10,.0f} env-steps/s  x{base / med:.2f}  same state and metrics: "
-              f"{same}", flush=True)
+        rows.append(
+            {
+                "part": "train options",
+                "case": label,
+                "sps_median": steps / med,
+                "sps_rounds": [steps / x for x in s],
+                "x_vs_defaults": base / med,
+                "bit_identical_after_2_chunks": same,
+            }
+        )
+        print(
+            f"train    {label:<28} {steps / med:>10,.0f} env-steps/s  x{base / med:.2f}  same state and metrics: "
+            f"{same}",
+            flush=True,
+        )
     return rows
 
 
@@ -231,11 +271,22 @@ def seed_rows(rounds: int) -> list[dict[str, Any]]:
     rows = []
     for (label, s), n_ar in zip(secs.items(), collectives, strict=True):
         med = statistics.median(s)
-        rows.append({"part": "seed reductions", "case": label, "sps_median": steps / med,
-                     "sps_rounds": [steps / x for x in s], "x_vs_spmd": base / med, "all_reduce_ops_in_hlo": n_ar,
-                     "bit_identical_after_2_chunks": same})
-        print(f"seeds    {label:<28} {steps / med:>10,.0f} env-steps/s  x{base / med:.2f}  all-reduce ops {n_ar}  "
-              f"same state and metrics: {same}", flush=True)
+        rows.append(
+            {
+                "part": "seed reductions",
+                "case": label,
+                "sps_median": steps / med,
+                "sps_rounds": [steps / x for x in s],
+                "x_vs_spmd": base / med,
+                "all_reduce_ops_in_hlo": n_ar,
+                "bit_identical_after_2_chunks": same,
+            }
+        )
+        print(
+            f"seeds    {label:<28} {steps / med:>10,.0f} env-steps/s  x{base / med:.2f}  all-reduce ops {n_ar}  "
+            f"same state and metrics: {same}",
+            flush=True,
+        )
     return rows
 
 
@@ -267,17 +318,39 @@ def census_rows() -> list[dict[str, Any]]:
         names[c] = name
     total_us = sum(dur.values())
     n_events = sum(count.values())
-    rows = [{"part": "census", "case": "all leaf ops (both devices)", "events": n_events, "events_under_5_us": short,
-             "op_seconds": total_us / 1e6}]
-    print(f"census   {n_events:,} op events in one chunk ({short / n_events:.0%} under 5 us), "
-          f"{total_us / 1e6:.2f} op-seconds on both devices", flush=True)
+    rows = [
+        {
+            "part": "census",
+            "case": "all leaf ops (both devices)",
+            "events": n_events,
+            "events_under_5_us": short,
+            "op_seconds": total_us / 1e6,
+        }
+    ]
+    print(
+        f"census   {n_events:,} op events in one chunk ({short / n_events:.0%} under 5 us), "
+        f"{total_us / 1e6:.2f} op-seconds on both devices",
+        flush=True,
+    )
     for runs, (ops, ev, us) in sorted(groups.items(), key=lambda kv: -kv[1][2])[:8]:
         only = names[runs] if ops == 1 else None  # a group of one op: name it (e.g. a collective's rendezvous)
-        rows.append({"part": "census", "case": f"ops run {runs} times per chunk", "distinct_ops": ops, "events": ev,
-                     "op_seconds": us / 1e6, "share_of_op_time": us / total_us, "us_per_event": us / ev,
-                     "op": only})
-        print(f"census   run {runs:>5}x per chunk: {ops:>4} ops, {us / total_us:5.1%} of op time, "
-              f"{us / ev:7.1f} us per event{'  (' + only + ')' if only else ''}", flush=True)
+        rows.append(
+            {
+                "part": "census",
+                "case": f"ops run {runs} times per chunk",
+                "distinct_ops": ops,
+                "events": ev,
+                "op_seconds": us / 1e6,
+                "share_of_op_time": us / total_us,
+                "us_per_event": us / ev,
+                "op": only,
+            }
+        )
+        print(
+            f"census   run {runs:>5}x per chunk: {ops:>4} ops, {us / total_us:5.1%} of op time, "
+            f"{us / ev:7.1f} us per event{'  (' + only + ')' if only else ''}",
+            flush=True,
+        )
     return rows
 
 
@@ -304,9 +377,18 @@ def main() -> None:
         rows += seed_rows(args.rounds)
     if "census" in parts:
         rows += census_rows()
-    out = write_json(args.out, {"benchmark": "xla_cpu_limits", "command": " ".join(sys.argv), "rows": rows,
-                                "rounds": args.rounds, "machine": machine_info(), "load_average_before": load_before,
-                                "load_average_after": os.getloadavg()})
+    out = write_json(
+        args.out,
+        {
+            "benchmark": "xla_cpu_limits",
+            "command": " ".join(sys.argv),
+            "rows": rows,
+            "rounds": args.rounds,
+            "machine": machine_info(),
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+        },
+    )
     print(f"wrote {out}")
 
 

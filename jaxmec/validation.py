@@ -48,8 +48,9 @@ def setting(
     element of a tuple of numbers. ``choices``: the allowed values (strings). ``odd``: an
     odd integer. ``factory``: a default factory instead of ``default``.
     """
-    meta = {_META_KEY: {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": tuple(choices) if choices else None,
-                        "odd": odd}}
+    meta = {
+        _META_KEY: {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": tuple(choices) if choices else None, "odd": odd}
+    }
     if factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)

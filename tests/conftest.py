@@ -54,14 +54,23 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs",
-                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+    jax.config.update(
+        "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+    )
 
 
 #: Modules whose tests run whole `jaxmec` jobs (tens of seconds to 2 minutes each, measured with
 #: `python -m pytest --durations=40`), scheduled first (see pytest_collection_modifyitems).
-LONG_MODULES = ("test_reproduce.py", "test_distributed.py", "test_ray_backend.py", "test_faults.py",
-                "test_extend.py", "test_programs.py", "test_eval_scenario.py", "test_multimap.py")
+LONG_MODULES = (
+    "test_reproduce.py",
+    "test_distributed.py",
+    "test_ray_backend.py",
+    "test_faults.py",
+    "test_extend.py",
+    "test_programs.py",
+    "test_eval_scenario.py",
+    "test_multimap.py",
+)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -22,12 +22,35 @@ def netgenerate(out: Path, *args: str) -> Path:
 def generated_nets(d: Path) -> dict[str, Path]:
     """Generated networks in ``d``: spider (~450 m), rand of two sizes (~450 m, ~800 m), a 3 x 3 grid."""
     return {
-        "spider": netgenerate(d / "spider.net.xml", "--spider", "--spider.arm-number", "5",
-                              "--spider.circle-number", "3", "--spider.space-radius", "80"),
-        "rand_small": netgenerate(d / "rand_small.net.xml", "--rand", "--rand.iterations", "30",
-                                  "--rand.min-distance", "60", "--rand.max-distance", "120"),
-        "rand_large": netgenerate(d / "rand_large.net.xml", "--rand", "--rand.iterations", "60",
-                                  "--rand.min-distance", "60", "--rand.max-distance", "120"),
-        "grid": netgenerate(d / "grid.net.xml", "--grid", "--grid.number", "3",
-                            "--grid.length", "100"),
+        "spider": netgenerate(
+            d / "spider.net.xml",
+            "--spider",
+            "--spider.arm-number",
+            "5",
+            "--spider.circle-number",
+            "3",
+            "--spider.space-radius",
+            "80",
+        ),
+        "rand_small": netgenerate(
+            d / "rand_small.net.xml",
+            "--rand",
+            "--rand.iterations",
+            "30",
+            "--rand.min-distance",
+            "60",
+            "--rand.max-distance",
+            "120",
+        ),
+        "rand_large": netgenerate(
+            d / "rand_large.net.xml",
+            "--rand",
+            "--rand.iterations",
+            "60",
+            "--rand.min-distance",
+            "60",
+            "--rand.max-distance",
+            "120",
+        ),
+        "grid": netgenerate(d / "grid.net.xml", "--grid", "--grid.number", "3", "--grid.length", "100"),
     }

@@ -32,25 +32,38 @@ def static_trace(num_frames: int = 40) -> TraceBank:
     pos = np.broadcast_to(xy, (1, num_frames, m, 2)).copy()
     present = np.ones((1, num_frames, m), bool)
     return TraceBank(
-        positions=pos, present=present, speeds=np.zeros((1, num_frames, m), np.float32),
+        positions=pos,
+        present=present,
+        speeds=np.zeros((1, num_frames, m), np.float32),
         vehicle_ids=np.broadcast_to(np.arange(m, dtype=np.int32), (1, num_frames, m)).copy(),
         block_density=np.zeros((1, num_frames, 1), np.float32),
         block_centres=np.array([[AREA / 2, AREA / 2]], np.float32),
-        block_lane_length=np.array([400.0], np.float32), overflow=np.zeros((1,), np.int32),
-        area=np.array([AREA, AREA], np.float32), bs_position=np.array([AREA / 2, AREA / 2], np.float32),
-        road_segments=np.zeros((1, 2, 2), np.float32), dt_s=10.0,
+        block_lane_length=np.array([400.0], np.float32),
+        overflow=np.zeros((1,), np.int32),
+        area=np.array([AREA, AREA], np.float32),
+        bs_position=np.array([AREA / 2, AREA / 2], np.float32),
+        road_segments=np.zeros((1, 2, 2), np.float32),
+        dt_s=10.0,
         meta_json=json.dumps({"schema_version": SCHEMA_VERSION, "scenario": "static-test"}),
     )
 
 
 def static_env(n: int, **kw) -> tuple[UAVMecEnv, object]:
-    cfg = dict(num_uavs=n, lattice_xy=(4, 4), num_altitudes=1, raster_size=4, window_size=3, global_size=2,
-               episode_slots=12, reward="mos", deployment="random")
+    cfg = dict(
+        num_uavs=n,
+        lattice_xy=(4, 4),
+        num_altitudes=1,
+        raster_size=4,
+        window_size=3,
+        global_size=2,
+        episode_slots=12,
+        reward="mos",
+        deployment="random",
+    )
     cfg.update(kw)
     tr = static_trace()
     env = UAVMecEnv(EnvConfig(**cfg), tr)
-    params = make_params(tr, num_altitudes=1, altitudes_m=(100.0,), bs_position_m=(10.0, 10.0),
-                         coverage_radius_m=150.0)
+    params = make_params(tr, num_altitudes=1, altitudes_m=(100.0,), bs_position_m=(10.0, 10.0), coverage_radius_m=150.0)
     return env, params
 
 
@@ -60,6 +73,7 @@ TOTAL_FNS_CACHE: dict = {}
 def all_totals(env, params, cells_batch) -> np.ndarray:
     """Total MOS ``[K]`` of frame 1 for each configuration ``cells_batch [K, N, 3]`` (one jitted vmap per env)."""
     if id(env) not in TOTAL_FNS_CACHE:
+
         def total(c, p):
             return physics.simulate_slot(env.config, jax.random.PRNGKey(0), c, 0, 1, p).metrics["total_mos"]
 

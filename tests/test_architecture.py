@@ -16,7 +16,8 @@ PACKAGE = ROOT / "jaxmec"
 LAZY_IMPORTS_OK = ("commands",)
 #: Public API of ``NamedTuple`` (underscored so as not to clash with field names).
 NAMEDTUPLE_API = {"_fields", "_asdict", "_replace", "_make", "_field_defaults"}
-MAX_LINES = 400
+#: Lines per module, counted on ruff-formatted code (``ruff format --check`` runs in CI).
+MAX_LINES = 500
 
 
 def _modules() -> list[Path]:
@@ -80,8 +81,14 @@ def _private_uses(path: Path) -> list[str]:
                         out.append(f"{path.name}:{node.lineno} imports {a.name}")
                     aliases[a.asname or a.name.split(".")[0]] = a.name
     for node in ast.walk(tree):
-        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
-                and node.attr.startswith("_") and not node.attr.startswith("__") and node.attr not in NAMEDTUPLE_API):
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in aliases
+            and node.attr.startswith("_")
+            and not node.attr.startswith("__")
+            and node.attr not in NAMEDTUPLE_API
+        ):
             out.append(f"{path.name}:{node.lineno} uses {aliases[node.value.id]}.{node.attr}")
     return out
 
@@ -93,7 +100,7 @@ def test_no_module_uses_another_modules_private_names(where: str) -> None:
     assert not found, found
 
 
-def test_no_module_over_400_lines() -> None:
+def test_no_module_over_max_lines() -> None:
     long = {str(p.relative_to(ROOT)): n for p in _modules() if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert not long, long
 

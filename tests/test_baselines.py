@@ -142,8 +142,10 @@ def test_every_algorithm_reports_its_metrics_and_compiles_once(scene2, ran):
         assert a.shape == (env.num_agents,) and a.dtype == jnp.int32
         assert bool(obs.action_mask[jnp.arange(env.num_agents), a].all())
         if name in ("qlearning", "om-qlearning"):  # the learners read the observation alone
-            assert np.array_equal(np.asarray(a), np.asarray(jax.jit(algo.policy)(
-                algo.policy_params(state), obs, None, None, jax.random.PRNGKey(1))))
+            assert np.array_equal(
+                np.asarray(a),
+                np.asarray(jax.jit(algo.policy)(algo.policy_params(state), obs, None, None, jax.random.PRNGKey(1))),
+            )
             assert "td_error" in algo.loss_names
 
 
@@ -154,7 +156,8 @@ def test_random_is_legal_and_static_never_moves(scene2, ran):
     # Random from the corners never picks a move off the lattice, and uses every legal one.
     obs, es = jax.jit(env.reset_to)(jax.random.PRNGKey(0), jnp.array([[0, 0, 0], [3, 3, 0]]), 0, 0, params)
     acts = jax.jit(jax.vmap(lambda k: policies.random_policy(None, obs, es, params, k)))(
-        jax.random.split(jax.random.PRNGKey(1), 500))
+        jax.random.split(jax.random.PRNGKey(1), 500)
+    )
     assert bool(jnp.take_along_axis(obs.action_mask[None], acts[..., None], -1).all())
     assert len(np.unique(np.asarray(acts[:, 0]))) == 4  # stay + the 3 moves into the lattice
     # Static is always "stay".

@@ -206,23 +206,16 @@ def test_bs_rates_hand_computed(m):
     )
 
 
-
 @pytest.mark.parametrize("los_model", LOS_MODELS)
 def test_random_scene_matches_reference(los_model):
     rng = case_rng("scene" + los_model)
     veh = as_f32(rng.uniform(0.0, 2000.0, (200, 2)))
     present = rng.random(200) < 0.8
-    uav = as_f32(
-        np.column_stack(
-            [rng.uniform(0, 2000, 5), rng.uniform(0, 2000, 5), [50.0, 100, 150, 200, 300]]
-        )
-    )
+    uav = as_f32(np.column_stack([rng.uniform(0, 2000, 5), rng.uniform(0, 2000, 5), [50.0, 100, 150, 200, 300]]))
     uav[0, :2] = veh[0]  # exactly above a vehicle
     scene_jax = jax.jit(functools.partial(scene_metrics, C, jnp, los_model=los_model))
     got, mos_j = scene_jax(jnp.asarray(uav), jnp.asarray(veh), jnp.asarray(present))
-    want, mos_n = scene_metrics(
-        R, np, uav.astype(np.float64), veh.astype(np.float64), present, los_model
-    )
+    want, mos_n = scene_metrics(R, np, uav.astype(np.float64), veh.astype(np.float64), present, los_model)
     assert_close(mos_j, mos_n, rtol=1e-4, atol=1e-5)
     for name in SLOT_FIELDS:
         assert_close(getattr(got, name), want[name], rtol=1e-4, atol=1e-5)

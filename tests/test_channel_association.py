@@ -45,9 +45,9 @@ def test_association_properties(data, aps, vehicles, threshold):
         ),
         dtype=np.float32,
     ).reshape(aps, vehicles)
-    eligible = np.array(
-        data.draw(st.lists(st.booleans(), min_size=aps * vehicles, max_size=aps * vehicles))
-    ).reshape(aps, vehicles)
+    eligible = np.array(data.draw(st.lists(st.booleans(), min_size=aps * vehicles, max_size=aps * vehicles))).reshape(
+        aps, vehicles
+    )
     # Pad to a fixed [5, 6] shape (padding is ineligible) so that one compile serves all.
     snr_pad = np.zeros((5, 6), np.float32)
     snr_pad[:aps, :vehicles] = snr

@@ -100,9 +100,7 @@ ARG_BUILDERS = {
     "slot_metrics": lambda g, s: (
         _u(g, (*s, 7), 1, 4.5),
         g.random((*s, 7)) < 0.7,
-        as_f32(
-            np.eye(4, 7)[g.integers(0, 4, (*s, 7))].swapaxes(-1, -2) * (g.random((*s, 1, 7)) < 0.8)
-        ),
+        as_f32(np.eye(4, 7)[g.integers(0, 4, (*s, 7))].swapaxes(-1, -2) * (g.random((*s, 1, 7)) < 0.8)),
     ),
 }
 
@@ -144,8 +142,6 @@ def test_jit_vmap_broadcast(name):
     for form in ("jit", "vmap", "vmap2"):
         _assert_tree_close(out[form], eager)
     want = out["broadcast_vmap"]
-    got = jax.tree.map(
-        lambda g, w: np.broadcast_to(np.asarray(g), np.shape(w)), out["broadcast"], want
-    )
+    got = jax.tree.map(lambda g, w: np.broadcast_to(np.asarray(g), np.shape(w)), out["broadcast"], want)
     _assert_tree_close(got, want)
     _assert_tree_close(out["single"], jax.tree.map(lambda x: x[1, 2], eager))

@@ -93,9 +93,7 @@ def test_p_los_monotone_on_dense_grid(los_model):
 
 
 @HYP_SETTINGS
-@given(
-    los_model=st.sampled_from(LOS_MODELS), theta=st.floats(0.0, 90.0), d1=distances, d2=distances
-)
+@given(los_model=st.sampled_from(LOS_MODELS), theta=st.floats(0.0, 90.0), d1=distances, d2=distances)
 def test_air_to_ground_gain_decreasing_in_distance(los_model, theta, d1, d2):
     lo, hi = sorted((d1, d2))
     p_los, mu_los, mu_nlos = los_parameters(C, theta, los_model)

@@ -34,8 +34,6 @@ from jaxmec.sim.reference import channel_np as R
 N_RANDOM = 4096
 
 
-
-
 def _geometry(rng, n=N_RANDOM):
     horizontal = rng.uniform(0.0, 2000.0, n)
     horizontal[:16] = 0.0
@@ -158,9 +156,7 @@ def test_random_outage():
     snr = as_f32(10 ** rng.uniform(-3.0, 3.0, N_RANDOM))
     snr[:64] = 1.0  # exactly at the threshold: carries
     snr[64:128] = np.nextafter(np.float32(1.0), np.float32(0.0))  # just below: outage
-    np.testing.assert_array_equal(
-        as_f64(C.apply_outage(rate, snr, GAMMA_TH)), R.apply_outage(rate, snr, GAMMA_TH)
-    )
+    np.testing.assert_array_equal(as_f64(C.apply_outage(rate, snr, GAMMA_TH)), R.apply_outage(rate, snr, GAMMA_TH))
 
 
 def _random_rates(rng, n=N_RANDOM):

@@ -76,13 +76,15 @@ def test_al_hourani_optimal_elevation_matches_paper(preset):
 
 
 def test_al_hourani_optimal_elevation_vectorised_and_jitted():
-    a, b, eta_los, eta_nlos = (jnp.asarray(col, jnp.float32) for col in zip(*C.AL_HOURANI_PRESETS.values(),
-                                                                              strict=True))
+    a, b, eta_los, eta_nlos = (
+        jnp.asarray(col, jnp.float32) for col in zip(*C.AL_HOURANI_PRESETS.values(), strict=True)
+    )
     got = np.asarray(jax.jit(C.al_hourani_optimal_elevation_deg)(a, b, eta_los, eta_nlos))
     np.testing.assert_allclose(got, [PUBLISHED_OPTIMAL_DEG[p] for p in PRESETS], atol=0.05)
     # Only eta_NLoS - eta_LoS matters: shift both by 7 dB.
-    np.testing.assert_allclose(np.asarray(C.al_hourani_optimal_elevation_deg(a, b, eta_los + 7, eta_nlos + 7)),
-                               got, atol=1e-3)
+    np.testing.assert_allclose(
+        np.asarray(C.al_hourani_optimal_elevation_deg(a, b, eta_los + 7, eta_nlos + 7)), got, atol=1e-3
+    )
     # No NLoS penalty: the widest circle is at grazing elevation.
     assert float(C.al_hourani_optimal_elevation_deg(9.61, 0.16, 20.0, 20.0)) < 0.3
 
@@ -95,7 +97,8 @@ def test_linear_average_does_not_give_the_papers_angles():
         a, b, eta_los, eta_nlos = C.AL_HOURANI_PRESETS[preset]
         p = R.los_probability_al_hourani(theta, a, b)
         f_lin = 20 * np.log10(np.cos(np.radians(theta))) - 10 * np.log10(
-            p * 10 ** (eta_los / 10) + (1 - p) * 10 ** (eta_nlos / 10))
+            p * 10 ** (eta_los / 10) + (1 - p) * 10 ** (eta_nlos / 10)
+        )
         assert abs(theta[np.argmax(f_lin)] - PUBLISHED_OPTIMAL_DEG[preset]) > 5.0
 
 
@@ -218,10 +221,10 @@ def test_tr36777_branch_edges(m):
     # formula (valid for 10 < h <= 100 m) reads 5 m as 10 m; UMi-AV reads 500 m as 300 m, RMa-AV 1 m as 10 m.
     assert_close(m.tr36777_los_probability(300.0, 5.0, "uma"), m.tr36777_los_probability(300.0, 22.5, "uma"))
     for low, high, scenario in ((5.0, 10.0, "uma"), (500.0, 300.0, "umi"), (1.0, 10.0, "rma")):
-        assert_close(m.tr36777_los_probability(300.0, low, scenario),
-                     m.tr36777_los_probability(300.0, high, scenario))
-        assert_close(m.tr36777_gain(300.0, 320.0, low, 2e9, scenario),
-                     m.tr36777_gain(300.0, 320.0, high, 2e9, scenario))
+        assert_close(m.tr36777_los_probability(300.0, low, scenario), m.tr36777_los_probability(300.0, high, scenario))
+        assert_close(
+            m.tr36777_gain(300.0, 320.0, low, 2e9, scenario), m.tr36777_gain(300.0, 320.0, high, 2e9, scenario)
+        )
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -233,14 +236,22 @@ def test_tr36777_matches_reference_on_random_inputs(scenario):
     d2d[:16] = 0.0
     d3d = as_f32(np.hypot(d2d, h - H_VEH))
     carrier = as_f32(rng.uniform(0.7e9, 6e9, n))
-    assert_close(C.tr36777_los_probability(d2d, h, scenario), R.tr36777_los_probability(d2d, h, scenario),
-                 rtol=1e-5, atol=1e-6)
-    assert_close(C.tr36777_los_path_loss_db(d3d, h, carrier, scenario),
-                 R.tr36777_los_path_loss_db(d3d, h, carrier, scenario), rtol=1e-5)
-    assert_close(C.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario),
-                 R.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario), rtol=1e-5)
-    assert_close(C.tr36777_gain(d2d, d3d, h, carrier, scenario), R.tr36777_gain(d2d, d3d, h, carrier, scenario),
-                 rtol=2e-4)
+    assert_close(
+        C.tr36777_los_probability(d2d, h, scenario), R.tr36777_los_probability(d2d, h, scenario), rtol=1e-5, atol=1e-6
+    )
+    assert_close(
+        C.tr36777_los_path_loss_db(d3d, h, carrier, scenario),
+        R.tr36777_los_path_loss_db(d3d, h, carrier, scenario),
+        rtol=1e-5,
+    )
+    assert_close(
+        C.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario),
+        R.tr36777_nlos_path_loss_db(d3d, h, carrier, scenario),
+        rtol=1e-5,
+    )
+    assert_close(
+        C.tr36777_gain(d2d, d3d, h, carrier, scenario), R.tr36777_gain(d2d, d3d, h, carrier, scenario), rtol=2e-4
+    )
 
 
 @pytest.mark.parametrize("preset", PRESETS)
@@ -250,10 +261,14 @@ def test_al_hourani_matches_reference_on_random_inputs(preset):
     theta = as_f32(rng.uniform(0.0, 90.0, 4096))
     carrier = as_f32(rng.uniform(0.7e9, 6e9, 4096))
     params = C.AL_HOURANI_PRESETS[preset]
-    assert_close(C.al_hourani_path_loss_db(d, theta, *params, carrier),
-                 R.al_hourani_path_loss_db(d, theta, *params, carrier), rtol=1e-6)
-    assert_close(C.al_hourani_gain(d, theta, *params, carrier), R.al_hourani_gain(d, theta, *params, carrier),
-                 rtol=1e-4)
+    assert_close(
+        C.al_hourani_path_loss_db(d, theta, *params, carrier),
+        R.al_hourani_path_loss_db(d, theta, *params, carrier),
+        rtol=1e-6,
+    )
+    assert_close(
+        C.al_hourani_gain(d, theta, *params, carrier), R.al_hourani_gain(d, theta, *params, carrier), rtol=1e-4
+    )
 
 
 def test_scenario_name_is_checked():
@@ -283,8 +298,9 @@ def test_liu_gain_unchanged(m, horizontal, height):
     p = min(0.36 * theta**0.21, 1.0)
     k0 = (4 * math.pi * 2e9 / 299_792_458.0) ** 2
     want = 1.0 / (k0 * d**2 * (p * 10**0.3 + (1 - p) * 10**2.3))
-    got = m.air_to_ground_gain(m.distance_3d(horizontal, height), m.los_probability_liu(m.elevation_deg(horizontal,
-                                                                                                        height)))
+    got = m.air_to_ground_gain(
+        m.distance_3d(horizontal, height), m.los_probability_liu(m.elevation_deg(horizontal, height))
+    )
     assert_close(got, want, rtol=2e-4)
 
 

@@ -42,8 +42,7 @@ def test_al_hourani_p_los_monotone_in_elevation(preset, t1, t2):
 
 
 @HYP_SETTINGS
-@given(scenario=st.sampled_from(SCENARIOS), h=st.floats(1.0, 400.0), t1=st.floats(0.5, 90.0),
-       t2=st.floats(0.5, 90.0))
+@given(scenario=st.sampled_from(SCENARIOS), h=st.floats(1.0, 400.0), t1=st.floats(0.5, 90.0), t2=st.floats(0.5, 90.0))
 def test_tr36777_p_los_monotone_in_elevation(scenario, h, t1, t2):
     # At a fixed UAV height a higher elevation is a shorter horizontal distance.
     lo, hi = sorted((t1, t2))
@@ -52,16 +51,21 @@ def test_tr36777_p_los_monotone_in_elevation(scenario, h, t1, t2):
 
 
 @HYP_SETTINGS
-@given(scenario=st.sampled_from(SCENARIOS), d2d=st.floats(0.0, 8000.0), h1=st.floats(1.0, 400.0),
-       h2=st.floats(1.0, 400.0))
+@given(
+    scenario=st.sampled_from(SCENARIOS), d2d=st.floats(0.0, 8000.0), h1=st.floats(1.0, 400.0), h2=st.floats(1.0, 400.0)
+)
 def test_tr36777_p_los_non_decreasing_in_height(scenario, d2d, h1, h2):
     lo, hi = sorted((h1, h2))
     assert float(_tr_p[scenario](d2d, lo)) <= float(_tr_p[scenario](d2d, hi)) + 1e-6
 
 
 @HYP_SETTINGS
-@given(model=st.sampled_from(["al-hourani/" + p for p in PRESETS] + SCENARIOS), h=st.floats(10.0, 300.0),
-       r1=st.floats(0.0, 5000.0), r2=st.floats(0.0, 5000.0))
+@given(
+    model=st.sampled_from(["al-hourani/" + p for p in PRESETS] + SCENARIOS),
+    h=st.floats(10.0, 300.0),
+    r1=st.floats(0.0, 5000.0),
+    r2=st.floats(0.0, 5000.0),
+)
 def test_path_loss_increasing_with_distance_at_fixed_height(model, h, r1, r2):
     lo, hi = sorted((r1, r2))
 

@@ -62,22 +62,28 @@ def test_help_starts_without_jax() -> None:
     assert res.returncode == 0 and res.stdout.strip() == "False", res.stderr
 
 
-CACHE_PROBE = ("import os; from jaxmec.commands import configure_compilation_cache as c; "
-               "print(c()); print(os.environ.get('JAX_COMPILATION_CACHE_DIR'))")
+CACHE_PROBE = (
+    "import os; from jaxmec.commands import configure_compilation_cache as c; "
+    "print(c()); print(os.environ.get('JAX_COMPILATION_CACHE_DIR'))"
+)
 
 
-@pytest.mark.parametrize(("env", "expected"), [
-    ({"JAXMEC_COMPILATION_CACHE": "/tmp/somewhere"}, "/tmp/somewhere"),
-    ({"JAXMEC_COMPILATION_CACHE": "", "XDG_CACHE_HOME": "/tmp/xdg"}, "/tmp/xdg/jaxmec/xla"),
-    ({"JAXMEC_COMPILATION_CACHE": "0"}, "None"),
-    ({"JAXMEC_COMPILATION_CACHE": "/tmp/mine", "JAX_COMPILATION_CACHE_DIR": "/tmp/theirs"}, "None"),
-])
+@pytest.mark.parametrize(
+    ("env", "expected"),
+    [
+        ({"JAXMEC_COMPILATION_CACHE": "/tmp/somewhere"}, "/tmp/somewhere"),
+        ({"JAXMEC_COMPILATION_CACHE": "", "XDG_CACHE_HOME": "/tmp/xdg"}, "/tmp/xdg/jaxmec/xla"),
+        ({"JAXMEC_COMPILATION_CACHE": "0"}, "None"),
+        ({"JAXMEC_COMPILATION_CACHE": "/tmp/mine", "JAX_COMPILATION_CACHE_DIR": "/tmp/theirs"}, "None"),
+    ],
+)
 def test_compilation_cache_folder(env: dict[str, str], expected: str) -> None:
     """The command points JAX's persistent cache at $JAXMEC_COMPILATION_CACHE (default under $XDG_CACHE_HOME)
     before JAX starts; `0` turns it off and a JAX_COMPILATION_CACHE_DIR of the user's wins."""
     base = {k: v for k, v in os.environ.items() if k not in {"JAX_COMPILATION_CACHE_DIR", "XDG_CACHE_HOME"}}
-    res = subprocess.run([sys.executable, "-c", CACHE_PROBE], capture_output=True, text=True, timeout=300,
-                         env={**base, **env})
+    res = subprocess.run(
+        [sys.executable, "-c", CACHE_PROBE], capture_output=True, text=True, timeout=300, env={**base, **env}
+    )
     assert res.returncode == 0, res.stderr
     returned, seen = res.stdout.split()
     assert returned == expected
@@ -87,11 +93,36 @@ def test_compilation_cache_folder(env: dict[str, str], expected: str) -> None:
 def test_train_command_fills_the_compilation_cache(tmp_path) -> None:
     """A `jaxmec train` subprocess writes its compiled programs into the cache folder."""
     cache = tmp_path / "xla"
-    env = {**{k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"},
-           "JAXMEC_COMPILATION_CACHE": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    cmd = [sys.executable, "-m", "jaxmec.commands", "train", "--out", str(tmp_path / "run"), "--scenario",
-           "synthetic", "--uavs", "2", "--envs", "2", "--seeds", "1", "--total-steps", "20", "--set",
-           "ppo.num_steps=5", "--set", "ppo.num_minibatches=1", "--set", "env.episode_slots=6", "--no-progress"]
+    env = {
+        **{k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"},
+        "JAXMEC_COMPILATION_CACHE": str(cache),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "jaxmec.commands",
+        "train",
+        "--out",
+        str(tmp_path / "run"),
+        "--scenario",
+        "synthetic",
+        "--uavs",
+        "2",
+        "--envs",
+        "2",
+        "--seeds",
+        "1",
+        "--total-steps",
+        "20",
+        "--set",
+        "ppo.num_steps=5",
+        "--set",
+        "ppo.num_minibatches=1",
+        "--set",
+        "env.episode_slots=6",
+        "--no-progress",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert res.returncode == 0, res.stderr[-2000:]
     assert any(p.name.startswith("jit_") for p in cache.iterdir()), list(cache.iterdir())

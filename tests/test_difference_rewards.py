@@ -46,26 +46,32 @@ def fallback_by_sorting(snr: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np
 
 def _slot(env, params, cells, seed, frame):
     cfg = env.config
-    return physics.simulate_slot(cfg, jax.random.PRNGKey(0), jnp.asarray(cells, jnp.int32), jnp.int32(seed),
-                                 jnp.int32(frame), params)
+    return physics.simulate_slot(
+        cfg, jax.random.PRNGKey(0), jnp.asarray(cells, jnp.int32), jnp.int32(seed), jnp.int32(frame), params
+    )
 
 
 def _compiled(cfg, params):
     """``(closed form, definition, fallback_access)`` jitted once per config (slot results are arguments, so a
     test's loop reuses one compile of each)."""
-    return (jax.jit(lambda r: physics.total_mos_without_each_uav(cfg, r, params)),
-            jax.jit(lambda r: by_definition(cfg, r, params)),
-            jax.jit(lambda r: physics.fallback_access(cfg, r, params)))
+    return (
+        jax.jit(lambda r: physics.total_mos_without_each_uav(cfg, r, params)),
+        jax.jit(lambda r: by_definition(cfg, r, params)),
+        jax.jit(lambda r: physics.fallback_access(cfg, r, params)),
+    )
 
 
-@pytest.mark.parametrize("kw", [
-    {"num_uavs": 1},
-    {"num_uavs": 5},
-    {"num_uavs": 10},
-    {"num_uavs": 4, "bs_model": "paper"},
-    {"num_uavs": 6, "activation": "shortage"},
-    {"num_uavs": 3, "los_model": "3gpp-uma"},
-])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"num_uavs": 1},
+        {"num_uavs": 5},
+        {"num_uavs": 10},
+        {"num_uavs": 4, "bs_model": "paper"},
+        {"num_uavs": 6, "activation": "shortage"},
+        {"num_uavs": 3, "los_model": "3gpp-uma"},
+    ],
+)
 def test_closed_form_equals_the_definition_on_real_slots(trace, kw):
     """Random deployments over random frames, with half the UAVs stacked on another (exact SNR ties)."""
     env, params = small_env(trace, **kw)
@@ -74,8 +80,14 @@ def test_closed_form_equals_the_definition_on_real_slots(trace, kw):
     gx, gy = cfg.lattice_xy
     fast, slow, _ = _compiled(cfg, params)
     for _ in range(6):
-        cells = np.stack([rng.integers(0, gx, cfg.num_uavs), rng.integers(0, gy, cfg.num_uavs),
-                          rng.integers(0, cfg.num_altitudes, cfg.num_uavs)], -1)
+        cells = np.stack(
+            [
+                rng.integers(0, gx, cfg.num_uavs),
+                rng.integers(0, gy, cfg.num_uavs),
+                rng.integers(0, cfg.num_altitudes, cfg.num_uavs),
+            ],
+            -1,
+        )
         for i in range(1, cfg.num_uavs, 2):
             cells[i] = cells[rng.integers(0, i)]  # stacked: the lower index wins every tie
         res = _slot(env, params, cells, rng.integers(0, trace.num_seeds), rng.integers(0, trace.num_frames))
@@ -130,8 +142,9 @@ def test_association_with_one_row_replaced_equals_the_running_pass(trace, num_ua
             c_val = association.servable_snr(c_snr[k], c_ok[k], params)
             idx, sel = association.associate_with_row(lo_best, lo_idx, c_val, k + 1, hi_best[k], hi_idx[k])
             mos = physics.serve_association(cfg, idx, jnp.log1p(sel), res.bs_gain, params)[1]
-            assoc, _, ref_mos = physics.serve_rows(cfg, snr[0], snr[1:].at[k].set(c_snr[k]), ok[0],
-                                                   ok[1:].at[k].set(c_ok[k]), res.bs_gain, params)
+            assoc, _, ref_mos = physics.serve_rows(
+                cfg, snr[0], snr[1:].at[k].set(c_snr[k]), ok[0], ok[1:].at[k].set(c_ok[k]), res.bs_gain, params
+            )
             ref_idx = jnp.where(assoc.any(0), jnp.argmax(assoc, 0), -1)
             out.append((idx, ref_idx, mos, ref_mos))
             take = values[k + 1] > lo_best  # the planner keeps row k as it is before moving on
@@ -159,8 +172,9 @@ def test_fallback_access_ranks_ties_by_the_lowest_index(trace):
     fallback = _compiled(cfg, params)[2]
     for mask in itertools.product([False, True], repeat=3):
         ok = np.repeat(np.array(mask)[:, None], m, 1)
-        trial = res.replace(snr=jnp.full((3, m), 100.0, jnp.float32), eligible=jnp.asarray(ok),
-                            present=jnp.ones(m, bool))
+        trial = res.replace(
+            snr=jnp.full((3, m), 100.0, jnp.float32), eligible=jnp.asarray(ok), present=jnp.ones(m, bool)
+        )
         first, second = fallback(trial)
         on = [j for j in range(3) if mask[j]]
         assert (np.asarray(first) == (on[0] if on else -1)).all()
@@ -176,7 +190,8 @@ def test_difference_rewards_under_vmap_match_the_definition(trace):
     keys = jax.random.split(jax.random.PRNGKey(3), b)
     _, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
     res = jax.vmap(lambda k, s: physics.simulate_slot(cfg, k, s.uav_cell, s.trace_seed, s.start_frame, params))(
-        keys, state)
+        keys, state
+    )
     fast = jax.jit(jax.vmap(lambda r: physics.total_mos_without_each_uav(cfg, r, params)))(res)
     slow = jax.jit(jax.vmap(lambda r: by_definition(cfg, r, params)))(res)
     np.testing.assert_array_equal(np.asarray(fast), np.asarray(slow))

@@ -32,14 +32,38 @@ import pytest
 from jaxmec.errors import ConfigError
 
 TINY = [
-    "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "2",
-    "--total-steps", str(4 * 4 * 4),  # 4 updates of 4 envs x 4 slots
-    "--set", "ppo.num_steps=4", "--set", "ppo.num_minibatches=2", "--set", "ppo.update_epochs=2",
-    "--set", "updates_per_chunk=2", "--set", "checkpoint_every=2",
-    "--set", "env.episode_slots=6",
-    "--set", "network.embed_dim=4", "--set", "network.local_features=4",
-    "--set", "network.global_features=4", "--set", "network.gat_head_dim=2",
-    "--set", "network.head_hidden=[4]",
+    "--scenario",
+    "synthetic",
+    "--uavs",
+    "2",
+    "--envs",
+    "4",
+    "--seeds",
+    "2",
+    "--total-steps",
+    str(4 * 4 * 4),  # 4 updates of 4 envs x 4 slots
+    "--set",
+    "ppo.num_steps=4",
+    "--set",
+    "ppo.num_minibatches=2",
+    "--set",
+    "ppo.update_epochs=2",
+    "--set",
+    "updates_per_chunk=2",
+    "--set",
+    "checkpoint_every=2",
+    "--set",
+    "env.episode_slots=6",
+    "--set",
+    "network.embed_dim=4",
+    "--set",
+    "network.local_features=4",
+    "--set",
+    "network.global_features=4",
+    "--set",
+    "network.gat_head_dim=2",
+    "--set",
+    "network.head_hidden=[4]",
     "--no-progress",
 ]
 #: Every metric except the timings.
@@ -55,8 +79,13 @@ def _env(devices: int | None) -> dict[str, str]:
     if devices:
         flags += f" --xla_force_host_platform_device_count={devices}"
     env.update(JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", XLA_FLAGS=flags)
-    for k in ("JAXMEC_COORDINATOR", "JAXMEC_NUM_PROCESSES", "JAXMEC_PROCESS_ID",
-              "JAXMEC_FAULT_NAN_AT_UPDATE", "JAXMEC_MEMORY_LIMIT"):
+    for k in (
+        "JAXMEC_COORDINATOR",
+        "JAXMEC_NUM_PROCESSES",
+        "JAXMEC_PROCESS_ID",
+        "JAXMEC_FAULT_NAN_AT_UPDATE",
+        "JAXMEC_MEMORY_LIMIT",
+    ):
         env.pop(k, None)
     return env
 
@@ -170,8 +199,9 @@ def test_two_processes_equal_one_device(runs: dict[str, Path]) -> None:
         assert int(np.asarray(state.update)[0]) == 4
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(state.params))
     """)
-    res = subprocess.run([sys.executable, "-c", code], env=_env(None), capture_output=True, text=True,
-                         timeout=TIMEOUT_S)
+    res = subprocess.run(
+        [sys.executable, "-c", code], env=_env(None), capture_output=True, text=True, timeout=TIMEOUT_S
+    )
     assert res.returncode == 0, res.stderr[-3000:]
 
 
@@ -208,8 +238,9 @@ print(json.dumps(out))
 
 def test_layouts_and_errors(tmp_path: Path) -> None:
     out = tmp_path / "never"
-    res = subprocess.run([sys.executable, "-c", LAYOUT_CHECKS, str(out)], env=_env(2), capture_output=True,
-                         text=True, timeout=TIMEOUT_S)
+    res = subprocess.run(
+        [sys.executable, "-c", LAYOUT_CHECKS, str(out)], env=_env(2), capture_output=True, text=True, timeout=TIMEOUT_S
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(res.stdout.strip().splitlines()[-1])
     assert got["auto_seeds"] == [2, 1]  # seeds first: no gradient traffic

@@ -106,8 +106,7 @@ def test_truncation_and_auto_reset(trace):
 
 @pytest.mark.parametrize("action_set", sorted(ACTION_SETS))
 def test_moves_are_clipped_and_masked(trace, action_set):
-    env, params = _env(trace, action_set=action_set, lattice_xy=(4, 3), raster_size=12, window_size=5,
-                       global_size=4)
+    env, params = _env(trace, action_set=action_set, lattice_xy=(4, 3), raster_size=12, window_size=5, global_size=4)
     corner = jnp.array([[0, 0, 0]] * env.num_agents, jnp.int32)
     mask = lattice.action_mask(env.config, corner)
     deltas = ACTION_SETS[action_set]
@@ -177,8 +176,13 @@ def test_matches_numpy_reference(trace, kw):
     frames = rng.integers(0, trace.num_frames - env.config.episode_slots, b)
     gx, gy = env.config.lattice_xy
     cells = np.stack(
-        [rng.integers(0, gx, (b, env.num_agents)), rng.integers(0, gy, (b, env.num_agents)),
-         rng.integers(0, env.config.num_altitudes, (b, env.num_agents))], -1)
+        [
+            rng.integers(0, gx, (b, env.num_agents)),
+            rng.integers(0, gy, (b, env.num_agents)),
+            rng.integers(0, env.config.num_altitudes, (b, env.num_agents)),
+        ],
+        -1,
+    )
     reset_to = jax.jit(jax.vmap(env.reset_to, in_axes=(0, 0, 0, 0, None)))
     step = jax.jit(jax.vmap(env.step_env, in_axes=(0, 0, 0, None)))
     keys = jax.random.split(jax.random.PRNGKey(0), b)
@@ -217,7 +221,8 @@ def test_params_sweep_vmaps_without_recompiling(trace):
     axes = jax.tree.map(lambda _: None, params).replace(uav_power_w=0)
     _, state = env.reset(jax.random.PRNGKey(0), params)
     out = jax.jit(jax.vmap(env.step, in_axes=(None, None, None, axes)))(
-        jax.random.PRNGKey(1), state, jnp.zeros(5, jnp.int32), sweep)
+        jax.random.PRNGKey(1), state, jnp.zeros(5, jnp.int32), sweep
+    )
     offl = np.asarray(out[5]["offloading_rate"])
     assert offl.shape == (3,)
     assert offl[0] <= offl[1] <= offl[2]  # more UAV power -> more vehicles prefer UAVs
@@ -238,7 +243,8 @@ def test_large_random_rollout_runs(trace):
             ka, ks = jax.random.split(k)
             acts = jax.random.randint(ka, (b, env.num_agents), 0, env.num_actions)
             _, state, r, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(ks, b), state, acts, params)
+                jax.random.split(ks, b), state, acts, params
+            )
             return state, info["mean_mos"].mean()
 
         return jax.lax.scan(body, state, jax.random.split(key, 100))[1]
@@ -381,4 +387,3 @@ def test_partial_observation_hides_the_other_uavs(trace):
     obs_wide, _ = jax.jit(env.reset)(key, wide)
     np.testing.assert_array_equal(np.asarray(obs_wide.global_map[..., :2]), np.asarray(obs_full.global_map[..., :2]))
     assert float(obs.global_map[..., 0].sum()) < float(obs_wide.global_map[..., 0].sum())
-

@@ -38,11 +38,15 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_replicates_on_different_devices_evaluate_as_on_the_host(tmp_path: Path) -> None:
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS="--xla_backend_optimization_level=0 --xla_force_host_platform_device_count=2")
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS="--xla_backend_optimization_level=0 --xla_force_host_platform_device_count=2",
+    )
     script = tmp_path / "placement.py"
     script.write_text(SCRIPT)
-    proc = subprocess.run([sys.executable, str(script), str(Path(__file__).parent)], env=env,
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, str(script), str(Path(__file__).parent)], env=env, capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().endswith("ok")

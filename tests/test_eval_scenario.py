@@ -81,8 +81,11 @@ def test_bad_maps_are_clear_errors_and_write_nothing(run: Path, tmp_path: Path, 
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"\x00 not a bank " * 10)
     for scenario, msg in (
-        (str(short), f"--scenario {short}: this map does not fit the policy's env config: episode_slots: an "
-                     "episode of 6 slots needs 7 trace frames; the trace has 5"),
+        (
+            str(short),
+            f"--scenario {short}: this map does not fit the policy's env config: episode_slots: an "
+            "episode of 6 slots needs 7 trace frames; the trace has 5",
+        ),
         (str(tmp_path / "absent.npz"), f"--scenario {tmp_path / 'absent.npz'}: trace"),
         (str(garbage), f"--scenario {garbage}: "),
         ("", "--scenario: expected a map"),
@@ -98,8 +101,15 @@ def test_bad_maps_are_clear_errors_and_write_nothing(run: Path, tmp_path: Path, 
 
 def test_the_table_prints_a_multi_map_training_scenario_as_given() -> None:
     row = {m: {"mean": 1.0, "ci95": 0.1, "n": 2} for m in ("mean_mos", "offloading_rate", "uavs_offloading")}
-    res = {"algo": "magcdrl", "scenario": "berlin", "trained_on": "grid10,berlin,/x/bank.npz",
-           "evaluated_on": "berlin", "num_uavs": 5, "episodes_per_replicate": 4, "policies": {"trained": row}}
+    res = {
+        "algo": "magcdrl",
+        "scenario": "berlin",
+        "trained_on": "grid10,berlin,/x/bank.npz",
+        "evaluated_on": "berlin",
+        "num_uavs": 5,
+        "episodes_per_replicate": 4,
+        "policies": {"trained": row},
+    }
     head = format_table(res).splitlines()[0]
     assert head.startswith("magcdrl trained on grid10,berlin,/x/bank.npz, evaluated on berlin (N=5)"), head
 

@@ -93,8 +93,7 @@ def test_file_holds_manifest_and_the_seeds_parameters(run: dict[str, Path]) -> N
         np.testing.assert_array_equal(arrays[k], want[k], err_msg=k)
     assert any(not np.array_equal(arrays[k], other[k]) for k in want)
     assert m["parameters"]["count"] == sum(a.size for a in want.values())
-    assert m["parameters"]["sha256"] == hashlib.sha256(
-        zipfile.ZipFile(run["p1"]).read("params.npz")).hexdigest()
+    assert m["parameters"]["sha256"] == hashlib.sha256(zipfile.ZipFile(run["p1"]).read("params.npz")).hexdigest()
 
 
 def test_act_is_the_runs_policy_bitwise(run: dict[str, Path]) -> None:
@@ -167,18 +166,35 @@ def test_load_errors_are_clear(run: dict[str, Path], tmp_path: Path) -> None:
     flipped = raw[:-40] + bytes(b ^ 0xFF for b in raw[-40:])
     cases.append((rewrite(src, tmp_path / "sha.zip", params=flipped, fix_sha=False), "does not match the SHA-256"))
     cases.append((rewrite(src, tmp_path / "fmt.zip", lambda m: m.update(format="other")), "expected format"))
-    cases.append((rewrite(src, tmp_path / "new.zip", lambda m: m.update(format_version=FORMAT_VERSION + 1,
-                                                                         jaxmec_version="9.0")),
-                  rf"format version {FORMAT_VERSION + 1} \(written by jaxmec 9\.0\).*upgrade jaxmec"))
+    cases.append(
+        (
+            rewrite(
+                src, tmp_path / "new.zip", lambda m: m.update(format_version=FORMAT_VERSION + 1, jaxmec_version="9.0")
+            ),
+            rf"format version {FORMAT_VERSION + 1} \(written by jaxmec 9\.0\).*upgrade jaxmec",
+        )
+    )
     cases.append((rewrite(src, tmp_path / "old.zip", lambda m: m.update(format_version=0)), "re-export it"))
-    cases.append((rewrite(src, tmp_path / "env.zip", lambda m: m["env"].update(window_size=9)),
-                  "env config does not match the observation spec: env.window_size = 9"))
+    cases.append(
+        (
+            rewrite(src, tmp_path / "env.zip", lambda m: m["env"].update(window_size=9)),
+            "env config does not match the observation spec: env.window_size = 9",
+        )
+    )
     cases.append((rewrite(src, tmp_path / "n.zip", lambda m: m["env"].update(num_uavs=4)), "env.num_uavs = 4"))
-    cases.append((rewrite(src, tmp_path / "net.zip", lambda m: m["network"].update(embed_dim=16)),
-                  r"parameter 'params/[a-z_0-9]+/kernel': expected shape \[\d+, \d+\] float32, got \[\d+, \d+\]"))
+    cases.append(
+        (
+            rewrite(src, tmp_path / "net.zip", lambda m: m["network"].update(embed_dim=16)),
+            r"parameter 'params/[a-z_0-9]+/kernel': expected shape \[\d+, \d+\] float32, got \[\d+, \d+\]",
+        )
+    )
     cases.append((rewrite(src, tmp_path / "algo.zip", lambda m: m.update(algo="qlearning")), "algo: expected one of"))
-    cases.append((rewrite(src, tmp_path / "bad.zip", lambda m: m["observation"].update(env_fields=[1])),
-                  "manifest.json: malformed"))
+    cases.append(
+        (
+            rewrite(src, tmp_path / "bad.zip", lambda m: m["observation"].update(env_fields=[1])),
+            "manifest.json: malformed",
+        )
+    )
     for path, msg in cases:
         with pytest.raises(ConfigError, match=msg):
             load_policy(path)
@@ -187,8 +203,7 @@ def test_load_errors_are_clear(run: dict[str, Path], tmp_path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- export refusals
-def test_export_refuses_and_writes_nothing(run: dict[str, Path], tmp_path: Path,
-                                           capsys: pytest.CaptureFixture) -> None:
+def test_export_refuses_and_writes_nothing(run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     r = str(run["run"])
     keep = tmp_path / "keep.zip"
     keep.write_bytes(b"precious")
@@ -224,16 +239,19 @@ def test_overwrite_and_equal_exports_are_equal_files(run: dict[str, Path], tmp_p
 
 
 def test_import_jaxmec_stays_free_of_jax() -> None:
-    code = ("import sys, jaxmec; a = 'jax' in sys.modules; assert 'load_policy' in jaxmec.__all__; "
-            "f = jaxmec.load_policy; print(a, 'jax' in sys.modules, f.__module__)")
+    code = (
+        "import sys, jaxmec; a = 'jax' in sys.modules; assert 'load_policy' in jaxmec.__all__; "
+        "f = jaxmec.load_policy; print(a, 'jax' in sys.modules, f.__module__)"
+    )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == ["False", "True", "jaxmec.experiment.policyfile"]
 
 
 # ----------------------------------------------------------------------------- eval --policy
-def compare_policy_and_run(run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, scenario: str,
-                           flags: list[str], rows: set[str]) -> None:
+def compare_policy_and_run(
+    run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, scenario: str, flags: list[str], rows: set[str]
+) -> None:
     """``eval --policy seed<s>.zip`` equals ``eval --run`` on ``scenario``: every reference / oracle row, and
     replicate ``s`` of the trained rows (the run's replicate ``s`` is training seed ``s``'s policy)."""
     flags = ["--scenario", scenario, "--episodes", "2", "--replicates", "2", *flags]
@@ -256,16 +274,23 @@ def compare_policy_and_run(run: dict[str, Path], tmp_path: Path, capsys: pytest.
 
 
 def test_eval_policy_equals_eval_run(run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    compare_policy_and_run(run, tmp_path, capsys, "synthetic", ["--no-references", "--no-oracle"],
-                           {"trained", "trained_sampled"})
+    compare_policy_and_run(
+        run, tmp_path, capsys, "synthetic", ["--no-references", "--no-oracle"], {"trained", "trained_sampled"}
+    )
 
 
 @pytest.mark.slow
 def test_eval_policy_equals_eval_run_with_references_and_oracle_on_berlin(
     run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    compare_policy_and_run(run, tmp_path, capsys, "berlin", [], {"trained", "trained_sampled", "random", "static",
-                                                                 "greedy", "oracle", "lookahead", "bs_only"})
+    compare_policy_and_run(
+        run,
+        tmp_path,
+        capsys,
+        "berlin",
+        [],
+        {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "lookahead", "bs_only"},
+    )
 
 
 def test_eval_flags_are_checked(run: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

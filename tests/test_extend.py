@@ -42,8 +42,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         assert main(["train", "--out", str(run), "--total-steps", "80", *TINY]) == 0
     assert main(["train", "--out", str(ext), "--resume", "--total-steps", "160", *TINY]) == 0
     # The same extension, interrupted after 2 of its 4 updates and resumed without --total-steps.
-    assert main(["train", "--out", str(ext_split), "--resume", "--total-steps", "160",
-                 "--stop-after-updates", "2", *TINY]) == 0
+    assert (
+        main(["train", "--out", str(ext_split), "--resume", "--total-steps", "160", "--stop-after-updates", "2", *TINY])
+        == 0
+    )
     assert json.loads((ext_split / "config.json").read_text())["total_steps"] == 160
     assert main(["train", "--out", str(ext_split), "--resume", "--no-progress"]) == 0
     return {"short": short, "ext": ext, "ext_split": ext_split}
@@ -69,8 +71,10 @@ def test_extension_learns_under_the_new_schedule(runs: dict[str, Path]) -> None:
     # the new budget (lr * (1 - u / 8) from update 4 on), so its parameters move again.
     p_short = load_run(runs["short"])[1].params
     p_ext = load_run(runs["ext"])[1].params
-    moved = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-                for a, b in zip(jax.tree.leaves(p_short), jax.tree.leaves(p_ext), strict=True))
+    moved = max(
+        float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+        for a, b in zip(jax.tree.leaves(p_short), jax.tree.leaves(p_ext), strict=True)
+    )
     assert moved > 1e-4
     # The optimiser's step counter (which the schedule reads) went on: both legs' steps are counted.
     assert _opt_counts(runs["ext"]) == [2 * c for c in _opt_counts(runs["short"])]

@@ -33,14 +33,40 @@ CSV_COLUMNS = csv_columns(METRIC_NAMES + IMITATION_METRICS)  # the default PPO c
 UPDATES = 32
 EVERY = 4  # checkpoint_every (updates)
 FAULT = [
-    "--scenario", "synthetic", "--uavs", "2", "--envs", "2", "--seeds", "2",
-    "--total-steps", str(UPDATES * 2 * 4),  # 32 updates of 2 envs x 4 slots
-    "--set", "ppo.num_steps=4", "--set", "ppo.num_minibatches=1", "--set", "ppo.update_epochs=1",
-    "--set", "updates_per_chunk=2", "--set", f"checkpoint_every={EVERY}", "--set", "keep_checkpoints=3",
-    "--set", "env.episode_slots=6",
-    "--set", "network.embed_dim=4", "--set", "network.local_features=4",
-    "--set", "network.global_features=4", "--set", "network.gat_head_dim=2",
-    "--set", "network.head_hidden=[4]",
+    "--scenario",
+    "synthetic",
+    "--uavs",
+    "2",
+    "--envs",
+    "2",
+    "--seeds",
+    "2",
+    "--total-steps",
+    str(UPDATES * 2 * 4),  # 32 updates of 2 envs x 4 slots
+    "--set",
+    "ppo.num_steps=4",
+    "--set",
+    "ppo.num_minibatches=1",
+    "--set",
+    "ppo.update_epochs=1",
+    "--set",
+    "updates_per_chunk=2",
+    "--set",
+    f"checkpoint_every={EVERY}",
+    "--set",
+    "keep_checkpoints=3",
+    "--set",
+    "env.episode_slots=6",
+    "--set",
+    "network.embed_dim=4",
+    "--set",
+    "network.local_features=4",
+    "--set",
+    "network.global_features=4",
+    "--set",
+    "network.gat_head_dim=2",
+    "--set",
+    "network.head_hidden=[4]",
 ]
 LEARNING_COLS = ("mean_mos", "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl")
 KILLS = 3
@@ -147,9 +173,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory, xla_env: dict[str, str])
     out = tmp_path_factory.mktemp("faults") / "reference"
     res = _train(out, xla_env)
     assert res.returncode == 0, res.stderr
-    assert [(r["update"], r["seed"]) for r in _rows(out)] == [
-        (u, s) for u in range(1, UPDATES + 1) for s in (0, 1)
-    ]
+    assert [(r["update"], r["seed"]) for r in _rows(out)] == [(u, s) for u in range(1, UPDATES + 1) for s in (0, 1)]
     return out
 
 
@@ -185,8 +209,11 @@ def sigint_run(tmp_path_factory: pytest.TempPathFactory, xla_env: dict[str, str]
 def test_sigint_stops_with_checkpoint_and_message(sigint_run: dict, reference: Path) -> None:
     err = sigint_run["stderr"]
     assert sigint_run["rc"] == 130, err
-    m = re.search(rf"jaxmec: interrupted by SIGINT at update (\d+) of {UPDATES}; checkpoint written; "
-                  rf"continue with: jaxmec train --out \S+ --resume", err)
+    m = re.search(
+        rf"jaxmec: interrupted by SIGINT at update (\d+) of {UPDATES}; checkpoint written; "
+        rf"continue with: jaxmec train --out \S+ --resume",
+        err,
+    )
     assert m, err
     stopped = int(m.group(1))
     assert "Traceback" not in err and "SIGINT received: stopping after the current chunk" in err

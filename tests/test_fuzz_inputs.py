@@ -37,24 +37,39 @@ FUZZ = settings(
 )
 
 TINY_SETS = [
-    "ppo.num_steps=4", "ppo.num_minibatches=1", "ppo.num_envs=2", "env.episode_slots=6",
-    "network.embed_dim=4", "network.local_features=4", "network.global_features=4",
-    "network.gat_head_dim=2", "network.head_hidden=[4]",
+    "ppo.num_steps=4",
+    "ppo.num_minibatches=1",
+    "ppo.num_envs=2",
+    "env.episode_slots=6",
+    "network.embed_dim=4",
+    "network.local_features=4",
+    "network.global_features=4",
+    "network.gat_head_dim=2",
+    "network.head_hidden=[4]",
 ]
 
 
 def _tiny_cfg() -> TrainConfig:
     sets = parse_set(TINY_SETS)
     sets.setdefault("env", {})["num_uavs"] = 2
-    return train_config({"scenario": "synthetic", "num_seeds": 1, "total_steps": 64,
-                         "checkpoint_every": 2, "updates_per_chunk": 1, **sets})
+    return train_config(
+        {
+            "scenario": "synthetic",
+            "num_seeds": 1,
+            "total_steps": 64,
+            "checkpoint_every": 2,
+            "updates_per_chunk": 1,
+            **sets,
+        }
+    )
 
 
 def _snapshot(root: Path) -> dict[str, str]:
     """``relative path -> sha256`` of every file under ``root``."""
     return {
         str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*")) if p.is_file()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
     }
 
 
@@ -82,23 +97,74 @@ def _assert_clean_failure(rc: int, err: str) -> None:
 
 # ----------------------------------------------------------------------------- config
 FIELDS = {
-    "": ["algo", "scenario", "num_uavs", "num_seeds", "total_steps", "seed", "updates_per_chunk",
-         "checkpoint_every", "keep_checkpoints", "eval_trace_seeds", "network", "ppo", "env",
-         "env_params", "baselines", "bogus"],
-    "ppo": ["num_envs", "num_steps", "lr", "anneal_lr", "update_epochs", "num_minibatches", "gamma",
-            "gae_lambda", "clip_eps", "ent_coef", "vf_coef", "max_grad_norm", "norm_adv",
-            "clip_value", "reward_scale", "imitation_coef", "imitation_share", "lr_typo"],
-    "network": ["encoder", "local_features", "global_features", "local_channels", "local_stride",
-                "global_channels", "embed_dim", "gat_version", "gat_heads", "gat_head_dim",
-                "use_gat", "adjacency", "comm_range_m", "head_hidden", "critic", "agent_id_bits",
-                "nonsense"],
+    "": [
+        "algo",
+        "scenario",
+        "num_uavs",
+        "num_seeds",
+        "total_steps",
+        "seed",
+        "updates_per_chunk",
+        "checkpoint_every",
+        "keep_checkpoints",
+        "eval_trace_seeds",
+        "network",
+        "ppo",
+        "env",
+        "env_params",
+        "baselines",
+        "bogus",
+    ],
+    "ppo": [
+        "num_envs",
+        "num_steps",
+        "lr",
+        "anneal_lr",
+        "update_epochs",
+        "num_minibatches",
+        "gamma",
+        "gae_lambda",
+        "clip_eps",
+        "ent_coef",
+        "vf_coef",
+        "max_grad_norm",
+        "norm_adv",
+        "clip_value",
+        "reward_scale",
+        "imitation_coef",
+        "imitation_share",
+        "lr_typo",
+    ],
+    "network": [
+        "encoder",
+        "local_features",
+        "global_features",
+        "local_channels",
+        "local_stride",
+        "global_channels",
+        "embed_dim",
+        "gat_version",
+        "gat_heads",
+        "gat_head_dim",
+        "use_gat",
+        "adjacency",
+        "comm_range_m",
+        "head_hidden",
+        "critic",
+        "agent_id_bits",
+        "nonsense",
+    ],
 }
 scalars = st.one_of(
-    st.none(), st.booleans(), st.integers(-(2**70), 2**70),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**70), 2**70),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
 )
-values = st.recursive(scalars, lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=5), c,
-                                                                                 max_size=3), max_leaves=6)
+values = st.recursive(
+    scalars, lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=5), c, max_size=3), max_leaves=6
+)
 
 
 @st.composite
@@ -175,16 +241,65 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 FRAGMENTS = [
-    "--out", "--envs", "--seeds", "--uavs", "--total-steps", "--seed", "--algo", "--scenario",
-    "--set", "--config", "--resume", "--overwrite", "--stop-after-updates", "--memory-limit",
-    "--no-progress", "--run", "--episodes", "--replicates", "-o", "--lam", "--json",
-    "-3", "0", "1", "2", "abc", "1e9", "99999999999999999999", "", "=", "nan",
-    "ppo.lr=2", "ppo.lr=1e30", "ppo.bogus=1", "network.embed_dim='x'", "env.reward=5",
-    "env.window_size=4", "env_params.coverage_radius_m=-1", "env_params.nope=1", "a..b=1",
-    "ppo=3", "ppo.num_envs.x=1", "seed=-1", "network.head_hidden=[0]", "network.encoder='conv'",
-    "network.local_channels=[8,8,8,8,8]", "num_uavs=64",
-    "1K", "banana", "synthetic", "nope", "qq", "magcdrl",
-    "@RUN", "@ABSENT", "@BADTOML", "@BADNPZ", "@TXT", "@ROOT",
+    "--out",
+    "--envs",
+    "--seeds",
+    "--uavs",
+    "--total-steps",
+    "--seed",
+    "--algo",
+    "--scenario",
+    "--set",
+    "--config",
+    "--resume",
+    "--overwrite",
+    "--stop-after-updates",
+    "--memory-limit",
+    "--no-progress",
+    "--run",
+    "--episodes",
+    "--replicates",
+    "-o",
+    "--lam",
+    "--json",
+    "-3",
+    "0",
+    "1",
+    "2",
+    "abc",
+    "1e9",
+    "99999999999999999999",
+    "",
+    "=",
+    "nan",
+    "ppo.lr=2",
+    "ppo.lr=1e30",
+    "ppo.bogus=1",
+    "network.embed_dim='x'",
+    "env.reward=5",
+    "env.window_size=4",
+    "env_params.coverage_radius_m=-1",
+    "env_params.nope=1",
+    "a..b=1",
+    "ppo=3",
+    "ppo.num_envs.x=1",
+    "seed=-1",
+    "network.head_hidden=[0]",
+    "network.encoder='conv'",
+    "network.local_channels=[8,8,8,8,8]",
+    "num_uavs=64",
+    "1K",
+    "banana",
+    "synthetic",
+    "nope",
+    "qq",
+    "magcdrl",
+    "@RUN",
+    "@ABSENT",
+    "@BADTOML",
+    "@BADNPZ",
+    "@TXT",
+    "@ROOT",
 ]
 
 
@@ -194,13 +309,21 @@ FRAGMENTS = [
     st.lists(st.sampled_from(FRAGMENTS), max_size=8),
 )
 def test_fuzz_cli(
-    workspace: dict[str, Path], capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch,
-    cmd: list[str], frags: list[str],
+    workspace: dict[str, Path],
+    capsys: pytest.CaptureFixture,
+    monkeypatch: pytest.MonkeyPatch,
+    cmd: list[str],
+    frags: list[str],
 ) -> None:
     monkeypatch.setenv(MEMORY_LIMIT_ENV, "1")  # a valid train command is refused, not run
-    subs = {"@RUN": workspace["run"], "@ABSENT": workspace["absent"], "@ROOT": workspace["root"],
-            "@BADTOML": workspace["root"] / "bad.toml", "@BADNPZ": workspace["root"] / "bad.npz",
-            "@TXT": workspace["root"] / "notes.txt"}
+    subs = {
+        "@RUN": workspace["run"],
+        "@ABSENT": workspace["absent"],
+        "@ROOT": workspace["root"],
+        "@BADTOML": workspace["root"] / "bad.toml",
+        "@BADNPZ": workspace["root"] / "bad.npz",
+        "@TXT": workspace["root"] / "notes.txt",
+    }
     argv = [*cmd, *(str(subs.get(f, f)) for f in frags)]
     if cmd == ["train"] and "--out" not in argv:
         argv += ["--out", str(workspace["absent"])]
@@ -218,8 +341,9 @@ def test_fuzz_cli(
 def bank_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from jaxmec.traces.synthetic import make_synthetic_trace
 
-    return save(make_synthetic_trace(0, num_seeds=2, num_frames=6, num_slots=8),
-                tmp_path_factory.mktemp("bank") / "bank.npz")
+    return save(
+        make_synthetic_trace(0, num_seeds=2, num_frames=6, num_slots=8), tmp_path_factory.mktemp("bank") / "bank.npz"
+    )
 
 
 def _members(path: Path) -> dict[str, np.ndarray]:
@@ -252,7 +376,9 @@ def _check_trace_error(path: Path, capsys: pytest.CaptureFixture, must_name: str
 @FUZZ
 @given(st.data())
 def test_fuzz_trace_bytes(
-    bank_file: Path, tmp_path_factory: pytest.TempPathFactory, capsys: pytest.CaptureFixture,
+    bank_file: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    capsys: pytest.CaptureFixture,
     data: st.DataObject,
 ) -> None:
     """Truncated or byte-flipped files: TraceError (or, if harmless, a valid bank)."""
@@ -278,8 +404,12 @@ FLOAT_FIELDS = [n for n, (dt, _) in ARRAY_SCHEMA.items() if dt == "float32"]
     st.data(),
 )
 def test_fuzz_trace_structure(
-    bank_file: Path, tmp_path_factory: pytest.TempPathFactory, capsys: pytest.CaptureFixture,
-    how: str, field: str, data: st.DataObject,
+    bank_file: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    capsys: pytest.CaptureFixture,
+    how: str,
+    field: str,
+    data: st.DataObject,
 ) -> None:
     """Wrong dtype / shape / NaN / missing arrays / schema version: TraceError naming it."""
     m = _members(bank_file)
@@ -314,8 +444,9 @@ def test_fuzz_trace_structure(
         m["meta_json"] = np.asarray(json.dumps(meta))
         name = "schema_version"
     elif how == "meta":
-        m["meta_json"] = data.draw(st.sampled_from([np.asarray("{not json"), np.asarray("[1]"),
-                                                    np.asarray(3), np.asarray(["a", "b"])]))
+        m["meta_json"] = data.draw(
+            st.sampled_from([np.asarray("{not json"), np.asarray("[1]"), np.asarray(3), np.asarray(["a", "b"])])
+        )
         name = "meta_json"
     else:  # out-of-range values
         if field not in ("area", "block_lane_length", "block_density", "overflow", "vehicle_ids"):
@@ -328,18 +459,25 @@ def test_fuzz_trace_structure(
 
 # ----------------------------------------------------------------------------- run dirs
 CHANGES = {
-    "num_uavs": [3, "three", 0, None], "num_seeds": [2, -1], "seed": [1, 2**40],
+    "num_uavs": [3, "three", 0, None],
+    "num_seeds": [2, -1],
+    "seed": [1, 2**40],
     "ppo": [{"num_envs": 4}, {"lr": "fast"}, {"gamma": 2.0}, "garbage"],
     "network": [{"embed_dim": 8}, {"embed_dim": 0}, {"adjacency": "ring"}, [1, 2]],
-    "bogus_key": [1], "env": [{"reward": "mos"}, {"window_size": 4}, 5],
+    "bogus_key": [1],
+    "env": [{"reward": "mos"}, {"window_size": 4}, 5],
 }
 
 
 @FUZZ
 @given(st.sampled_from(sorted(CHANGES)), st.data(), st.booleans())
 def test_fuzz_resume_incompatible(
-    workspace: dict[str, Path], capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch,
-    key: str, data: st.DataObject, via_flag: bool,
+    workspace: dict[str, Path],
+    capsys: pytest.CaptureFixture,
+    monkeypatch: pytest.MonkeyPatch,
+    key: str,
+    data: st.DataObject,
+    via_flag: bool,
 ) -> None:
     """``--resume`` of a run dir whose config.json was changed / whose checkpoint does not fit.
 
@@ -360,8 +498,9 @@ def test_fuzz_resume_incompatible(
             rc, err = _run_cli(["train", "--out", str(run), "--resume", "--no-progress", *sets], capsys)
         else:
             saved = json.loads(original)
-            saved[key] = {**saved[key], **value} if isinstance(value, dict) and isinstance(
-                saved.get(key), dict) else value
+            saved[key] = (
+                {**saved[key], **value} if isinstance(value, dict) and isinstance(saved.get(key), dict) else value
+            )
             cfg_path.write_text(json.dumps(saved))
             before = _snapshot(workspace["root"])
             rc, err = _run_cli(["train", "--out", str(run), "--resume", "--no-progress"], capsys)

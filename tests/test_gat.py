@@ -25,9 +25,7 @@ from jaxmec.ppo import make_policy
 CONFIGS = {
     "default": NetworkConfig(),
     "ac": NetworkConfig(use_gat=False),
-    "v2-range-central": NetworkConfig(
-        gat_version="v2", adjacency="range", comm_range_m=900.0, critic="central"
-    ),
+    "v2-range-central": NetworkConfig(gat_version="v2", adjacency="range", comm_range_m=900.0, critic="central"),
     "conv": NetworkConfig(encoder="conv", local_channels=(4, 4), global_channels=(4,)),
 }
 
@@ -119,9 +117,7 @@ def test_ac_is_smaller_and_flops_counted() -> None:
         counts[name] = param_count(init_params(net, jax.random.PRNGKey(0), obs))
     assert counts["ac"] < counts["default"] < 40_000
     f_gat = forward_flops_per_agent(NetworkConfig(), A, 5, (11, 11, 4), (5, 5, 4), 6)
-    f_ac = forward_flops_per_agent(
-        dataclasses.replace(NetworkConfig(), use_gat=False), A, 5, (11, 11, 4), (5, 5, 4), 6
-    )
+    f_ac = forward_flops_per_agent(dataclasses.replace(NetworkConfig(), use_gat=False), A, 5, (11, 11, 4), (5, 5, 4), 6)
     assert 0 < f_ac < f_gat < 200_000
 
 

@@ -59,12 +59,14 @@ def test_observations_rewards_dones_and_masks_equal_the_native_env(marl_env):
         for i, a in enumerate(env.agents):
             np.testing.assert_allclose(np.asarray(obs_m[a]), flat_n[i], rtol=1e-6, atol=1e-6, err_msg=f"slot {t}")
         avail = env.get_avail_actions(st_m)
-        np.testing.assert_array_equal(np.stack([np.asarray(avail[a]) for a in env.agents]),
-                                      np.asarray(obs_n.action_mask))
+        np.testing.assert_array_equal(
+            np.stack([np.asarray(avail[a]) for a in env.agents]), np.asarray(obs_n.action_mask)
+        )
         obs_m, st_m, rew_m, done_m, info_m = step_m(ks, st_m, {a: acts[i] for i, a in enumerate(env.agents)})
         obs_n, st_n, rew_n, _, trunc_n, info_n = step_n(ks, st_n, acts, params)
-        np.testing.assert_allclose(np.stack([np.asarray(rew_m[a]) for a in env.agents]), np.asarray(rew_n),
-                                   rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            np.stack([np.asarray(rew_m[a]) for a in env.agents]), np.asarray(rew_n), rtol=1e-5, atol=1e-6
+        )
         assert bool(done_m["__all__"]) == bool(trunc_n) and all(bool(done_m[a]) == bool(trunc_n) for a in env.agents)
         resets += int(trunc_n)
         for name in ("mean_mos", "team_reward", "offloading_rate"):
@@ -195,9 +197,18 @@ def make_ippo(env: MultiAgentEnv, num_envs: int, num_steps: int, num_updates: in
                 key, k_act, k_step = jax.random.split(key, 3)
                 x, av, action, logp, value = policy_step(params, obs, states, k_act)
                 obs2, states2, rew, done, info = jax.vmap(env.step)(
-                    jax.random.split(k_step, num_envs), states, unbatchify(action, agents, num_envs))
-                tr = (x, av, action, logp, value, batchify(rew, agents, actors)[:, 0],
-                      batchify(done, agents, actors)[:, 0], info["mean_mos"].reshape(actors))
+                    jax.random.split(k_step, num_envs), states, unbatchify(action, agents, num_envs)
+                )
+                tr = (
+                    x,
+                    av,
+                    action,
+                    logp,
+                    value,
+                    batchify(rew, agents, actors)[:, 0],
+                    batchify(done, agents, actors)[:, 0],
+                    info["mean_mos"].reshape(actors),
+                )
                 return (obs2, states2, key), tr
 
             (obs, states, key), traj = jax.lax.scan(env_step, (obs, states, key), None, num_steps)
@@ -225,8 +236,9 @@ def make_ippo(env: MultiAgentEnv, num_envs: int, num_steps: int, num_updates: in
                 return pg + 0.5 * ((v - btgt) ** 2).mean() - 0.01 * ent
 
             key, k_perm = jax.random.split(key)
-            flat = jax.tree.map(lambda z: z.reshape((num_steps * actors,) + z.shape[2:]),
-                                (x, av, action, logp, value, adv, targets))
+            flat = jax.tree.map(
+                lambda z: z.reshape((num_steps * actors,) + z.shape[2:]), (x, av, action, logp, value, adv, targets)
+            )
             perm = jax.random.permutation(k_perm, num_steps * actors)
             mbs = jax.tree.map(lambda z: z[perm].reshape((minibatches, -1) + z.shape[1:]), flat)
 
@@ -253,8 +265,9 @@ def make_ippo(env: MultiAgentEnv, num_envs: int, num_steps: int, num_updates: in
             logits, _ = net.apply(params, x, av)
             logits = jnp.where(av, 0.0, -1e9) if use_random else logits
             action = jax.random.categorical(k_act, logits)
-            obs, states, _, _, info = jax.vmap(env.step)(jax.random.split(k_step, episodes),
-                                                          states, unbatchify(action, agents, episodes))
+            obs, states, _, _, info = jax.vmap(env.step)(
+                jax.random.split(k_step, episodes), states, unbatchify(action, agents, episodes)
+            )
             return (obs, states), info["mean_mos"].mean()
 
         _, mos = jax.lax.scan(body, (obs, states), jax.random.split(key, num_steps))

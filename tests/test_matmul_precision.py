@@ -32,8 +32,13 @@ def test_bf16_matmul_rounds_both_operands_forward_and_backward():
 
 def test_the_rebinding_changes_the_network_matmuls_only_while_bound():
     net = network.ActorCritic(9)
-    args = (jax.random.uniform(jax.random.PRNGKey(3), (2, 5, 11, 11, 4)), jnp.zeros((2, 5, 5, 5, 4)),
-            jnp.zeros((2, 5, 6)), jnp.ones((2, 5, 9), bool), jnp.zeros((2, 5, 3)))
+    args = (
+        jax.random.uniform(jax.random.PRNGKey(3), (2, 5, 11, 11, 4)),
+        jnp.zeros((2, 5, 5, 5, 4)),
+        jnp.zeros((2, 5, 6)),
+        jnp.ones((2, 5, 9), bool),
+        jnp.zeros((2, 5, 3)),
+    )
     params = net.init(jax.random.PRNGKey(0), *args)
     linen = mp.bf16_linen()
 

@@ -64,15 +64,15 @@ def test_combining_pads_masks_and_indexes_the_seeds(banks, maps):
     # Map b's seeds: frames truncated to a's 40, its blocks then zero density.
     np.testing.assert_array_equal(bank.positions[3:], b.positions[:, :40])
     np.testing.assert_array_equal(bank.vehicle_ids[3:], b.vehicle_ids[:, :40])
-    np.testing.assert_array_equal(bank.block_density[3:, :, :b.num_blocks], b.block_density[:, :40])
-    assert (bank.block_density[3:, :, b.num_blocks:] == 0).all()
+    np.testing.assert_array_equal(bank.block_density[3:, :, : b.num_blocks], b.block_density[:, :40])
+    assert (bank.block_density[3:, :, b.num_blocks :] == 0).all()
     np.testing.assert_array_equal(bank.overflow, np.concatenate([a.overflow, b.overflow]))
     # Per-map geometry with a leading map axis.
     np.testing.assert_array_equal(maps.area, np.stack([a.area, b.area]))
     np.testing.assert_array_equal(maps.bs_position, np.stack([a.bs_position, b.bs_position]))
     assert maps.block_mask.sum(1).tolist() == [a.num_blocks, b.num_blocks]
-    np.testing.assert_array_equal(maps.block_centres[1, :b.num_blocks], b.block_centres)
-    assert (maps.block_lane_length[1, b.num_blocks:] == 0).all()
+    np.testing.assert_array_equal(maps.block_centres[1, : b.num_blocks], b.block_centres)
+    assert (maps.block_lane_length[1, b.num_blocks :] == 0).all()
     assert bank.meta["frames_per_map"] == [40, 50] and bank.meta["maps"] == ["a", "b"]
 
 
@@ -97,8 +97,7 @@ def _native(banks, p: int, cfg: EnvConfig, **over):
 
 
 def _assert_close(x, y, what: str) -> None:
-    for path, u, v in zip(jax.tree_util.tree_leaves_with_path(x), jax.tree.leaves(x), jax.tree.leaves(y),
-                          strict=True):
+    for path, u, v in zip(jax.tree_util.tree_leaves_with_path(x), jax.tree.leaves(x), jax.tree.leaves(y), strict=True):
         u, v = np.asarray(u), np.asarray(v)
         if u.dtype.kind in "biu":
             np.testing.assert_array_equal(u, v, err_msg=f"{what} {path[0]}")
@@ -106,10 +105,13 @@ def _assert_close(x, y, what: str) -> None:
             np.testing.assert_allclose(u, v, rtol=2e-5, atol=2e-6, err_msg=f"{what} {path[0]}")
 
 
-@pytest.mark.parametrize("kw", [
-    dict(reward="mos", credit="difference"),
-    dict(reward="monitoring", observe_others=False, activation="shortage", action_set="cube9"),
-])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(reward="mos", credit="difference"),
+        dict(reward="monitoring", observe_others=False, activation="shortage", action_set="cube9"),
+    ],
+)
 def test_combined_env_plays_each_map_like_its_own_env(banks, maps, kw):
     """reset_to / step on the 2-map env at a seed of each map equal the map's own env at the same seed."""
     cfg = EnvConfig(num_uavs=3, episode_slots=6, **kw)
@@ -129,8 +131,9 @@ def test_combined_env_plays_each_map_like_its_own_env(banks, maps, kw):
             k = jax.random.PRNGKey(100 * p + t)
             o1, s1, r1, _, tr1, i1 = step(k, s1, acts, params)
             o2, s2, r2, _, tr2, i2 = nstep(k, s2, acts, nparams)
-            _assert_close((o1, s1.uav_cell, s1.penalty, r1, i1), (o2, s2.uav_cell, s2.penalty, r2, i2),
-                          f"map {p} slot {t}")
+            _assert_close(
+                (o1, s1.uav_cell, s1.penalty, r1, i1), (o2, s2.uav_cell, s2.penalty, r2, i2), f"map {p} slot {t}"
+            )
         # The margin deployment is the map's own (its area and BS).
         dep = deployment.initial_cells(cfg, key, global_seed, 7, map_view(params, global_seed))
         np.testing.assert_array_equal(dep, deployment.initial_cells(cfg, key, local_seed, 7, nparams))
@@ -142,8 +145,11 @@ def test_padded_blocks_are_never_short(banks, maps):
     env = UAVMecEnv(cfg, maps)
     params = env.default_params(shortage_density=-1.0)
     _, _, _, _, _, info = jax.jit(env.step_env)(
-        jax.random.PRNGKey(0), jax.jit(env.reset_to)(jax.random.PRNGKey(0), jnp.asarray(CELLS), 3, 0, params)[1],
-        jnp.zeros(5, jnp.int32), params)
+        jax.random.PRNGKey(0),
+        jax.jit(env.reset_to)(jax.random.PRNGKey(0), jnp.asarray(CELLS), 3, 0, params)[1],
+        jnp.zeros(5, jnp.int32),
+        params,
+    )
     assert float(info["short_blocks"]) == banks[1].num_blocks < maps.bank.num_blocks
 
 
@@ -165,9 +171,11 @@ def test_map_draw_is_uniform_over_maps_then_seeds():
     # One map: the same draw as before multi-map support, bit for bit.
     single = UAVMecEnv(env.config, tr[0])
     _, st1 = jax.jit(jax.vmap(single.reset, in_axes=(0, None)))(
-        jax.random.split(jax.random.PRNGKey(5), 64), single.default_params())
+        jax.random.split(jax.random.PRNGKey(5), 64), single.default_params()
+    )
     expect1 = jax.vmap(lambda k: jax.random.randint(jax.random.split(k, 4)[0], (), 0, 3))(
-        jax.random.split(jax.random.PRNGKey(5), 64))
+        jax.random.split(jax.random.PRNGKey(5), 64)
+    )
     np.testing.assert_array_equal(st1.trace_seed, expect1)
 
 
@@ -208,12 +216,15 @@ def test_greedy_oracle_and_qlearning_decoding_use_each_map(banks, maps):
         # Q-learning decodes the cells from positions with the map's own area (map 0's would be wrong for b).
         area = policy_area(jnp.asarray(maps.area[0]), s1, params)
         np.testing.assert_array_equal(
-            lattice.cells_from_positions(o1.uav_positions_m, area, params.altitudes_m, cfg.lattice), cells)
+            lattice.cells_from_positions(o1.uav_positions_m, area, params.altitudes_m, cfg.lattice), cells
+        )
     # The greedy heuristic and the oracle run through the one rollout on the combined env.
     _, m = jax.jit(lambda k: episode_rollout(env, params, k, 4, batch_policy(greedy, None, params)))(
-        jax.random.PRNGKey(1))
+        jax.random.PRNGKey(1)
+    )
     _, mo = jax.jit(lambda k: episode_rollout(env, params, k, 4, oracle.oracle_placement(cfg, params), place=True))(
-        jax.random.PRNGKey(1))
+        jax.random.PRNGKey(1)
+    )
     assert np.isfinite(m["mean_mos"]).all() and float(mo["mean_mos"].mean()) >= float(m["mean_mos"].mean()) - 1e-6
 
 
@@ -253,8 +264,14 @@ def _save_banks(tmp_path: Path) -> str:
 
 def test_experiment_builds_every_maps_split_and_counts_the_combined_bank(tmp_path):
     scenario = _save_banks(tmp_path)
-    cfg = train_config({"scenario": scenario, "num_seeds": 1, "env": {"episode_slots": 6, "num_uavs": 2},
-                        "ppo": {"num_envs": 4, "num_steps": 3, "num_minibatches": 2}})
+    cfg = train_config(
+        {
+            "scenario": scenario,
+            "num_seeds": 1,
+            "env": {"episode_slots": 6, "num_uavs": 2},
+            "ppo": {"num_envs": 4, "num_steps": 3, "num_minibatches": 2},
+        }
+    )
     exp = Experiment.build(cfg)
     assert exp.maps is not None and exp.env.maps.seed_count.tolist() == [2, 1]
     ev_env, ev_params = exp.eval_env
@@ -270,16 +287,49 @@ def test_train_and_eval_cli_across_two_maps(tmp_path):
 
     scenario = _save_banks(tmp_path)
     out = tmp_path / "mix"
-    argv = ["train", "--scenario", scenario, "--uavs", "2", "--envs", "4", "--seeds", "1", "--total-steps", "24",
-            "--out", str(out), "--no-progress", "--set", "env.episode_slots=6", "--set", "ppo.num_steps=3",
-            "--set", "ppo.num_minibatches=2", "--set", "ppo.update_epochs=1", "--set", "env.credit=team",
-            "--set", "updates_per_chunk=2", "--set", "checkpoint_every=0",
-            "--set", "network.embed_dim=8", "--set", "network.local_features=8", "--set", "network.gat_head_dim=4",
-            "--set", "network.head_hidden=[8]"]
+    argv = [
+        "train",
+        "--scenario",
+        scenario,
+        "--uavs",
+        "2",
+        "--envs",
+        "4",
+        "--seeds",
+        "1",
+        "--total-steps",
+        "24",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--set",
+        "env.episode_slots=6",
+        "--set",
+        "ppo.num_steps=3",
+        "--set",
+        "ppo.num_minibatches=2",
+        "--set",
+        "ppo.update_epochs=1",
+        "--set",
+        "env.credit=team",
+        "--set",
+        "updates_per_chunk=2",
+        "--set",
+        "checkpoint_every=0",
+        "--set",
+        "network.embed_dim=8",
+        "--set",
+        "network.local_features=8",
+        "--set",
+        "network.gat_head_dim=4",
+        "--set",
+        "network.head_hidden=[8]",
+    ]
     assert main(argv) == 0
     assert json.loads((out / "config.json").read_text())["scenario"] == scenario
-    assert main(["eval", "--run", str(out), "--episodes", "4", "--replicates", "1", "--no-references",
-                 "--no-oracle"]) == 0
+    assert (
+        main(["eval", "--run", str(out), "--episodes", "4", "--replicates", "1", "--no-references", "--no-oracle"]) == 0
+    )
     res = json.loads((out / "eval.json").read_text())
     assert res["held_out_trace_seeds"] == 2 and res["scenario"] == scenario
     for row in ("trained", "trained_sampled"):
@@ -295,4 +345,3 @@ def test_train_and_eval_cli_across_two_maps(tmp_path):
         if len(seen) == 2:
             break
     assert seen == {0, 1}
-

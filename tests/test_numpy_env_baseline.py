@@ -33,8 +33,10 @@ def setup():
 
 def _start(env, rng):
     gx, gy = env.config.lattice_xy
-    cells = np.stack([rng.integers(0, gx, (B, N)), rng.integers(0, gy, (B, N)),
-                      rng.integers(0, env.config.num_altitudes, (B, N))], -1).astype(np.int32)
+    cells = np.stack(
+        [rng.integers(0, gx, (B, N)), rng.integers(0, gy, (B, N)), rng.integers(0, env.config.num_altitudes, (B, N))],
+        -1,
+    ).astype(np.int32)
     cells[0, 1] = cells[0, 0]  # two UAVs stacked: the tie goes to the lower index in both
     seeds = rng.integers(0, env.num_trace_seeds, B).astype(np.int32)
     frames = rng.integers(0, env.num_frames - env.config.episode_slots, B).astype(np.int32)
@@ -100,14 +102,24 @@ def test_automatic_reset_starts_the_episodes_the_jax_env_would(setup):
     assert (state.start_frame <= env.num_frames - short_cfg.episode_slots - 1).all()
     # The observation after the reset is the first of the new episodes (t = 0, so T does not enter it).
     keys = jax.random.split(jax.random.PRNGKey(1), B)
-    want, _ = reset_to(keys, jnp.asarray(state.uav_cell), jnp.asarray(state.trace_seed),
-                       jnp.asarray(state.start_frame), params)
+    want, _ = reset_to(
+        keys, jnp.asarray(state.uav_cell), jnp.asarray(state.trace_seed), jnp.asarray(state.start_frame), params
+    )
     _assert_obs(want, obs, "after the automatic reset")
 
 
-@pytest.mark.parametrize("field,value", [("reward", "paper"), ("credit", "difference"), ("los_model", "al-hourani"),
-                                         ("activation", "shortage"), ("observe_others", False),
-                                         ("deployment", "kmeans"), ("shadowing", True)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("reward", "paper"),
+        ("credit", "difference"),
+        ("los_model", "al-hourani"),
+        ("activation", "shortage"),
+        ("observe_others", False),
+        ("deployment", "kmeans"),
+        ("shadowing", True),
+    ],
+)
 def test_unsupported_configurations_are_refused(setup, field, value):
     env, params, _, _ = setup
     with pytest.raises(ValueError, match=field):

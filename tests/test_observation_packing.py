@@ -54,7 +54,8 @@ def test_the_layout_check_sees_a_wrong_plane(script: ModuleType, monkeypatch: py
     """A channel-major form that drops the own-UAV plane must fail the comparison."""
     env = UAVMecEnv(EnvConfig(num_uavs=2), load(default_trace_path("grid10")))
     form = script.channels_first_observe
-    monkeypatch.setattr(script, "channels_first_observe",
-                        lambda *a: (o := form(*a)).replace(local=o.local.at[..., 3, :, :].set(0.0)))
+    monkeypatch.setattr(
+        script, "channels_first_observe", lambda *a: (o := form(*a)).replace(local=o.local.at[..., 3, :, :].set(0.0))
+    )
     with pytest.raises(AssertionError):
         script.check_float_layouts(env, env.default_params(), batch=4, steps=1)

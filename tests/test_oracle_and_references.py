@@ -51,17 +51,24 @@ def test_greedy_two_uavs_split_the_clusters(scene2):
     pos, present = params.trace.positions[0, 0], params.trace.present[0, 0]
     # UAV 1 is nearer the big cluster: it takes it; UAV 0 takes the next densest uncovered cell.
     tgt = jax.jit(lambda c: policies.greedy_targets(env.config, c, pos, present, params))(
-        jnp.array([[0, 3, 0], [3, 0, 0]]))
+        jnp.array([[0, 3, 0], [3, 0, 0]])
+    )
     assert tgt[1].tolist() == [2, 1]
     assert tgt[0].tolist() == [0, 3]
 
 
-def greedy_targets_np(gx: int, gy: int, area: np.ndarray, uav_cell: np.ndarray, pos: np.ndarray,
-                      present: np.ndarray, r_cov: float) -> np.ndarray:
+def greedy_targets_np(
+    gx: int, gy: int, area: np.ndarray, uav_cell: np.ndarray, pos: np.ndarray, present: np.ndarray, r_cov: float
+) -> np.ndarray:
     """The greedy heuristic's targets as its docstring states them, one pick after the other (float32)."""
     f32 = np.float32
-    col = np.stack([np.clip(np.floor(pos[:, 0] / area[0] * f32(gx)), 0, gx - 1),
-                    np.clip(np.floor(pos[:, 1] / area[1] * f32(gy)), 0, gy - 1)], -1).astype(np.int64)
+    col = np.stack(
+        [
+            np.clip(np.floor(pos[:, 0] / area[0] * f32(gx)), 0, gx - 1),
+            np.clip(np.floor(pos[:, 1] / area[1] * f32(gy)), 0, gy - 1),
+        ],
+        -1,
+    ).astype(np.int64)
     covered = np.zeros(len(pos), bool)
     assigned = np.zeros(len(uav_cell), bool)
     target = uav_cell[:, :2].copy()
@@ -92,15 +99,23 @@ def test_greedy_equals_a_numpy_reference_on_real_frames(scenario, n, r_cov):
     rng = np.random.default_rng(0)
     seeds = rng.integers(0, params.trace.positions.shape[0], 48)
     frames = rng.integers(0, params.trace.positions.shape[1], 48)
-    cells = np.stack([rng.integers(0, gx, (48, n)), rng.integers(0, gy, (48, n)),
-                      rng.integers(0, env.config.num_altitudes, (48, n))], -1).astype(np.int32)
+    cells = np.stack(
+        [
+            rng.integers(0, gx, (48, n)),
+            rng.integers(0, gy, (48, n)),
+            rng.integers(0, env.config.num_altitudes, (48, n)),
+        ],
+        -1,
+    ).astype(np.int32)
     pos, present = params.trace.positions[seeds, frames], params.trace.present[seeds, frames]
     targets = jax.jit(jax.vmap(lambda c, p, m: policies.greedy_targets(env.config, c, p, m, params)))(
-        jnp.asarray(cells), pos, present)
+        jnp.asarray(cells), pos, present
+    )
     area = np.asarray(params.trace.area, np.float32)
     for i in range(48):
-        ref = greedy_targets_np(gx, gy, area, cells[i], np.asarray(pos[i]), np.asarray(present[i]),
-                                float(params.coverage_radius_m))
+        ref = greedy_targets_np(
+            gx, gy, area, cells[i], np.asarray(pos[i]), np.asarray(present[i]), float(params.coverage_radius_m)
+        )
         np.testing.assert_array_equal(np.asarray(targets[i]), ref, err_msg=f"{scenario} sample {i}")
 
 
@@ -162,8 +177,11 @@ def oracle_by_definition(cfg, params, seed, frame):
 
     cand = oracle.candidate_cells(cfg, params)
     n = cfg.num_uavs
-    score = jax.jit(jax.vmap(lambda cc: physics.simulate_slot(
-        cfg, jax.random.PRNGKey(0), cc, seed, frame, params).metrics["total_mos"]))
+    score = jax.jit(
+        jax.vmap(
+            lambda cc: physics.simulate_slot(cfg, jax.random.PRNGKey(0), cc, seed, frame, params).metrics["total_mos"]
+        )
+    )
     cells = np.zeros((n, 3), np.int32)
     for k in range(n):
         trial = np.repeat(cells[None], len(cand), 0)
@@ -172,9 +190,15 @@ def oracle_by_definition(cfg, params, seed, frame):
     return cells
 
 
-@pytest.mark.parametrize("scenario,kw", [("grid10", {"num_uavs": 5}), ("berlin", {"num_uavs": 3}),
-                                         ("grid10", {"num_uavs": 4, "activation": "shortage"}),
-                                         ("berlin", {"num_uavs": 2, "bs_model": "paper"})])
+@pytest.mark.parametrize(
+    "scenario,kw",
+    [
+        ("grid10", {"num_uavs": 5}),
+        ("berlin", {"num_uavs": 3}),
+        ("grid10", {"num_uavs": 4, "activation": "shortage"}),
+        ("berlin", {"num_uavs": 2, "bs_model": "paper"}),
+    ],
+)
 def test_oracle_equals_its_definition_on_real_frames(scenario, kw):
     """The oracle's split form (every candidate's links once, each association ``O(M)``) places the UAVs where
     a whole-slot simulation per candidate places them (the lowest candidate index on ties)."""
@@ -187,9 +211,11 @@ def test_oracle_equals_its_definition_on_real_frames(scenario, kw):
     for i in range(3):
         seed = int(rng.integers(0, params.trace.positions.shape[0]))
         frame = int(rng.integers(0, params.trace.positions.shape[1]))
-        np.testing.assert_array_equal(np.asarray(run(seed, frame)),
-                                      oracle_by_definition(env.config, params, seed, frame),
-                                      err_msg=f"{scenario} {kw} sample {i}")
+        np.testing.assert_array_equal(
+            np.asarray(run(seed, frame)),
+            oracle_by_definition(env.config, params, seed, frame),
+            err_msg=f"{scenario} {kw} sample {i}",
+        )
 
 
 def lookahead_by_definition(env, params, cells, seed, frame, tie_target):
@@ -200,8 +226,11 @@ def lookahead_by_definition(env, params, cells, seed, frame, tie_target):
     deltas = np.asarray(lattice.action_deltas(cfg))
     legal = np.asarray(lattice.action_mask(cfg, jnp.asarray(cells)))
     top = np.asarray(lattice.lattice_max(cfg))
-    score = jax.jit(lambda c: jax.vmap(lambda cc: physics.simulate_slot(
-        cfg, jax.random.PRNGKey(0), cc, seed, frame, params).metrics["total_mos"])(c))
+    score = jax.jit(
+        lambda c: jax.vmap(
+            lambda cc: physics.simulate_slot(cfg, jax.random.PRNGKey(0), cc, seed, frame, params).metrics["total_mos"]
+        )(c)
+    )
     chosen, actions = np.array(cells), []
     for k in range(cfg.num_uavs):
         cand = np.clip(cells[k][None] + deltas, 0, top)
@@ -230,8 +259,9 @@ def test_lookahead_equals_its_definition_on_real_frames(scenario, n):
     for i in range(6):
         seed = int(rng.integers(0, params.trace.positions.shape[0]))
         frame = int(rng.integers(1, params.trace.positions.shape[1]))
-        cells = np.stack([rng.integers(0, gx, n), rng.integers(0, gy, n),
-                          rng.integers(0, env.config.num_altitudes, n)], -1).astype(np.int32)
+        cells = np.stack(
+            [rng.integers(0, gx, n), rng.integers(0, gy, n), rng.integers(0, env.config.num_altitudes, n)], -1
+        ).astype(np.int32)
         if i % 2:
             cells[1:] = cells[0]  # stacked: every UAV but the first wins nothing where it stands
         tie_target = np.stack([rng.integers(0, gx, n), rng.integers(0, gy, n)], -1).astype(np.int32)
@@ -248,11 +278,17 @@ def test_lookahead_never_lowers_the_slot_and_beats_greedy(scene2):
     env, params = scene2
     obs, es = rollout.reset_batch(env, params, jax.random.PRNGKey(3), 16)
     act = jax.jit(jax.vmap(oracle.make_lookahead_policy(env.config), in_axes=(None, 0, 0, None, None)))(
-        None, obs, es, params, jax.random.PRNGKey(0))
+        None, obs, es, params, jax.random.PRNGKey(0)
+    )
     assert bool(jnp.all(jnp.take_along_axis(lattice.action_mask(env.config, es.uav_cell), act[..., None], -1)))
     frame = es.start_frame + 1
-    total = jax.jit(jax.vmap(lambda c, s, f: physics.simulate_slot(
-        env.config, jax.random.PRNGKey(0), c, s, f, params).metrics["total_mos"]))
+    total = jax.jit(
+        jax.vmap(
+            lambda c, s, f: physics.simulate_slot(env.config, jax.random.PRNGKey(0), c, s, f, params).metrics[
+                "total_mos"
+            ]
+        )
+    )
     moved = total(lattice.move(env.config, es.uav_cell, act), es.trace_seed, frame)
     stayed = total(es.uav_cell, es.trace_seed, frame)
     assert bool(jnp.all(moved >= stayed - 1e-4)) and bool(jnp.any(moved > stayed + 1e-3))
@@ -281,8 +317,9 @@ def test_fixed_deployment_starts_every_episode_at_the_given_cells(scene2):
     _, tr_params = scene2
     env, _ = static_env(2, deployment="fixed")
     cells = [[0, 3, 0], [2, 1, 0]]
-    params = make_params(env.trace, num_altitudes=1, altitudes_m=(100.0,), bs_position_m=(10.0, 10.0),
-                         deployment_cells=cells)
+    params = make_params(
+        env.trace, num_altitudes=1, altitudes_m=(100.0,), bs_position_m=(10.0, 10.0), deployment_cells=cells
+    )
     env.check_params(params)
     for k in range(3):
         _, st = jax.jit(env.reset)(jax.random.PRNGKey(k), params)
@@ -297,8 +334,7 @@ def test_fixed_deployment_starts_every_episode_at_the_given_cells(scene2):
 
 def test_qlearning_deployment_averaged_over_frames(scene2):
     env, params = scene2
-    cfg = deployment.DeploymentConfig(num_envs=8, num_iterations=6, episode_slots=6, action_set="planar9",
-                                      num_frames=3)
+    cfg = deployment.DeploymentConfig(num_envs=8, num_iterations=6, episode_slots=6, action_set="planar9", num_frames=3)
     qenv, _ = static_env(2, deployment="qlearning")
     filled, res = deployment.fill_deployment_cells(qenv, params, jax.random.PRNGKey(0), cfg)
     # The search starts from `margin` (the deployment being searched has no cells yet) ...
@@ -318,12 +354,42 @@ def test_qlearning_deployment_through_the_cli(tmp_path):
     from jaxmec.experiment.config import load_json
 
     out = tmp_path / "qdep"
-    argv = ["train", "--algo", "qlearning", "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "1",
-            "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
-            "--set", "env.deployment=qlearning", "--set", "baselines.deployment.num_iterations=2",
-            "--set", "baselines.deployment.num_envs=4", "--set", "baselines.deployment.num_frames=2",
-            "--set", "baselines.qlearning.epsilon=0.2", "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1",
-            "--stop-after-updates", "1"]
+    argv = [
+        "train",
+        "--algo",
+        "qlearning",
+        "--scenario",
+        "synthetic",
+        "--uavs",
+        "2",
+        "--envs",
+        "4",
+        "--seeds",
+        "1",
+        "--total-steps",
+        "80",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--set",
+        "env.episode_slots=10",
+        "--set",
+        "env.deployment=qlearning",
+        "--set",
+        "baselines.deployment.num_iterations=2",
+        "--set",
+        "baselines.deployment.num_envs=4",
+        "--set",
+        "baselines.deployment.num_frames=2",
+        "--set",
+        "baselines.qlearning.epsilon=0.2",
+        "--set",
+        "updates_per_chunk=1",
+        "--set",
+        "checkpoint_every=1",
+        "--stop-after-updates",
+        "1",
+    ]
     assert main(argv) == 0
     cfg = load_json(out / "config.json")
     cells = cfg.env_params.deployment_cells
@@ -361,9 +427,30 @@ def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path, algo):
 
     assert algo in registry.names()
     out = tmp_path / algo
-    argv = ["train", "--algo", algo, "--scenario", "synthetic", "--uavs", "2", "--envs", "4", "--seeds", "2",
-            "--total-steps", "80", "--out", str(out), "--no-progress", "--set", "env.episode_slots=10",
-            "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1"]
+    argv = [
+        "train",
+        "--algo",
+        algo,
+        "--scenario",
+        "synthetic",
+        "--uavs",
+        "2",
+        "--envs",
+        "4",
+        "--seeds",
+        "2",
+        "--total-steps",
+        "80",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--set",
+        "env.episode_slots=10",
+        "--set",
+        "updates_per_chunk=1",
+        "--set",
+        "checkpoint_every=1",
+    ]
     if algo == "ac":
         argv += ["--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2"]
     assert main(argv) == 0, algo
@@ -376,11 +463,10 @@ def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path, algo):
     assert ("random" in res["policies"]) == (algo == "qlearning")
     spec = registry.get(algo)
     assert header[:3] == ["update", "seed", "env_steps"] and header[-2:] == ["sps", "wall_time_s"], algo
-    assert header[3:3 + len(TRAINING_METRICS)] == list(TRAINING_METRICS), algo
+    assert header[3 : 3 + len(TRAINING_METRICS)] == list(TRAINING_METRICS), algo
     assert spec.name == algo
     own = {"qlearning": "td_error", "om-qlearning": "model_entropy", "ac": "policy_loss"}
     if algo in own:
         assert own[algo] in header
     if algo == "greedy":
         assert "policy_loss" not in header
-

@@ -78,8 +78,11 @@ def test_lookahead_current_frame_plans_on_the_frame_the_observation_shows():
     frame = es.start_frame + es.t
     ref = np.asarray(jax.jit(jax.vmap(by_hand))(es.uav_cell, es.trace_seed, frame))
     np.testing.assert_array_equal(cur, ref)
-    nxt = np.asarray(jax.jit(jax.vmap(oracle.make_lookahead_policy(cfg), in_axes=(None, 0, 0, None, None)))(
-        None, obs, es, params, jax.random.PRNGKey(0)))
+    nxt = np.asarray(
+        jax.jit(jax.vmap(oracle.make_lookahead_policy(cfg), in_axes=(None, 0, 0, None, None)))(
+            None, obs, es, params, jax.random.PRNGKey(0)
+        )
+    )
     assert (cur != nxt).any()
 
 

@@ -56,8 +56,13 @@ def test_gae_hand_computed_with_truncation() -> None:
     )[:, 0]
     np.testing.assert_allclose(nv, [2.5, 2.0, 4.0, 9.0, 8.0])
     adv, tgt = compute_gae(
-        jnp.asarray(r), jnp.asarray(v), jnp.asarray(nv), jnp.zeros(5, bool),
-        jnp.asarray(trunc), gamma, lam,
+        jnp.asarray(r),
+        jnp.asarray(v),
+        jnp.asarray(nv),
+        jnp.zeros(5, bool),
+        jnp.asarray(trunc),
+        gamma,
+        lam,
     )
     ref_adv, ref_tgt = numpy_gae(r, v, nv, np.zeros(5), trunc.astype(float), gamma, lam)
     np.testing.assert_allclose(np.asarray(adv), ref_adv, rtol=1e-6)
@@ -66,8 +71,13 @@ def test_gae_hand_computed_with_truncation() -> None:
     assert abs(float(adv[2]) - 3.6) < 1e-6
     # Terminated (not truncated) slots bootstrap with 0.
     adv_t, _ = compute_gae(
-        jnp.asarray(r), jnp.asarray(v), jnp.asarray(nv), jnp.asarray(trunc),
-        jnp.asarray(trunc), gamma, lam,
+        jnp.asarray(r),
+        jnp.asarray(v),
+        jnp.asarray(nv),
+        jnp.asarray(trunc),
+        jnp.asarray(trunc),
+        gamma,
+        lam,
     )
     assert abs(float(adv_t[2]) - (2.0 - 2.0)) < 1e-6
 
@@ -78,12 +88,18 @@ def test_gae_broadcasts_over_agents() -> None:
     v = jax.random.normal(jax.random.PRNGKey(1), (6, 3, 4))
     nv = jax.random.normal(jax.random.PRNGKey(2), (6, 3, 4))
     done = jax.random.uniform(jax.random.PRNGKey(3), (6, 3)) < 0.3
-    adv, _ = compute_gae(r[..., None], v, nv, jnp.zeros_like(done)[..., None], done[..., None],
-                         0.9, 0.95)
+    adv, _ = compute_gae(r[..., None], v, nv, jnp.zeros_like(done)[..., None], done[..., None], 0.9, 0.95)
     for b in range(3):
         for i in range(4):
-            ref, _ = numpy_gae(np.asarray(r[:, b]), np.asarray(v[:, b, i]), np.asarray(nv[:, b, i]),
-                               np.zeros(6), np.asarray(done[:, b], float), 0.9, 0.95)
+            ref, _ = numpy_gae(
+                np.asarray(r[:, b]),
+                np.asarray(v[:, b, i]),
+                np.asarray(nv[:, b, i]),
+                np.zeros(6),
+                np.asarray(done[:, b], float),
+                0.9,
+                0.95,
+            )
             np.testing.assert_allclose(np.asarray(adv[:, b, i]), ref, rtol=1e-5, atol=1e-6)
 
 
@@ -92,17 +108,17 @@ def tiny():
     trace = make_synthetic_trace(0, num_seeds=2, num_frames=40, num_slots=20)
     env = UAVMecEnv(EnvConfig(num_uavs=3, episode_slots=6), trace)
     cfg = PPOConfig(num_envs=4, num_steps=5, update_epochs=2, num_minibatches=2)
-    net = ActorCritic(env.num_actions, NetworkConfig(embed_dim=8, local_features=8,
-                                                     global_features=4, gat_head_dim=4,
-                                                     head_hidden=(8,)))
+    net = ActorCritic(
+        env.num_actions,
+        NetworkConfig(embed_dim=8, local_features=8, global_features=4, gat_head_dim=4, head_hidden=(8,)),
+    )
     return env, env.default_params(), cfg, net
 
 
 def test_update_chunk_traces_once(tiny) -> None:
     env, params, cfg, net = tiny
     chunk = make_update_chunk(env, net, cfg, 10, 2, "seed")
-    chunk = jax.jit(jax.vmap(chex.assert_max_traces(chunk, n=1), in_axes=(0, None),
-                             axis_name="seed"))
+    chunk = jax.jit(jax.vmap(chex.assert_max_traces(chunk, n=1), in_axes=(0, None), axis_name="seed"))
     init = jax.jit(jax.vmap(make_init(env, net, cfg, 10), in_axes=(0, None)))
     state = init(jax.random.split(jax.random.PRNGKey(0), 2), params)
     for _ in range(3):
@@ -178,8 +194,18 @@ def test_imitation_pulls_the_policy_towards_the_expert(tiny, expert, every) -> N
     from jaxmec.sim.rollout import reset_batch
 
     env, params, _, net = tiny
-    cfg = PPOConfig(num_envs=8, num_steps=5, update_epochs=2, num_minibatches=2, imitation_coef=20.0,
-                    imitation_share=1.0, lr=1e-2, ent_coef=0.0, expert=expert, imitation_label_every=every)
+    cfg = PPOConfig(
+        num_envs=8,
+        num_steps=5,
+        update_epochs=2,
+        num_minibatches=2,
+        imitation_coef=20.0,
+        imitation_share=1.0,
+        lr=1e-2,
+        ent_coef=0.0,
+        expert=expert,
+        imitation_label_every=every,
+    )
     chunk = jax.jit(make_update_chunk(env, net, cfg, 40, 20))
     state = jax.jit(make_init(env, net, cfg, 40))(jax.random.PRNGKey(0), params)
     greedy = jax.vmap(make_expert(env.config, expert), in_axes=(None, 0, 0, None, None))
@@ -221,14 +247,18 @@ def test_expert_runs_only_while_imitation_has_weight(tiny, seed_vmap) -> None:
     """The expert labels states only while the imitation loss has weight: afterwards it is skipped (behind a
     `lax.cond`, also under the seed vmap) and the imitation-loss metric is NaN."""
     env, params, _, net = tiny
-    cfg = PPOConfig(num_envs=4, num_steps=5, update_epochs=1, num_minibatches=2, imitation_coef=1.0,
-                    imitation_share=0.5)
+    cfg = PPOConfig(
+        num_envs=4, num_steps=5, update_epochs=1, num_minibatches=2, imitation_coef=1.0, imitation_share=0.5
+    )
     update = make_update_chunk(env, net, cfg, 4, 4)
     state = jax.jit(make_init(env, net, cfg, 4))(jax.random.PRNGKey(0), params)
     if seed_vmap:
         states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
-        chunk = jax.jit(jax.vmap(make_update_chunk(env, net, cfg, 4, 4, seed_axis=SEED_AXIS), in_axes=(0, None),
-                                 axis_name=SEED_AXIS))
+        chunk = jax.jit(
+            jax.vmap(
+                make_update_chunk(env, net, cfg, 4, 4, seed_axis=SEED_AXIS), in_axes=(0, None), axis_name=SEED_AXIS
+            )
+        )
         _, m = chunk(states, params)
         il, w = np.asarray(m["imitation_loss"])[0], np.asarray(m["imitation_weight"])[0]
     else:
@@ -256,8 +286,10 @@ def test_expert_labels_every_kth_env_and_the_loss_averages_over_them() -> None:
     labels = np.asarray(jax.jit(lambda o, s: label_states(expert, o, s, None, None, 3, 3))(jnp.arange(batch), es))
     want = np.array([[b if b % 3 == 0 else -1] * 3 for b in range(batch)])
     np.testing.assert_array_equal(labels, want)
-    np.testing.assert_array_equal(np.asarray(label_states(expert, jnp.arange(batch), es, None, None, 1, 3)),
-                                  np.repeat(np.arange(batch)[:, None], 3, 1))
+    np.testing.assert_array_equal(
+        np.asarray(label_states(expert, jnp.arange(batch), es, None, None, 1, 3)),
+        np.repeat(np.arange(batch)[:, None], 3, 1),
+    )
     logp = jnp.where(jnp.asarray(labels) >= 0, -jnp.arange(1.0, 1.0 + 3 * batch).reshape(batch, 3), 0.0)
     lab = np.asarray(labels) >= 0
     assert float(imitation_loss(logp, jnp.asarray(labels), 3)) == pytest.approx(float(-np.asarray(logp)[lab].mean()))
@@ -292,14 +324,23 @@ def test_auto_label_stride_grows_the_labelled_share_with_the_fleet() -> None:
         ppo_module.label_states = spy
         for n in (3, 10):
             env = UAVMecEnv(EnvConfig(num_uavs=n, episode_slots=6), trace)
-            net = ActorCritic(env.num_actions, NetworkConfig(embed_dim=8, local_features=8, global_features=4,
-                                                             gat_head_dim=4, head_hidden=(8,)))
+            net = ActorCritic(
+                env.num_actions,
+                NetworkConfig(embed_dim=8, local_features=8, global_features=4, gat_head_dim=4, head_hidden=(8,)),
+            )
             update = ppo_module.make_update_step(env, net, cfg, 4)
             state = make_init(env, net, cfg, 4)(jax.random.PRNGKey(0), env.default_params())
             jax.eval_shape(update, state, env.default_params())
     finally:
         ppo_module.label_states = real
     assert seen == {3: 8, 10: 4}
-    algo = ppo_module.build(env, env.default_params(), 1000, cfg, NetworkConfig(embed_dim=8, local_features=8,
-                            global_features=4, gat_head_dim=4, head_hidden=(8,)), True, "magcdrl")
+    algo = ppo_module.build(
+        env,
+        env.default_params(),
+        1000,
+        cfg,
+        NetworkConfig(embed_dim=8, local_features=8, global_features=4, gat_head_dim=4, head_hidden=(8,)),
+        True,
+        "magcdrl",
+    )
     assert algo.describe["imitation_label_stride"] == 4  # what run.json records for an N = 10 run

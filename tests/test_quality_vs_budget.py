@@ -32,8 +32,11 @@ def qvb(monkeypatch: pytest.MonkeyPatch) -> tuple[ModuleType, list[int]]:
 
     def fake_eval(run_dir: Path, **kw: Any) -> dict[str, Any]:
         v = {"mean": 3.0 + len(trained) / 100, "ci95": 0.01}
-        return {"policies": {k: {"mean_mos": v} for k in
-                             ("trained", "trained_sampled", "greedy", "oracle", "bs_only", "random")}}
+        return {
+            "policies": {
+                k: {"mean_mos": v} for k in ("trained", "trained_sampled", "greedy", "oracle", "bs_only", "random")
+            }
+        }
 
     monkeypatch.setattr(mod, "train", fake_train)
     monkeypatch.setattr(mod, "evaluate_run", fake_eval)
@@ -42,8 +45,18 @@ def qvb(monkeypatch: pytest.MonkeyPatch) -> tuple[ModuleType, list[int]]:
 
 
 def args(out: Path, budgets: str, resume: bool = False, label: str = "x") -> argparse.Namespace:
-    return argparse.Namespace(scenario="synthetic", uavs=3, seeds=2, budgets=budgets, episodes=2, label=label,
-                              out=str(out), keep=str(out.parent / "runs"), set=[], resume=resume)
+    return argparse.Namespace(
+        scenario="synthetic",
+        uavs=3,
+        seeds=2,
+        budgets=budgets,
+        episodes=2,
+        label=label,
+        out=str(out),
+        keep=str(out.parent / "runs"),
+        set=[],
+        resume=resume,
+    )
 
 
 def test_each_point_is_written_before_the_next_and_survives_an_interruption(qvb, tmp_path: Path) -> None:

@@ -60,8 +60,14 @@ eval_episodes = 2
 #: A tiny reproduction: one map, N = 1, Q-learning (which evaluates the references and the oracle) and the
 #: static policy as "learners"; 2 updates (of 8 envs x one 40-slot episode) each, a checkpoint after each.
 TINY = dataclasses.replace(
-    QUICK, maps=("grid10",), reward_maps=(), learners=("qlearning", "static"), curve_uavs=1, uav_counts=(1,),
-    episodes=16, overrides=(*QUICK.overrides, ("updates_per_chunk", 1), ("checkpoint_every", 1)),
+    QUICK,
+    maps=("grid10",),
+    reward_maps=(),
+    learners=("qlearning", "static"),
+    curve_uavs=1,
+    uav_counts=(1,),
+    episodes=16,
+    overrides=(*QUICK.overrides, ("updates_per_chunk", 1), ("checkpoint_every", 1)),
 )
 LEARNING = ("mean_mos", "episode_return", "offloading_rate")
 WALL_COLUMNS = ("train_wall_time_s", "eval_time_s")
@@ -165,15 +171,17 @@ def test_backend_flags_are_validated(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "invalid choice: 'spark'" in capsys.readouterr().err
     assert not out.exists()
     assert ray_backend.host_device_flags("--a=1 --xla_force_host_platform_device_count=4 --b", 1) == (
-        "--a=1 --b --xla_force_host_platform_device_count=1")
+        "--a=1 --b --xla_force_host_platform_device_count=1"
+    )
     assert ray_backend.host_device_flags("", 2) == "--xla_force_host_platform_device_count=2"
     opts = ray_backend.task_options(ray_backend.Task("job x", os.getenv, ("HOME",)))
     assert opts["num_cpus"] == 1 and opts["name"] == "job x" and not opts["retry_exceptions"]
     assert opts["runtime_env"]["env_vars"]["XLA_FLAGS"].endswith("--xla_force_host_platform_device_count=1")
 
 
-def test_an_unreachable_cluster_is_refused_at_once(tmp_path: Path, capsys: pytest.CaptureFixture,
-                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+def test_an_unreachable_cluster_is_refused_at_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
     pytest.importorskip("ray")
     with socket.socket() as s:  # a port nothing listens on
         s.bind(("127.0.0.1", 0))
@@ -188,8 +196,9 @@ def test_an_unreachable_cluster_is_refused_at_once(tmp_path: Path, capsys: pytes
     assert time.monotonic() - t0 < 15 and not out.exists()  # ray.init would have retried for minutes
 
 
-def test_missing_ray_is_a_clear_config_error(tmp_path: Path, capsys: pytest.CaptureFixture,
-                                             monkeypatch: pytest.MonkeyPatch) -> None:
+def test_missing_ray_is_a_clear_config_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
     real = extras.importlib.import_module
 
     def no_ray(name: str, *args: Any, **kwargs: Any) -> Any:
@@ -215,8 +224,11 @@ def test_tasks_get_one_device_and_a_failure_names_its_task(ray_cluster: Any, mon
     # The driver asks for 4 host devices; every task still gets exactly one (and one CPU).
     monkeypatch.setenv("XLA_FLAGS", FLAGS.replace("count=1", "count=4"))
     got: dict[str, Any] = {}
-    tasks = [ray_backend.Task("flags", os.getenv, ("XLA_FLAGS",)), ray_backend.Task("devices", jax.device_count, ()),
-             ray_backend.Task("job bad", train_config, ({"algo": "nope"},))]
+    tasks = [
+        ray_backend.Task("flags", os.getenv, ("XLA_FLAGS",)),
+        ray_backend.Task("devices", jax.device_count, ()),
+        ray_backend.Task("job bad", train_config, ({"algo": "nope"},)),
+    ]
     with pytest.raises(ray_backend.TaskFailures, match=r"1 task\(s\) failed: job bad: algo: expected one of") as info:
         ray_backend.run_tasks(tasks, lambda task, res: got.__setitem__(task.name, res))
     assert got == {"flags": FLAGS, "devices": 1}  # the other tasks' results were recorded
@@ -250,8 +262,10 @@ def test_ctrl_c_cancels_queued_tasks_and_stops_running_ones(ray_cluster: Any, tm
             got["signal_at"] = time.monotonic()
             signal.raise_signal(signal.SIGINT)
 
-    tasks = [ray_backend.Task("first", os.getenv, ("HOME",)),
-             *(ray_backend.Task(n, wait_for_signal, (LOOP_LIMIT_S, tmp_path / n)) for n in LOOPS)]
+    tasks = [
+        ray_backend.Task("first", os.getenv, ("HOME",)),
+        *(ray_backend.Task(n, wait_for_signal, (LOOP_LIMIT_S, tmp_path / n)) for n in LOOPS),
+    ]
     # The subject is run_tasks' reaction to KeyboardInterrupt, which is what Ctrl-C raises in a `jaxmec` process.
     # A pytest worker may run with SIGINT ignored (twice in the full suite the signal reached no handler: no
     # "interrupted" line, every loop ran to its limit), so the test installs Python's default for its
@@ -278,8 +292,7 @@ def test_ctrl_c_cancels_queued_tasks_and_stops_running_ones(ray_cluster: Any, tm
 
 
 # ----------------------------------------------------------------------------- sweep
-def test_sweep_on_ray_equals_local_and_resumes(ray_cluster: Any, tmp_path: Path,
-                                               capsys: pytest.CaptureFixture) -> None:
+def test_sweep_on_ray_equals_local_and_resumes(ray_cluster: Any, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     cfg = tmp_path / "s.toml"
     cfg.write_text(SWEEP)
     local, on_ray = tmp_path / "local", tmp_path / "ray"
@@ -291,8 +304,9 @@ def test_sweep_on_ray_equals_local_and_resumes(ray_cluster: Any, tmp_path: Path,
     for ca, cb in zip(a["cells"], b["cells"], strict=True):
         np.testing.assert_allclose(cb["final_train_mos"], ca["final_train_mos"], rtol=1e-5)
         for m, s in ca["eval"].items():
-            np.testing.assert_allclose([cb["eval"][m]["mean"], cb["eval"][m]["ci95"]], [s["mean"], s["ci95"]],
-                                       rtol=1e-5, atol=1e-6, err_msg=m)
+            np.testing.assert_allclose(
+                [cb["eval"][m]["mean"], cb["eval"][m]["ci95"]], [s["mean"], s["ci95"]], rtol=1e-5, atol=1e-6, err_msg=m
+            )
         _assert_same_rows(_rows(local / ca["dir"]), _rows(on_ray / cb["dir"]))
     _assert_same_results(on_ray, local)
 
@@ -332,7 +346,8 @@ def test_sweep_on_ray_equals_local_and_resumes(ray_cluster: Any, tmp_path: Path,
 
 # ----------------------------------------------------------------------------- reproduce
 def test_reproduce_on_ray_equals_local_and_resumes_from_checkpoints(
-        ray_cluster: Any, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    ray_cluster: Any, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # The tasks receive their Job objects (pickled), so the profile is swapped in this process only.
     monkeypatch.setitem(reproduce_run.PROFILES, "quick", TINY)
     names = [j.name for j in make_jobs(TINY)]

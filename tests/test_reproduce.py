@@ -17,8 +17,7 @@ from jaxmec.experiment.reproduce.report import render_report, share_of_oracle_ga
 
 MAPS = ("grid10", "berlin")
 COUNTS = (1, 2, 4, 6)
-FAKE = Profile(name="fake", curve_uavs=6, uav_counts=COUNTS, num_seeds=5, episodes=100, eval_episodes=4,
-               curve_bins=10)
+FAKE = Profile(name="fake", curve_uavs=6, uav_counts=COUNTS, num_seeds=5, episodes=100, eval_episodes=4, curve_bins=10)
 
 
 # ----------------------------------------------------------------------------- fake numbers
@@ -32,30 +31,68 @@ def fake_rows(mos_of, off_of, ret_of, reps: int = 5, noise: float = 0.01):
             for m in methods:
                 for r in range(reps):
                     jitter = noise * rng.standard_normal()
-                    evals.append({
-                        "map": map_, "algo": m if m in cl.ORDER else "magcdrl", "num_uavs": n, "reward": "mos",
-                        "policy": "trained" if m in cl.ORDER else m, "method": m, "replicate": r,
-                        "mean_mos": mos_of(m, n) + jitter, "offloading_rate": off_of(m, n) + jitter / 10,
-                        "uavs_offloading": min(n, 0.8 * n) + jitter, "outage_share": 0.1, "episode_return": 0.0,
-                    })
+                    evals.append(
+                        {
+                            "map": map_,
+                            "algo": m if m in cl.ORDER else "magcdrl",
+                            "num_uavs": n,
+                            "reward": "mos",
+                            "policy": "trained" if m in cl.ORDER else m,
+                            "method": m,
+                            "replicate": r,
+                            "mean_mos": mos_of(m, n) + jitter,
+                            "offloading_rate": off_of(m, n) + jitter / 10,
+                            "uavs_offloading": min(n, 0.8 * n) + jitter,
+                            "outage_share": 0.1,
+                            "episode_return": 0.0,
+                        }
+                    )
         for r in range(reps):  # the paper-reward M-AGCDRL at N = curve_uavs
-            evals.append({"map": map_, "algo": "magcdrl", "num_uavs": FAKE.curve_uavs, "reward": "paper",
-                          "policy": "trained", "method": "magcdrl", "replicate": r,
-                          "mean_mos": mos_of("magcdrl", FAKE.curve_uavs) - 0.2 + noise * rng.standard_normal(),
-                          "offloading_rate": 0.3, "uavs_offloading": 4.0, "outage_share": 0.1,
-                          "episode_return": 0.0})
+            evals.append(
+                {
+                    "map": map_,
+                    "algo": "magcdrl",
+                    "num_uavs": FAKE.curve_uavs,
+                    "reward": "paper",
+                    "policy": "trained",
+                    "method": "magcdrl",
+                    "replicate": r,
+                    "mean_mos": mos_of("magcdrl", FAKE.curve_uavs) - 0.2 + noise * rng.standard_normal(),
+                    "offloading_rate": 0.3,
+                    "uavs_offloading": 4.0,
+                    "outage_share": 0.1,
+                    "episode_return": 0.0,
+                }
+            )
         for m in cl.ORDER:
             for seed in range(reps):
                 for b in range(10):
-                    curves.append({"map": map_, "algo": m, "num_uavs": FAKE.curve_uavs, "reward": "mos",
-                                   "seed": seed, "bin": b, "episode": 10.0 * (b + 1),
-                                   "episode_return": ret_of(m) * (b + 1) / 10 + rng.standard_normal(),
-                                   "mean_mos": 3.0})
+                    curves.append(
+                        {
+                            "map": map_,
+                            "algo": m,
+                            "num_uavs": FAKE.curve_uavs,
+                            "reward": "mos",
+                            "seed": seed,
+                            "bin": b,
+                            "episode": 10.0 * (b + 1),
+                            "episode_return": ret_of(m) * (b + 1) / 10 + rng.standard_normal(),
+                            "mean_mos": 3.0,
+                        }
+                    )
     return curves, evals
 
 
-PAPER_ORDER = {"magcdrl": 3.4, "ac": 3.2, "qlearning": 3.0, "random": 2.9, "static": 2.7, "greedy": 3.1,
-               "oracle": 3.6, "bs_only": 2.4}
+PAPER_ORDER = {
+    "magcdrl": 3.4,
+    "ac": 3.2,
+    "qlearning": 3.0,
+    "random": 2.9,
+    "static": 2.7,
+    "greedy": 3.1,
+    "oracle": 3.6,
+    "bs_only": 2.4,
+}
 
 
 def as_paper(m, n):
@@ -107,8 +144,7 @@ def test_claims_within_noise_are_not_significant_and_missing_cells_not_assessabl
     claims = cl.all_claims(curves, evals, list(MAPS), FAKE.curve_uavs, list(COUNTS))
     assert by_id(claims, "order-mos")["verdict"] == "not significant"
     no_q = [r for r in evals if r["method"] != "qlearning"]
-    c = cl.all_claims([r for r in curves if r["algo"] != "qlearning"], no_q, ["grid10"], FAKE.curve_uavs,
-                      [1, 2])
+    c = cl.all_claims([r for r in curves if r["algo"] != "qlearning"], no_q, ["grid10"], FAKE.curve_uavs, [1, 2])
     assert by_id(c, "order-mos")["verdict"] == "not assessable"
     assert by_id(c, "offloading-saturates")["verdict"] == "not assessable"  # only 2 UAV counts
 
@@ -129,12 +165,17 @@ def test_share_of_oracle_gain_pairs_replicates():
 
 def test_report_generator_writes_figures_tables_and_flips_its_claims(tmp_path):
     curves, evals = fake_rows(as_paper, saturating, ret_paper)
-    report = write_outputs(tmp_path, FAKE, curves, evals, {"command": "jaxmec reproduce --profile fake",
-                                                           "wall": "1 s"})
+    report = write_outputs(tmp_path, FAKE, curves, evals, {"command": "jaxmec reproduce --profile fake", "wall": "1 s"})
     text = report.read_text()
     assert "✅ holds" in text and "❌ fails" not in text.split("## Figures")[0]
-    for name in ("fig6_grid10_reward.png", "fig7_berlin_reward.png", "fig8_uavs_offloading.png",
-                 "fig9_offloading_vs_n.png", "fig10_mos_vs_n.png", "reward_mode.png"):
+    for name in (
+        "fig6_grid10_reward.png",
+        "fig7_berlin_reward.png",
+        "fig8_uavs_offloading.png",
+        "fig9_offloading_vs_n.png",
+        "fig10_mos_vs_n.png",
+        "reward_mode.png",
+    ):
         png = tmp_path / "figures" / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f"figures/{name}" in text
@@ -142,8 +183,7 @@ def test_report_generator_writes_figures_tables_and_flips_its_claims(tmp_path):
     assert len(read_csv(tmp_path / "curves.csv", CURVE_FIELDS)) == len(curves)
     assert "share of oracle gain" in text and "| M-AGCDRL |" in text
     # the same generator on reversed numbers says "fails"
-    curves2, evals2 = fake_rows(lambda m, n: 6.0 - as_paper(m, n), saturating,
-                                lambda m: 1000.0 - ret_paper(m))
+    curves2, evals2 = fake_rows(lambda m, n: 6.0 - as_paper(m, n), saturating, lambda m: 1000.0 - ret_paper(m))
     claims2 = cl.all_claims(curves2, evals2, list(MAPS), FAKE.curve_uavs, list(COUNTS))
     text2 = render_report(FAKE, claims2, evals2, {}, {"command": "x"})
     table = text2.split("## Figures")[0]
@@ -210,7 +250,8 @@ def test_workers_get_one_device_and_the_longest_jobs_first():
     from jaxmec.experiment.reproduce.jobs import job_cost, one_device_flags
 
     assert one_device_flags("--a=1 --xla_force_host_platform_device_count=2 --b") == (
-        "--a=1 --b --xla_force_host_platform_device_count=1")
+        "--a=1 --b --xla_force_host_platform_device_count=1"
+    )
     assert one_device_flags("") == "--xla_force_host_platform_device_count=1"
     jobs = {(j.algo, j.num_uavs): j for j in make_jobs(PAPER)}
     assert job_cost(jobs["magcdrl", 10]) > job_cost(jobs["magcdrl", 7]) > job_cost(jobs["magcdrl", 1])
@@ -274,7 +315,8 @@ def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch, prof
     assert [c["command"].endswith("--workers 2") for c in calls] == [True, False] and calls[1]["jobs_done"] == len(jobs)
     assert {n: (out / "runs" / n / "metrics.jsonl").stat().st_mtime_ns for n in jobs} == mtimes
     assert sorted(p.name for p in (out / "runs" / victim).rglob("*") if p.name != "eval.json") == [
-        n for n in ckpt_before if n != "eval.json"]
+        n for n in ckpt_before if n != "eval.json"
+    ]
     # ... and --report-only rebuilds the report without running anything.
     (out / "report.md").unlink()
     assert main(["reproduce", "--profile", "quick", "--out", str(out), "--report-only"]) == 0

@@ -24,7 +24,8 @@ def net_params():
     params = init_params(net, jax.random.PRNGKey(0), obs)
     # The one-hot move embedding starts small; scale it so the moves visibly move the logits.
     params = jax.tree_util.tree_map_with_path(
-        lambda path, x: x * 50.0 if "['intent']['U']" in jax.tree_util.keystr(path) else x, params)
+        lambda path, x: x * 50.0 if "['intent']['U']" in jax.tree_util.keystr(path) else x, params
+    )
     return net, params, obs
 
 
@@ -38,7 +39,7 @@ def test_agent_i_reads_the_moves_of_earlier_agents_only(net_params) -> None:
         d = np.abs(np.asarray(changed) - np.asarray(base)).max(axis=(0, 2))  # per agent
         np.testing.assert_array_equal(d[: j + 1], 0.0)  # agents 0..j do not see a_j
         if j < 4:
-            assert (d[j + 1:] > 1e-4).all()  # every later agent does
+            assert (d[j + 1 :] > 1e-4).all()  # every later agent does
         np.testing.assert_array_equal(np.asarray(v1), np.asarray(v0))  # the critic is V(s): no moves
 
 
@@ -47,7 +48,8 @@ def test_decoded_logits_equal_teacher_forcing_with_the_decoded_moves(net_params,
     """What the rollout stores (the logits each move was picked from) is what the PPO loss recomputes."""
     net, params, obs = net_params
     logits, value, acts = jax.jit(lambda p, o, k: net.decode_obs(p, o, k, deterministic))(
-        params, obs, jax.random.PRNGKey(7))
+        params, obs, jax.random.PRNGKey(7)
+    )
     again, value2 = jax.jit(net.apply_obs)(params, obs, acts)
     np.testing.assert_allclose(np.asarray(again), np.asarray(logits), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(np.asarray(value2), np.asarray(value), rtol=1e-6, atol=1e-6)
@@ -68,8 +70,10 @@ def test_sampled_moves_follow_the_conditional_distributions(net_params) -> None:
     p = np.asarray(jax.nn.softmax(logits[0, 0, 0]))
     np.testing.assert_allclose(freq, p, atol=0.03)
     greedy = jax.jit(make_policy(net, True))
-    np.testing.assert_array_equal(np.asarray(greedy(params, obs, None, None, jax.random.PRNGKey(0))),
-                                  np.asarray(greedy(params, obs, None, None, jax.random.PRNGKey(1))))
+    np.testing.assert_array_equal(
+        np.asarray(greedy(params, obs, None, None, jax.random.PRNGKey(0))),
+        np.asarray(greedy(params, obs, None, None, jax.random.PRNGKey(1))),
+    )
 
 
 def test_parallel_decoding_picks_from_the_logits_at_once() -> None:
@@ -88,7 +92,8 @@ def test_sequential_decoding_needs_the_gat_and_counts_its_flops() -> None:
     with pytest.raises(ConfigError, match="network.decoding"):
         ppo.build_network(A, SEQ, use_gat=False)
     assert forward_flops_per_agent(SEQ, A, 5, (11, 11, 4), (5, 5, 4), 6) > forward_flops_per_agent(
-        NetworkConfig(), A, 5, (11, 11, 4), (5, 5, 4), 6)
+        NetworkConfig(), A, 5, (11, 11, 4), (5, 5, 4), 6
+    )
 
 
 def test_ppo_trains_a_sequential_decoder_and_the_first_ratio_is_one() -> None:
@@ -99,8 +104,12 @@ def test_ppo_trains_a_sequential_decoder_and_the_first_ratio_is_one() -> None:
 
     trace = make_synthetic_trace(0, num_seeds=2, num_frames=40, num_slots=20)
     env = UAVMecEnv(EnvConfig(num_uavs=3, episode_slots=6, credit="difference"), trace)
-    net = ActorCritic(env.num_actions, NetworkConfig(embed_dim=8, local_features=8, global_features=4,
-                                                     gat_head_dim=4, head_hidden=(8,), decoding="sequential"))
+    net = ActorCritic(
+        env.num_actions,
+        NetworkConfig(
+            embed_dim=8, local_features=8, global_features=4, gat_head_dim=4, head_hidden=(8,), decoding="sequential"
+        ),
+    )
     cfg = ppo.PPOConfig(num_envs=4, num_steps=5, update_epochs=1, num_minibatches=1, imitation_coef=0.5)
     params = env.default_params()
     state = jax.jit(ppo.make_init(env, net, cfg, 4))(jax.random.PRNGKey(0), params)

@@ -79,16 +79,20 @@ def _assert_same_rows(a: list[dict], b: list[dict]) -> None:
         ({"grid": {"env": {"nope": [1]}}}, r"\[grid\] env\.nope: unknown key"),
         ({"grid": {"env.num_uavs": []}}, r"\[grid\] env\.num_uavs: empty list"),
         ({"grid": {"env.num_uavs": 3}}, r"\[grid\] env\.num_uavs: expected a list"),
-        ({"grid": {"env.num_uavs": [2, "five"]}},
-         r"\[grid\] env\.num_uavs\[1\] = 'five': env\.num_uavs: expected an integer"),
+        (
+            {"grid": {"env.num_uavs": [2, "five"]}},
+            r"\[grid\] env\.num_uavs\[1\] = 'five': env\.num_uavs: expected an integer",
+        ),
         ({"grid": {"ppo.gamma": [0.9, 1.5]}}, r"\[grid\] ppo\.gamma\[1\] = 1\.5: ppo\.gamma"),
         ({"grid": {"env.num_uavs": [2, 2]}}, r"num_uavs\[1\]: 2 is listed twice"),
         ({"grid": {}}, r"\[grid\]: missing or empty"),
         ({"base": {"ppo": {"gamma": 2.0}}, "grid": {"env.num_uavs": [2]}}, r"\[base\] ppo\.gamma"),
         ({"grids": {}, "grid": {"env.num_uavs": [2]}}, r"grids: unknown table"),
         ({"grid": {"env.num_uavs": [2]}, "sweep": {"eval_episodes": 0}}, r"\[sweep\] eval_episodes"),
-        ({"grid": {"ppo.num_envs": [2, 3]}, "base": {"ppo": {"num_minibatches": 2}}},
-         r"\[grid\] ppo\.num_envs\[1\] = 3: ppo\.num_minibatches"),
+        (
+            {"grid": {"ppo.num_envs": [2, 3]}, "base": {"ppo": {"num_minibatches": 2}}},
+            r"\[grid\] ppo\.num_envs\[1\] = 3: ppo\.num_minibatches",
+        ),
     ],
 )
 def test_spec_errors_name_file_and_key(data: dict, match: str) -> None:
@@ -146,8 +150,9 @@ def test_grouping_dynamic_entries_share_a_program(tmp_path: Path, capsys) -> Non
         assert g.varying() == ["env_params.uav_power_w", "seed"]
     assert sorted(c.id for g in spec.groups for c in g.cells) == [c.id for c in spec.cells]
     # Static entries split groups even when they change no shape (ppo.lr, env.reward).
-    two = sweep_spec.parse_spec({"grid": {"ppo.lr": [1e-3, 2e-3], "env_params.coverage_radius_m": [200.0, 300.0]}},
-                                "h.toml")
+    two = sweep_spec.parse_spec(
+        {"grid": {"ppo.lr": [1e-3, 2e-3], "env_params.coverage_radius_m": [200.0, 300.0]}}, "h.toml"
+    )
     assert [len(g.cells) for g in two.groups] == [2, 2]
     assert sweep_spec.is_dynamic_key("env_params.los_preset") and not sweep_spec.is_dynamic_key("env.los_model")
     los = sweep_spec.parse_spec({"grid": {"env_params.los_preset": ["urban", "high-rise"]}}, "l.toml")
@@ -188,8 +193,17 @@ def test_results_tables_and_run_folders(sweep_run: dict) -> None:
     assert [g["status"] for g in jobs["groups"]] == ["done"]
     header, *lines = (out / "results.csv").read_text().splitlines()
     cols = header.split(",")
-    for col in ("cell", "group", "env_params.uav_power_w", "final_train_mos", "eval_mean_mos",
-                "eval_mean_mos_ci95", "eval_offloading_rate", "eval_uavs_offloading_ci95", "train_wall_time_s"):
+    for col in (
+        "cell",
+        "group",
+        "env_params.uav_power_w",
+        "final_train_mos",
+        "eval_mean_mos",
+        "eval_mean_mos_ci95",
+        "eval_offloading_rate",
+        "eval_uavs_offloading_ci95",
+        "train_wall_time_s",
+    ):
         assert col in cols, col
     assert len(lines) == 2
     md = (out / "results.md").read_text()
@@ -216,8 +230,9 @@ def test_grouped_cell_equals_solo_train(sweep_run: dict) -> None:
     """Cell c001 (power 2.0, the second replica block of the program) == ``jaxmec train`` alone."""
     base, out = sweep_run["base"], sweep_run["out"]
     solo = base / "solo"
-    cfg = _write(base / "solo.toml", BASE.replace("[base]\n", "").replace("[base.", "[")
-                 + "[env_params]\nuav_power_w = 2.0\n")
+    cfg = _write(
+        base / "solo.toml", BASE.replace("[base]\n", "").replace("[base.", "[") + "[env_params]\nuav_power_w = 2.0\n"
+    )
     assert main(["train", "--config", str(cfg), "--out", str(solo), "--no-progress"]) == 0
     cell = out / _jobs(out)["cells"][1]["dir"]
     assert json.loads((cell / "config.json").read_text()) == json.loads((solo / "config.json").read_text())

@@ -21,8 +21,14 @@ from jaxmec.traces.simulate import SlotAllocator
 from jaxmec.traces.summary import summarize
 
 TINY = BuildConfig(
-    scenario="grid10", grid_size=3, seeds=(0, 1), duration_s=120.0, warmup_s=30.0, dt_s=10.0,
-    insertion_period_s=3.0, max_slots=64,
+    scenario="grid10",
+    grid_size=3,
+    seeds=(0, 1),
+    duration_s=120.0,
+    warmup_s=30.0,
+    dt_s=10.0,
+    insertion_period_s=3.0,
+    max_slots=64,
 )
 
 
@@ -78,8 +84,7 @@ def test_tiny_metadata(tiny: TraceBank) -> None:
 def test_builtin_scenarios_build_without_the_gridlock_measures(tiny: TraceBank) -> None:
     """--anti-gridlock auto is off for --scenario: today's SUMO and randomTrips options."""
     meta = tiny.meta
-    assert meta["anti_gridlock"] == {"setting": "auto", "enabled": False, "sumo_options": [],
-                                     "randomtrips_options": []}
+    assert meta["anti_gridlock"] == {"setting": "auto", "enabled": False, "sumo_options": [], "randomtrips_options": []}
     assert "--max-num-vehicles" not in meta["sumo_options"]
     assert not any(o.startswith("--device.rerouting") for o in meta["sumo_options"])
     assert "randomtrips_options" not in meta["insertion"] and "target_vehicles" not in meta["insertion"]
@@ -99,8 +104,7 @@ def test_block_definition_matches_network(tiny: TraceBank, tiny_work: Path) -> N
         assert tiny.block_lane_length[k] == pytest.approx(expected, rel=1e-5), jid
         x, y = node.getCoord()
         origin = tiny.meta["area_origin_net_coords_m"]
-        np.testing.assert_allclose(tiny.block_centres[k], (x - origin[0], y - origin[1]),
-                                   atol=1e-3)
+        np.testing.assert_allclose(tiny.block_centres[k], (x - origin[0], y - origin[1]), atol=1e-3)
     counts = tiny.block_density * tiny.block_lane_length
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-3)
     # each vehicle on a normal lane counts in two blocks, on an internal lane in one
@@ -151,8 +155,7 @@ def test_slot_allocator_lowest_free_and_waiting() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.sets(st.integers(0, 12), max_size=10), min_size=1, max_size=15),
-       st.integers(1, 6))
+@given(st.lists(st.sets(st.integers(0, 12), max_size=10), min_size=1, max_size=15), st.integers(1, 6))
 def test_slot_allocator_properties(frames: list[set[int]], m: int) -> None:
     a = SlotAllocator(m)
     held: dict[str, int] = {}
@@ -237,14 +240,16 @@ def _meta_with(bank: TraceBank, **kv: object) -> np.ndarray:
         (lambda b: {"meta_json": _meta_with(b, schema_version=None)}, "schema_version"),
         (lambda b: {"meta_json": np.asarray("{not json")}, "'meta_json': not valid JSON"),
         (lambda b: {"meta_json": np.asarray("[1, 2]")}, "'meta_json': expected a JSON object"),
-        (lambda b: {"speeds": np.where(b.present, np.nan, b.speeds).astype(np.float32)},
-         "'speeds': contains NaN"),
-        (lambda b: {"block_density": np.full_like(b.block_density, np.inf)},
-         "'block_density': contains NaN or inf"),
-        (lambda b: {"positions": (np.asarray(b.positions) + 1e4).astype(np.float32)},
-         "'positions': .* outside the area"),
-        (lambda b: {"block_density": (np.asarray(b.block_density) - 1).astype(np.float32)},
-         "'block_density': negative"),
+        (lambda b: {"speeds": np.where(b.present, np.nan, b.speeds).astype(np.float32)}, "'speeds': contains NaN"),
+        (lambda b: {"block_density": np.full_like(b.block_density, np.inf)}, "'block_density': contains NaN or inf"),
+        (
+            lambda b: {"positions": (np.asarray(b.positions) + 1e4).astype(np.float32)},
+            "'positions': .* outside the area",
+        ),
+        (
+            lambda b: {"block_density": (np.asarray(b.block_density) - 1).astype(np.float32)},
+            "'block_density': negative",
+        ),
         (lambda b: {"vehicle_ids": np.full_like(b.vehicle_ids, 3)}, "'vehicle_ids'"),
     ],
 )
@@ -313,21 +318,34 @@ def test_cli_info_plot_ok(tiny_file: Path, tmp_path: Path, capsys: pytest.Captur
     [
         (lambda d: ["traces", "info", str(d / "missing.npz")], "missing.npz"),
         (lambda d: ["traces", "plot", str(d / "junk.npz"), "-o", str(d / "x.png")], "junk.npz"),
-        (lambda d: ["traces", "build", "--net", str(d / "missing.net.xml"),
-                    "-o", str(d / "o.npz")], "missing.net.xml"),
-        (lambda d: ["traces", "build", "--net", str(d / "junk.npz"), "-o", str(d / "o.npz")],
-         "junk.npz"),
-        (lambda d: ["traces", "build", "--scenario", "grid10", "--duration", "15",
-                    "-o", str(d / "o.npz")], "duration_s"),
-        (lambda d: ["traces", "build", "--scenario", "grid10", "--net", str(d / "junk.npz"),
-                    "-o", str(d / "o.npz")], "exactly one of"),
-        (lambda d: ["traces", "build", "--scenario", "grid10", "--seeds", "0", "--num-seeds",
-                    "2", "-o", str(d / "o.npz")], "--num-seeds"),
+        (lambda d: ["traces", "build", "--net", str(d / "missing.net.xml"), "-o", str(d / "o.npz")], "missing.net.xml"),
+        (lambda d: ["traces", "build", "--net", str(d / "junk.npz"), "-o", str(d / "o.npz")], "junk.npz"),
+        (
+            lambda d: ["traces", "build", "--scenario", "grid10", "--duration", "15", "-o", str(d / "o.npz")],
+            "duration_s",
+        ),
+        (
+            lambda d: ["traces", "build", "--scenario", "grid10", "--net", str(d / "junk.npz"), "-o", str(d / "o.npz")],
+            "exactly one of",
+        ),
+        (
+            lambda d: [
+                "traces",
+                "build",
+                "--scenario",
+                "grid10",
+                "--seeds",
+                "0",
+                "--num-seeds",
+                "2",
+                "-o",
+                str(d / "o.npz"),
+            ],
+            "--num-seeds",
+        ),
     ],
 )
-def test_cli_bad_input_exit_2(
-    argv_fn, needle: str, tmp_path: Path, capsys: pytest.CaptureFixture
-) -> None:
+def test_cli_bad_input_exit_2(argv_fn, needle: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     (tmp_path / "junk.npz").write_text("junk")
     assert main(argv_fn(tmp_path)) == 2
     err = capsys.readouterr().err
@@ -361,10 +379,8 @@ def _rebuild_seed0(name: str) -> None:
     bank = load(name)
     again = build(config_from_meta(bank.meta, seeds=(bank.meta["seeds"][0],)), progress=False)
     for field_name in ("positions", "present", "speeds", "vehicle_ids", "block_density"):
-        np.testing.assert_array_equal(getattr(again, field_name)[0],
-                                      getattr(bank, field_name)[0], field_name)
-    for field_name in ("block_centres", "block_lane_length", "area", "bs_position",
-                       "road_segments"):
+        np.testing.assert_array_equal(getattr(again, field_name)[0], getattr(bank, field_name)[0], field_name)
+    for field_name in ("block_centres", "block_lane_length", "area", "bs_position", "road_segments"):
         np.testing.assert_array_equal(getattr(again, field_name), getattr(bank, field_name))
     assert again.overflow[0] == bank.overflow[0]
     assert again.meta["network"] == bank.meta["network"]

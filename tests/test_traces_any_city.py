@@ -40,15 +40,17 @@ def nets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 def _osm_grid(n: int, highway: str = "residential") -> str:
     """An OpenStreetMap XML grid of ``n x n`` nodes ~100 m apart, one way per row and column."""
-    nodes = [f'<node id="{1 + i * n + j}" lat="{52.5 + 0.0009 * i:.6f}" lon="{13.4 + 0.00147 * j:.6f}"/>'
-             for i in range(n) for j in range(n)]
+    nodes = [
+        f'<node id="{1 + i * n + j}" lat="{52.5 + 0.0009 * i:.6f}" lon="{13.4 + 0.00147 * j:.6f}"/>'
+        for i in range(n)
+        for j in range(n)
+    ]
     ways = []
     for i in range(n):
         for k, refs in enumerate(([1 + i * n + j for j in range(n)], [1 + j * n + i for j in range(n)])):
             nds = "".join(f'<nd ref="{r}"/>' for r in refs)
             ways.append(f'<way id="{2 * i + k + 1}">{nds}<tag k="highway" v="{highway}"/></way>')
-    return "\n".join(['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6">', *nodes, *ways,
-                      "</osm>", ""])
+    return "\n".join(['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6">', *nodes, *ways, "</osm>", ""])
 
 
 def _in_area_mean(bank: TraceBank) -> float:
@@ -59,8 +61,9 @@ def _in_area_mean(bank: TraceBank) -> float:
 
 
 @pytest.fixture(scope="module", params=["spider", "rand_large"])
-def calibrated(request: pytest.FixtureRequest, nets: dict[str, Path],
-               tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path, float]:
+def calibrated(
+    request: pytest.FixtureRequest, nets: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
+) -> tuple[str, Path, float]:
     """A CLI build calibrated to a target: spider with --vehicles 30 (M = 64) and uniform
     demand, rand with the hotspot demand and the default target (70% of M = 40 -> 28)."""
     name = request.param
@@ -69,8 +72,7 @@ def calibrated(request: pytest.FixtureRequest, nets: dict[str, Path],
         extra, target = ["--vehicles", "30", "--max-slots", "64", "--hotspots", "none"], 30.0
     else:
         extra, target = ["--max-slots", "40"], 28.0
-    argv = ["traces", "build", "--net", str(nets[name]), "--seeds", "0", "1", *SHORT_ARGS, *extra,
-            "-o", str(out)]
+    argv = ["traces", "build", "--net", str(nets[name]), "--seeds", "0", "1", *SHORT_ARGS, *extra, "-o", str(out)]
     assert main(argv) == 0
     return name, out, target
 
@@ -151,8 +153,9 @@ def test_next_period_stays_in_the_bracket() -> None:
 
 
 def test_calibration_failure_names_the_periods(nets: dict[str, Path]) -> None:
-    cfg = BuildConfig(scenario=None, net=str(nets["rand_small"]), duration_s=300.0, warmup_s=60.0,
-                      max_slots=64, hotspots="none")
+    cfg = BuildConfig(
+        scenario=None, net=str(nets["rand_small"]), duration_s=300.0, warmup_s=60.0, max_slots=64, hotspots="none"
+    )
     with pytest.raises(TraceError, match="2 pilot runs") as exc:
         calibrate_period(cfg, 30.0, progress=False, tolerance=1e-6, max_pilots=2)
     msg = str(exc.value)
@@ -165,8 +168,10 @@ def test_calibration_failure_names_the_periods(nets: dict[str, Path]) -> None:
 
 
 def _arrays_equal(a: TraceBank, b: TraceBank) -> bool:
-    return all(np.array_equal(getattr(a, f), getattr(b, f))
-               for f in ("positions", "present", "speeds", "vehicle_ids", "block_density"))
+    return all(
+        np.array_equal(getattr(a, f), getattr(b, f))
+        for f in ("positions", "present", "speeds", "vehicle_ids", "block_density")
+    )
 
 
 def test_compressed_net_inputs_give_the_same_bank(nets: dict[str, Path], tmp_path: Path) -> None:
@@ -175,8 +180,15 @@ def test_compressed_net_inputs_give_the_same_bank(nets: dict[str, Path], tmp_pat
     gz.write_bytes(gzip.compress(plain.read_bytes()))
     bz = tmp_path / "grid.net.xml.bz2"
     bz.write_bytes(bz2.compress(plain.read_bytes()))
-    cfg = BuildConfig(scenario=None, net=str(plain), duration_s=200.0, warmup_s=60.0,
-                      insertion_period_s=3.0, max_slots=32, hotspots="none")
+    cfg = BuildConfig(
+        scenario=None,
+        net=str(plain),
+        duration_s=200.0,
+        warmup_s=60.0,
+        insertion_period_s=3.0,
+        max_slots=32,
+        hotspots="none",
+    )
     banks = [build(replace(cfg, net=str(p)), progress=False) for p in (plain, gz, bz)]
     assert banks[0].present.any()
     assert all(_arrays_equal(banks[0], b) for b in banks[1:])
@@ -191,8 +203,15 @@ def test_osm_plain_gzip_bzip2(tmp_path: Path) -> None:
     files[0].write_bytes(text)
     files[1].write_bytes(gzip.compress(text))
     files[2].write_bytes(bz2.compress(text))
-    cfg = BuildConfig(scenario=None, osm=str(files[0]), duration_s=200.0, warmup_s=60.0,
-                      insertion_period_s=3.0, max_slots=32, hotspots="none")
+    cfg = BuildConfig(
+        scenario=None,
+        osm=str(files[0]),
+        duration_s=200.0,
+        warmup_s=60.0,
+        insertion_period_s=3.0,
+        max_slots=32,
+        hotspots="none",
+    )
     banks = [build(replace(cfg, osm=str(f)), progress=False) for f in files]
     assert banks[0].num_blocks >= 4 and banks[0].present.any()
     assert all(_arrays_equal(banks[0], b) for b in banks[1:])
@@ -205,8 +224,7 @@ def test_no_passenger_roads_keeps_a_clear_error(tmp_path: Path) -> None:
     osm.write_text(_osm_grid(3, highway="footway"))
     with pytest.raises(TraceError, match=r"paths\.osm has no roads that allow 'passenger'"):
         build(BuildConfig(scenario=None, osm=str(osm), **SHORT), progress=False)
-    net = netgenerate(tmp_path / "walk.net.xml", "--grid", "--grid.number", "2",
-                       "--default.allow", "pedestrian")
+    net = netgenerate(tmp_path / "walk.net.xml", "--grid", "--grid.number", "2", "--default.allow", "pedestrian")
     with pytest.raises(TraceError, match=r"walk\.net\.xml has no lanes that allow 'passenger'"):
         build(BuildConfig(scenario=None, net=str(net), **SHORT), progress=False)
 
@@ -225,7 +243,12 @@ def test_no_passenger_roads_keeps_a_clear_error(tmp_path: Path) -> None:
     ],
 )
 def test_bad_input_files_exit_2_naming_the_file(
-    flag: str, name: str, content, needle: str, nets: dict[str, Path], tmp_path: Path,
+    flag: str,
+    name: str,
+    content,
+    needle: str,
+    nets: dict[str, Path],
+    tmp_path: Path,
     capsys: pytest.CaptureFixture,
 ) -> None:
     path = tmp_path / name
@@ -242,9 +265,25 @@ def test_bad_input_files_exit_2_naming_the_file(
 def test_relative_paths_work(nets: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     shutil.copy(nets["grid"], tmp_path / "g.net.xml")
     monkeypatch.chdir(tmp_path)
-    argv = ["traces", "build", "--net", "g.net.xml", "--period", "3", "--duration", "100",
-            "--warmup", "30", "--hotspots", "none", "--keep-work", "work", "--no-progress",
-            "-o", "g.npz"]
+    argv = [
+        "traces",
+        "build",
+        "--net",
+        "g.net.xml",
+        "--period",
+        "3",
+        "--duration",
+        "100",
+        "--warmup",
+        "30",
+        "--hotspots",
+        "none",
+        "--keep-work",
+        "work",
+        "--no-progress",
+        "-o",
+        "g.npz",
+    ]
     assert main(argv) == 0
     assert load(tmp_path / "g.npz").present.any() and (tmp_path / "work" / "trips_s0.rou.xml").is_file()
 
@@ -287,8 +326,23 @@ def test_cli_vehicles_with_routes_and_info_flags(
 ) -> None:
     routes = tmp_path / "r.rou.xml"
     routes.write_text("<routes/>")
-    assert main(["traces", "build", "--net", str(nets["grid"]), "--routes", str(routes),
-                 "--vehicles", "10", "-o", str(tmp_path / "o.npz")]) == 2
+    assert (
+        main(
+            [
+                "traces",
+                "build",
+                "--net",
+                str(nets["grid"]),
+                "--routes",
+                str(routes),
+                "--vehicles",
+                "10",
+                "-o",
+                str(tmp_path / "o.npz"),
+            ]
+        )
+        == 2
+    )
     assert "--vehicles: cannot calibrate" in capsys.readouterr().err
     for extra, needle in ((["--lam", "0"], "--lam: expected"), (["--stuck-time", "0"], "--stuck-time")):
         assert main(["traces", "info", "grid10", *extra]) == 2
@@ -307,8 +361,7 @@ def test_cli_help_documents_the_new_flags(capsys: pytest.CaptureFixture) -> None
     with pytest.raises(SystemExit):
         main(["traces", "build", "--help"])
     out = capsys.readouterr().out
-    for word in ("--anti-gridlock", "--strict", "--stuck-speed", "--stuck-time", ".bz2", "70%",
-                 "(m/s)", "in the area"):
+    for word in ("--anti-gridlock", "--strict", "--stuck-speed", "--stuck-time", ".bz2", "70%", "(m/s)", "in the area"):
         assert word in out, word
     with pytest.raises(SystemExit):
         main(["traces", "info", "--help"])
@@ -321,13 +374,42 @@ def test_cli_help_documents_the_new_flags(capsys: pytest.CaptureFixture) -> None
 def test_full_hour_on_a_generated_city_size_network(tmp_path: Path) -> None:
     """The shipped banks' shape (1 h, dt 10 s, M 128) on a 1.2 km spider with lights:
     --vehicles 100 lands within 15% over two seeds and the bank passes the health check."""
-    net = netgenerate(tmp_path / "spider.net.xml", "--spider", "--spider.arm-number", "8",
-                       "--spider.circle-number", "6", "--spider.space-radius", "100",
-                       "--spider.omit-center", "--default-junction-type", "traffic_light",
-                       "--tls.default-type", "actuated")
+    net = netgenerate(
+        tmp_path / "spider.net.xml",
+        "--spider",
+        "--spider.arm-number",
+        "8",
+        "--spider.circle-number",
+        "6",
+        "--spider.space-radius",
+        "100",
+        "--spider.omit-center",
+        "--default-junction-type",
+        "traffic_light",
+        "--tls.default-type",
+        "actuated",
+    )
     out = tmp_path / "spider.npz"
-    assert main(["traces", "build", "--net", str(net), "--seeds", "0", "1", "--vehicles", "100",
-                 "--strict", "--no-progress", "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "traces",
+                "build",
+                "--net",
+                str(net),
+                "--seeds",
+                "0",
+                "1",
+                "--vehicles",
+                "100",
+                "--strict",
+                "--no-progress",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     bank = load(out)
     assert bank.num_frames == 360 and bank.num_slots == 128
     assert abs(float(bank.present.sum(axis=2).mean()) / 100 - 1) <= 0.15

@@ -27,8 +27,9 @@ def nets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 # ---------------------------------------------------------------- detector
 
 
-def _bank(vehicle_ids: np.ndarray, speeds: np.ndarray, dt: float = 10.0, m_over: int = 0,
-          spare_slot: bool = True) -> TraceBank:
+def _bank(
+    vehicle_ids: np.ndarray, speeds: np.ndarray, dt: float = 10.0, m_over: int = 0, spare_slot: bool = True
+) -> TraceBank:
     """A one-seed bank of ``vehicle_ids``/``speeds [T, M]`` (plus one always-empty slot)."""
     ids, speeds = np.asarray(vehicle_ids), np.asarray(speeds)
     if spare_slot:
@@ -38,13 +39,19 @@ def _bank(vehicle_ids: np.ndarray, speeds: np.ndarray, dt: float = 10.0, m_over:
     S, T, M = ids.shape
     present = ids >= 0
     return TraceBank(
-        positions=np.zeros((S, T, M, 2), np.float32), present=present,
+        positions=np.zeros((S, T, M, 2), np.float32),
+        present=present,
         speeds=np.where(present, np.asarray(speeds, np.float32)[None], 0).astype(np.float32),
-        vehicle_ids=ids, block_density=np.zeros((S, T, 1), np.float32),
-        block_centres=np.zeros((1, 2), np.float32), block_lane_length=np.ones(1, np.float32),
-        overflow=np.asarray([m_over], np.int32), area=np.ones(2, np.float32) * 100,
-        bs_position=np.ones(2, np.float32) * 50, road_segments=np.zeros((0, 2, 2), np.float32),
-        dt_s=dt, meta_json=json.dumps({"schema_version": 1}),
+        vehicle_ids=ids,
+        block_density=np.zeros((S, T, 1), np.float32),
+        block_centres=np.zeros((1, 2), np.float32),
+        block_lane_length=np.ones(1, np.float32),
+        overflow=np.asarray([m_over], np.int32),
+        area=np.ones(2, np.float32) * 100,
+        bs_position=np.ones(2, np.float32) * 50,
+        road_segments=np.zeros((0, 2, 2), np.float32),
+        dt_s=dt,
+        meta_json=json.dumps({"schema_version": 1}),
     )
 
 
@@ -94,8 +101,9 @@ def test_detector_overflow_full_frames_and_target() -> None:
 @pytest.fixture(scope="module")
 def jammed(nets: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> TraceBank:
     """rand_small without the measures at one trip every 0.3 s: a gridlock."""
-    cfg = BuildConfig(scenario=None, net=str(nets["rand_small"]), insertion_period_s=0.3,
-                      anti_gridlock="off", max_slots=64, **JAM)
+    cfg = BuildConfig(
+        scenario=None, net=str(nets["rand_small"]), insertion_period_s=0.3, anti_gridlock="off", max_slots=64, **JAM
+    )
     return build(cfg, progress=False)
 
 
@@ -110,8 +118,7 @@ def test_gridlocked_bank_is_flagged(jammed: TraceBank) -> None:
 def test_measures_cap_vehicles_at_m_and_keep_traffic_moving(nets: dict[str, Path]) -> None:
     """The same demand with the measures: SUMO never has more than M vehicles (no overflow),
     nothing stands still for 5 min, and the saturation is still reported (full frames)."""
-    cfg = BuildConfig(scenario=None, net=str(nets["rand_small"]), insertion_period_s=0.3,
-                      max_slots=64, **JAM)
+    cfg = BuildConfig(scenario=None, net=str(nets["rand_small"]), insertion_period_s=0.3, max_slots=64, **JAM)
     bank = build(cfg, progress=False)
     meta = bank.meta
     assert meta["anti_gridlock"]["enabled"]
@@ -128,10 +135,27 @@ def test_strict_refuses_and_keeps_the_old_file(
 ) -> None:
     out = tmp_path / "tiny.npz"
     out.write_bytes(b"old bank")
-    argv = ["traces", "build", "--net", str(nets["spider"]), "--period", "1", "--max-slots", "4",
-            "--anti-gridlock", "off", "--duration", "200", "--warmup", "60", "--hotspots", "none",
-            "--no-progress",
-            "-o", str(out)]
+    argv = [
+        "traces",
+        "build",
+        "--net",
+        str(nets["spider"]),
+        "--period",
+        "1",
+        "--max-slots",
+        "4",
+        "--anti-gridlock",
+        "off",
+        "--duration",
+        "200",
+        "--warmup",
+        "60",
+        "--hotspots",
+        "none",
+        "--no-progress",
+        "-o",
+        str(out),
+    ]
     assert main([*argv, "--strict"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("jaxmec: error: --strict") and "overflowed" in err and "limit 0" in err

@@ -34,6 +34,7 @@ from jaxmec.experiment import trackers
 # wandb's own telemetry imports deprecated opentelemetry modules (nothing of jaxmec's).
 pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry:DeprecationWarning")
 
+
 # ----------------------------------------------------------------------------- runs
 def _split_run(out: Path, logger: str) -> Path:
     """Train 3 updates, lose checkpoint 3 (as if killed after update 3 was logged), resume to 4, evaluate."""
@@ -107,7 +108,8 @@ def test_tensorboard_eval_scalars(tb_run: Path) -> None:
     for s in (0, 1):
         curves = tb_scalars(tb_run / "logs" / "tensorboard" / f"seed_{s}")
         assert curves["eval/trained/mean_mos"] == [
-            (step, pytest.approx(trained["replicates"][s]["mean_mos"], rel=1e-6))]
+            (step, pytest.approx(trained["replicates"][s]["mean_mos"], rel=1e-6))
+        ]
     table = tb_texts(tb_run / "logs" / "tensorboard" / "eval")["eval/table/text_summary"]
     assert "trained" in table and "mean_mos" in table
 
@@ -163,11 +165,26 @@ def test_wandb_eval(wandb_run: Path) -> None:
 def test_rows_nan_skipped_and_seeds_apart(tmp_path: Path) -> None:
     """Rows straight to the trackers: NaN / None values are skipped, each seed has its own curve."""
     pytest.importorskip("tensorboardX")
-    rows = [{"update": u, "seed": s, "env_steps": 7 * u, "mean_mos": float(s + u),
-             "episode_return": float("nan") if u == 1 else 1.0, "policy_loss": None, "sps": 9.0, "wall_time_s": 0.5}
-            for u in (1, 2) for s in range(3)]
-    assert trackers.row_scalars(rows[0]) == {"progress/update": 1.0, "train/mean_mos": 1.0, "progress/sps": 9.0,
-                                             "progress/wall_time_s": 0.5}
+    rows = [
+        {
+            "update": u,
+            "seed": s,
+            "env_steps": 7 * u,
+            "mean_mos": float(s + u),
+            "episode_return": float("nan") if u == 1 else 1.0,
+            "policy_loss": None,
+            "sps": 9.0,
+            "wall_time_s": 0.5,
+        }
+        for u in (1, 2)
+        for s in range(3)
+    ]
+    assert trackers.row_scalars(rows[0]) == {
+        "progress/update": 1.0,
+        "train/mean_mos": 1.0,
+        "progress/sps": 9.0,
+        "progress/wall_time_s": 0.5,
+    }
     t = trackers.open_tracker("tensorboard", tmp_path, 3, {"a": {"b": [1, 2]}, "c": None})
     t.log_rows(rows)
     t.close()

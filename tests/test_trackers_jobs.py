@@ -2,7 +2,6 @@
 clear errors before anything is written (an unknown ``--logger``, a missing optional package).
 """
 
-
 from __future__ import annotations
 
 import json
@@ -29,6 +28,7 @@ from jaxmec.experiment.train import train
 
 # wandb's own telemetry imports deprecated opentelemetry modules (nothing of jaxmec's).
 pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry:DeprecationWarning")
+
 
 # ----------------------------------------------------------------------------- sweep and reproduce
 def test_sweep_logs_each_cell(tmp_path: Path) -> None:
@@ -66,10 +66,26 @@ def test_reproduce_passes_the_logger_to_every_job(tmp_path: Path, monkeypatch: p
 
 def test_reproduce_job_logs_training_and_evaluation(tmp_path: Path) -> None:
     pytest.importorskip("tensorboardX")
-    over = {"algo": "random", "scenario": "synthetic", "num_seeds": 2, "total_steps": 20, "updates_per_chunk": 1,
-            "checkpoint_every": 1, "ppo": {"num_envs": 2}, "env": {"episode_slots": 5, "num_uavs": 2}}
-    job = Job(name="tiny", kind="curve", map="synthetic", algo="random", num_uavs=2, reward="mos", references=False,
-              config=config_dict(train_config(over)))
+    over = {
+        "algo": "random",
+        "scenario": "synthetic",
+        "num_seeds": 2,
+        "total_steps": 20,
+        "updates_per_chunk": 1,
+        "checkpoint_every": 1,
+        "ppo": {"num_envs": 2},
+        "env": {"episode_slots": 5, "num_uavs": 2},
+    }
+    job = Job(
+        name="tiny",
+        kind="curve",
+        map="synthetic",
+        algo="random",
+        num_uavs=2,
+        reward="mos",
+        references=False,
+        config=config_dict(train_config(over)),
+    )
     entry = {"status": "pending", "kind": "curve", "train_s": None, "eval_s": None}
     entry, finished = reproduce_jobs.run_job(tmp_path, job, entry, 1, False, False, "tensorboard")
     assert finished and entry["status"] == "done"
@@ -112,8 +128,8 @@ def test_unknown_logger_is_refused_before_anything_is_written(tmp_path: Path, ca
 
 @pytest.mark.parametrize(("logger", "package"), [("tensorboard", "tensorboardX"), ("wandb", "wandb")])
 def test_missing_package_is_a_clear_error_before_anything_is_written(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture, logger: str,
-        package: str) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture, logger: str, package: str
+) -> None:
     _hide(monkeypatch, package)
     out = tmp_path / "run"
     assert main(["train", *TINY, "--out", str(out), "--logger", logger]) == 2

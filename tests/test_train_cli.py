@@ -93,9 +93,21 @@ def test_tiny_run_outputs(runs: dict[str, Path]) -> None:
     rows = _rows(run)
     assert [(r["update"], r["seed"]) for r in rows] == [(u, s) for u in (1, 2, 3, 4) for s in (0, 1)]
     header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
-    for col in ("episode_return", "mean_mos", "offloading_rate", "uavs_offloading",
-                "outage_share", "policy_loss", "value_loss", "entropy", "approx_kl",
-                "sps", "wall_time_s", "update", "env_steps"):
+    for col in (
+        "episode_return",
+        "mean_mos",
+        "offloading_rate",
+        "uavs_offloading",
+        "outage_share",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "approx_kl",
+        "sps",
+        "wall_time_s",
+        "update",
+        "env_steps",
+    ):
         assert col in header, col
     info = json.loads((run / "run.json").read_text())
     assert info["status"] == "finished" and info["describe"]["parameters"] > 0
@@ -129,8 +141,7 @@ def test_resume_rejects_changed_config(runs: dict[str, Path], capsys) -> None:
 @pytest.mark.slow
 def test_eval_json(runs: dict[str, Path], capsys) -> None:
     out = runs["straight"] / "eval_test.json"
-    assert main(["eval", "--run", str(runs["straight"]), "--episodes", "2",
-                 "--replicates", "2", "-o", str(out)]) == 0
+    assert main(["eval", "--run", str(runs["straight"]), "--episodes", "2", "--replicates", "2", "-o", str(out)]) == 0
     res = json.loads(out.read_text())
     pols = res["policies"]
     assert set(pols) == {"trained", "trained_sampled", "random", "static", "greedy", "oracle", "lookahead", "bs_only"}
@@ -165,8 +176,23 @@ def test_learning_bar(tmp_path: Path) -> None:
         assert best["mean"] - r["mean"] > best["ci95"] + r["ci95"], (ref, best, r)
     assert res["trained"]["share_of_oracle_gain"]["mean"] >= 0.80, res["trained"]["share_of_oracle_gain"]
     q_run = tmp_path / "q"
-    assert main(["train", "--algo", "qlearning", "--scenario", "grid10", "--out", str(q_run), "--no-progress",
-                 "--total-steps", "1600000"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "qlearning",
+                "--scenario",
+                "grid10",
+                "--out",
+                str(q_run),
+                "--no-progress",
+                "--total-steps",
+                "1600000",
+            ]
+        )
+        == 0
+    )
     q = evaluate_run(q_run, episodes=32, references=False, oracle_rows=False, sampled=False)["policies"]["trained"]
     assert best["mean"] - q["mean_mos"]["mean"] > best["ci95"] + q["mean_mos"]["ci95"], (best, q["mean_mos"])
 

@@ -33,8 +33,16 @@ def test_env_outputs_are_bit_identical_with_the_512_bit_vector_width() -> None:
             ka, ks = jax.random.split(k)
             acts = jax.random.randint(ka, (b, env.num_agents), 0, env.num_actions)
             obs, state, r, terminated, truncated, info = env.step_batch(jax.random.split(ks, b), state, acts, params)
-            return state, (obs.local, obs.global_map, obs.vector, obs.action_mask, r, terminated | truncated,
-                           info["mean_mos"], info["offloading_rate"])
+            return state, (
+                obs.local,
+                obs.global_map,
+                obs.vector,
+                obs.action_mask,
+                r,
+                terminated | truncated,
+                info["mean_mos"],
+                info["offloading_rate"],
+            )
 
         return jax.lax.scan(body, state, jax.random.split(k1, slots))[1]
 
@@ -43,6 +51,10 @@ def test_env_outputs_are_bit_identical_with_the_512_bit_vector_width() -> None:
     base = lowered.compile(compiler_options=DEFAULT_LEVEL)(key)
     wide = lowered.compile(compiler_options=WIDE)(key)
     assert bool(np.asarray(base[5]).any()), "the rollout should cross an episode end"
-    for name, x, y in zip(("local", "global_map", "vector", "action_mask", "reward", "done", "mean_mos",
-                           "offloading_rate"), base, wide, strict=True):
+    for name, x, y in zip(
+        ("local", "global_map", "vector", "action_mask", "reward", "done", "mean_mos", "offloading_rate"),
+        base,
+        wide,
+        strict=True,
+    ):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)

@@ -6,7 +6,6 @@ of ``Event`` protos; a W&B offline run's ``run-<id>.wandb`` is a LevelDB-style l
 blocks of chunks with a CRC-32, a uint16 length and a type) of ``Record`` protos. Both are parsed here.
 """
 
-
 from __future__ import annotations
 
 import json
@@ -20,9 +19,27 @@ from typing import Any
 from jaxmec.experiment.rundir import read_metrics
 
 #: 2 seeds x 4 updates of the (cheap, non-learning) random policy: 2 envs x 5 slots = 10 env steps per update.
-TINY = ["--algo", "random", "--scenario", "synthetic", "--uavs", "2", "--envs", "2", "--seeds", "2",
-        "--total-steps", "40", "--no-progress", "--set", "env.episode_slots=5",
-        "--set", "updates_per_chunk=1", "--set", "checkpoint_every=1"]
+TINY = [
+    "--algo",
+    "random",
+    "--scenario",
+    "synthetic",
+    "--uavs",
+    "2",
+    "--envs",
+    "2",
+    "--seeds",
+    "2",
+    "--total-steps",
+    "40",
+    "--no-progress",
+    "--set",
+    "env.episode_slots=5",
+    "--set",
+    "updates_per_chunk=1",
+    "--set",
+    "checkpoint_every=1",
+]
 STEPS_PER_UPDATE = 10
 EVAL = ["--episodes", "1", "--replicates", "2", "--no-oracle", "--no-references"]
 SWEEP = """\
@@ -60,11 +77,11 @@ def tb_events(run: Path) -> list[Any]:
     for f in sorted(run.glob("events.out.tfevents.*")):
         data, pos = f.read_bytes(), 0
         while pos < len(data):
-            head = data[pos:pos + 8]
+            head = data[pos : pos + 8]
             (n,) = struct.unpack("<Q", head)
-            assert struct.unpack("<I", data[pos + 8:pos + 12])[0] == _masked_crc32c(head), f
-            payload = data[pos + 12:pos + 12 + n]
-            assert struct.unpack("<I", data[pos + 12 + n:pos + 16 + n])[0] == _masked_crc32c(payload), f
+            assert struct.unpack("<I", data[pos + 8 : pos + 12])[0] == _masked_crc32c(head), f
+            payload = data[pos + 12 : pos + 12 + n]
+            assert struct.unpack("<I", data[pos + 12 + n : pos + 16 + n])[0] == _masked_crc32c(payload), f
             event = Event()
             event.ParseFromString(payload)
             out.append(event)
@@ -89,8 +106,12 @@ def tb_scalars(run: Path, purge: bool = True) -> dict[str, list[tuple[int, float
 
 
 def tb_texts(run: Path) -> dict[str, str]:
-    return {v.tag: v.tensor.string_val[0].decode() for e in tb_events(run) for v in e.summary.value
-            if v.tag.endswith("/text_summary")}
+    return {
+        v.tag: v.tensor.string_val[0].decode()
+        for e in tb_events(run)
+        for v in e.summary.value
+        if v.tag.endswith("/text_summary")
+    }
 
 
 def tb_hparams(run: Path) -> dict[str, Any]:
@@ -117,10 +138,10 @@ def wandb_records(path: Path) -> list[Any]:
         if block - pos % block < 7:  # a block's tail too short for a chunk header is padding
             pos += block - pos % block
             continue
-        crc, n, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        crc, n, kind = struct.unpack("<IHB", data[pos : pos + 7])
         if kind == 0 and n == 0:
             break
-        chunk = data[pos + 7:pos + 7 + n]
+        chunk = data[pos + 7 : pos + 7 + n]
         assert crc == zlib.crc32(chunk, zlib.crc32(bytes([kind]))) & 0xFFFFFFFF, path
         pos += 7 + n
         buf = chunk if kind in (1, 2) else buf + chunk
@@ -140,21 +161,28 @@ def wandb_runs(logs: Path) -> dict[str, dict[str, Any]]:
             kind = rec.WhichOneof("record_type")
             if kind == "run":
                 r = runs.setdefault(rec.run.run_id, {"history": [], "summary": {}, "folders": []})
-                r.update(name=rec.run.display_name, group=rec.run.run_group, job_type=rec.run.job_type,
-                         config={u.key: json.loads(u.value_json) for u in rec.run.config.update})
+                r.update(
+                    name=rec.run.display_name,
+                    group=rec.run.run_group,
+                    job_type=rec.run.job_type,
+                    config={u.key: json.loads(u.value_json) for u in rec.run.config.update},
+                )
                 r["folders"].append(folder)
                 current = r
             elif kind == "history":
-                current["history"].append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json)
-                                           for i in rec.history.item})
+                current["history"].append(
+                    {(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in rec.history.item}
+                )
             elif kind == "summary":
-                current["summary"].update({(u.key or "/".join(u.nested_key)): json.loads(u.value_json)
-                                           for u in rec.summary.update})
+                current["summary"].update(
+                    {(u.key or "/".join(u.nested_key)): json.loads(u.value_json) for u in rec.summary.update}
+                )
     return runs
 
 
-def assert_curves_equal_metrics(curves_of_seed: dict[int, dict[str, list[tuple[int, float]]]], out: Path,
-                                 rel: float) -> None:
+def assert_curves_equal_metrics(
+    curves_of_seed: dict[int, dict[str, list[tuple[int, float]]]], out: Path, rel: float
+) -> None:
     """Each seed's ``train/<metric>`` curve has one point per update, at env_steps, equal to metrics.jsonl."""
     rows = read_metrics(out)
     seeds = sorted({r["seed"] for r in rows})

@@ -14,9 +14,7 @@ from jaxmec.agents.base import MASK_LOGIT
 Array = jax.Array
 
 
-def adjacency_matrix(
-    positions_m: Array, mode: str = "full", comm_range_m: float = 1000.0
-) -> Array:
+def adjacency_matrix(positions_m: Array, mode: str = "full", comm_range_m: float = 1000.0) -> Array:
     """Boolean adjacency ``adj[..., i, j]`` = agent ``i`` receives from ``j``; no self-loops.
 
     Args:

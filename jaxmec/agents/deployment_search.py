@@ -112,20 +112,29 @@ class DeploymentResult:
 
 
 def deployment_search(
-    env: Any, env_params: Any, key: Array, seed: int | Array = 0, frame: int | Array = 0,
+    env: Any,
+    env_params: Any,
+    key: Array,
+    seed: int | Array = 0,
+    frame: int | Array = 0,
     cfg: DeploymentConfig | None = None,
 ) -> DeploymentResult:
     """Run the Q-learning deployment search (jitted internally); see the module docstring."""
     cfg = cfg or DeploymentConfig()
-    seeds, frames = jnp.broadcast_arrays(jnp.atleast_1d(jnp.asarray(seed, jnp.int32)),
-                                         jnp.atleast_1d(jnp.asarray(frame, jnp.int32)))
+    seeds, frames = jnp.broadcast_arrays(
+        jnp.atleast_1d(jnp.asarray(seed, jnp.int32)), jnp.atleast_1d(jnp.asarray(frame, jnp.int32))
+    )
     if seeds.ndim != 1:
         raise ConfigError(f"seed/frame: expected scalars or [F] arrays, got shape {list(seeds.shape)}")
     return _search_fn(env, cfg)(key, seeds, frames, env_params)
 
 
 def qlearning_deployment(
-    env: Any, env_params: Any, key: Array, seed: int | Array = 0, frame: int | Array = 0,
+    env: Any,
+    env_params: Any,
+    key: Array,
+    seed: int | Array = 0,
+    frame: int | Array = 0,
     cfg: DeploymentConfig | None = None,
 ) -> Array:
     """``[N, 3]`` int32 initial lattice cells found by Q-learning for trace ``seed`` at ``frame``.
@@ -136,7 +145,10 @@ def qlearning_deployment(
 
 
 def fill_deployment_cells(
-    env: Any, env_params: Any, key: Array, cfg: DeploymentConfig | None = None,
+    env: Any,
+    env_params: Any,
+    key: Array,
+    cfg: DeploymentConfig | None = None,
 ) -> tuple[Any, DeploymentResult]:
     """``(env_params with deployment_cells set, search result)`` for ``deployment="qlearning"``.
 
@@ -192,7 +204,8 @@ def _make_search(env: Any, cfg: DeploymentConfig) -> Any:
 
         def total_one(c: Array) -> Array:
             per_frame = jax.vmap(
-                lambda s, f: physics.simulate_slot(env.config, k_eval, c, s, f, params).metrics["total_mos"])
+                lambda s, f: physics.simulate_slot(env.config, k_eval, c, s, f, params).metrics["total_mos"]
+            )
             return per_frame(seeds, frames).mean()
 
         total = jax.vmap(total_one)
@@ -226,13 +239,14 @@ def _make_search(env: Any, cfg: DeploymentConfig) -> Any:
 
             cells = jnp.broadcast_to(cells0, (b, n, 3))
             (q, cells, tot, best_tot, best_cells), _ = jax.lax.scan(
-                slot, (q, cells, jnp.full((b,), tot0), best_tot, best_cells),
-                jax.random.split(k, cfg.episode_slots))
+                slot, (q, cells, jnp.full((b,), tot0), best_tot, best_cells), jax.random.split(k, cfg.episode_slots)
+            )
             return (q, best_tot, best_cells), jnp.mean(tot)
 
         q0 = jnp.zeros((n, s_dim, a_dim), jnp.float32)
         (q, best_tot, best_cells), curve = jax.lax.scan(
-            iteration, (q0, tot0, cells0), jax.random.split(k_loop, cfg.num_iterations))
+            iteration, (q0, tot0, cells0), jax.random.split(k_loop, cfg.num_iterations)
+        )
 
         def greedy(c: Array, _: None) -> tuple[Array, None]:
             a = lattice.first_max_index(q[agent, lattice.cell_to_state(c, lat)], mask_fn(c))
@@ -242,9 +256,14 @@ def _make_search(env: Any, cfg: DeploymentConfig) -> Any:
         g_tot = total(g_cells[None])[0]
         use_g = g_tot >= best_tot
         return DeploymentResult(
-            cells=jnp.where(use_g, g_cells, best_cells), total_mos=jnp.maximum(g_tot, best_tot),
-            greedy_cells=g_cells, greedy_total_mos=g_tot, initial_cells=cells0, initial_total_mos=tot0,
-            curve=curve, q=q,
+            cells=jnp.where(use_g, g_cells, best_cells),
+            total_mos=jnp.maximum(g_tot, best_tot),
+            greedy_cells=g_cells,
+            greedy_total_mos=g_tot,
+            initial_cells=cells0,
+            initial_total_mos=tot0,
+            curve=curve,
+            q=q,
         )
 
     return search

@@ -9,7 +9,13 @@ Array = jax.Array
 
 
 def compute_gae(
-    rewards: Array, values: Array, next_values: Array, terminated: Array, dones: Array, gamma: float, lam: float,
+    rewards: Array,
+    values: Array,
+    next_values: Array,
+    terminated: Array,
+    dones: Array,
+    gamma: float,
+    lam: float,
 ) -> tuple[Array, Array]:
     """Generalised advantage estimation with explicit next-state values.
 

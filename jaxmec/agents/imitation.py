@@ -74,7 +74,13 @@ def imitation_weight_at(cfg: Any, update: Array, num_updates: int) -> Array:
 
 
 def label_states(
-    expert: Policy, obs: Any, env_state: Any, env_params: Any, key: Array, every: int, num_agents: int,
+    expert: Policy,
+    obs: Any,
+    env_state: Any,
+    env_params: Any,
+    key: Array,
+    every: int,
+    num_agents: int,
 ) -> Array:
     """The expert's actions ``[B, N]`` int32 for the batch ``obs`` / ``env_state`` (leaves ``[B, ...]``): envs
     ``0, every, 2 every, ...`` labelled, the others ``-1``."""

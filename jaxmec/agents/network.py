@@ -157,8 +157,9 @@ class ActorCritic(nn.Module):
         if cfg.agent_id_bits:
             n = vector.shape[-2]
             bits = (jnp.arange(n)[:, None] >> jnp.arange(cfg.agent_id_bits)[None, :]) & 1  # [N, bits]
-            vector = jnp.concatenate([vector, jnp.broadcast_to(bits.astype(vector.dtype),
-                                                               vector.shape[:-1] + (cfg.agent_id_bits,))], -1)
+            vector = jnp.concatenate(
+                [vector, jnp.broadcast_to(bits.astype(vector.dtype), vector.shape[:-1] + (cfg.agent_id_bits,))], -1
+            )
         hc = nn.relu(nn.Dense(cfg.embed_dim, name="embed")(jnp.concatenate([fl, fg, vector], -1)))
         if cfg.decoding == "sequential" and not cfg.use_gat:
             raise ValueError("decoding='sequential' reads the earlier agents' moves through the GAT: needs use_gat")
@@ -187,9 +188,7 @@ class ActorCritic(nn.Module):
             first = 0
         for k, u in enumerate(hidden, start=first):
             a = nn.tanh(nn.Dense(u, name=f"actor{k}")(a))
-        logits = nn.Dense(
-            self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="actor_out"
-        )(a)
+        logits = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="actor_out")(a)
         logits = jnp.where(action_mask, logits, MASK_LOGIT)
         for k, u in enumerate(hidden, start=first):
             v = nn.tanh(nn.Dense(u, name=f"critic{k}")(v))
@@ -199,8 +198,17 @@ class ActorCritic(nn.Module):
         action = jnp.argmax(logits, axis=-1) if decode == "argmax" else jax.random.categorical(key, logits)
         return logits, value[..., 0], action.astype(jnp.int32)
 
-    def _sequential(self, cfg: NetworkConfig, hc: Array, z: Array, action_mask: Array, adj: Array,
-                    actions: Array | None, decode: str | None, key: Array | None) -> tuple[Array, ...]:
+    def _sequential(
+        self,
+        cfg: NetworkConfig,
+        hc: Array,
+        z: Array,
+        action_mask: Array,
+        adj: Array,
+        actions: Array | None,
+        decode: str | None,
+        key: Array | None,
+    ) -> tuple[Array, ...]:
         """The heads of ``decoding="sequential"`` (called from ``__call__``, whose submodules these are)."""
         v = z
         if cfg.critic == "central":
@@ -236,22 +244,27 @@ class ActorCritic(nn.Module):
         """``self.apply`` on an ``Observation`` (any leading axes); ``actions`` condition sequential decoding."""
         if self.config.decoding == "parallel":
             actions = None
-        return self.apply(
-            params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m, actions
-        )
+        return self.apply(params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m, actions)
 
     def decode_obs(self, params: Any, obs: Any, key: Array, deterministic: bool) -> tuple[Array, Array, Array]:
         """``(logits, value, actions)``: the moves picked (argmax if ``deterministic``, else sampled with ``key``),
         agent after agent under ``decoding="sequential"``; ``logits`` are those the moves were picked from."""
-        return self.apply(params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m,
-                          None, "argmax" if deterministic else "sample", key)
+        return self.apply(
+            params,
+            obs.local,
+            obs.global_map,
+            obs.vector,
+            obs.action_mask,
+            obs.uav_positions_m,
+            None,
+            "argmax" if deterministic else "sample",
+            key,
+        )
 
 
 def init_params(net: ActorCritic, key: Array, obs: Any) -> Any:
     """Initialise ``net`` from one example observation (any leading axes)."""
-    return net.init(
-        key, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m
-    )
+    return net.init(key, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m)
 
 
 def param_count(params: Any) -> int:

@@ -166,11 +166,14 @@ def make_iteration(env: Any, cfg: OMQLearningConfig) -> Any:
             pred = q.reshape(-1)[q_idx].sum(-1)  # [B, N]
             td = agent_rewards(step.reward) + cfg.gamma * v2 - pred  # [B, N]
             td_k = jnp.broadcast_to(td[..., None], q_idx.shape)
-            q = tabular.batched_td_step(q, q_idx.reshape(-1), td_k.reshape(-1), cfg.lr, cfg.batch_rule,
-                                        scale=1.0 / k_dim)
+            q = tabular.batched_td_step(
+                q, q_idx.reshape(-1), td_k.reshape(-1), cfg.lr, cfg.batch_rule, scale=1.0 / k_dim
+            )
             c_idx = (base * a_dim + a_opp).reshape(-1)
-            counts = (counts.reshape(-1) + jax.ops.segment_sum(jnp.ones(c_idx.shape, jnp.float32), c_idx,
-                                                                num_segments=counts.size)).reshape(counts.shape)
+            counts = (
+                counts.reshape(-1)
+                + jax.ops.segment_sum(jnp.ones(c_idx.shape, jnp.float32), c_idx, num_segments=counts.size)
+            ).reshape(counts.shape)
             return (q, counts), {"td_error": jnp.mean(jnp.abs(td))}
 
         (q, counts), metrics = synchronised_episode(env, env_params, k_ep, b, (state.q, state.counts), act, learn)
@@ -202,8 +205,15 @@ def build(env: Any, env_params: Any, total_steps: int, cfg: OMQLearningConfig) -
     it = make_iteration(env, cfg)
     steps = int(cfg.num_envs) * env.config.episode_slots
     return Algorithm(
-        name="om-qlearning", init=make_init(env, cfg), make_chunk=lambda k: chunk_of(it, k),
-        policy=make_policy(env, cfg, True), sampled_policy=make_policy(env, cfg, False),
-        policy_params=lambda state: state, num_updates=max(1, int(total_steps) // steps), steps_per_update=steps,
-        metric_names=METRIC_NAMES, loss_names=("td_error",), describe={"config": dataclasses.asdict(cfg)},
+        name="om-qlearning",
+        init=make_init(env, cfg),
+        make_chunk=lambda k: chunk_of(it, k),
+        policy=make_policy(env, cfg, True),
+        sampled_policy=make_policy(env, cfg, False),
+        policy_params=lambda state: state,
+        num_updates=max(1, int(total_steps) // steps),
+        steps_per_update=steps,
+        metric_names=METRIC_NAMES,
+        loss_names=("td_error",),
+        describe={"config": dataclasses.asdict(cfg)},
     )

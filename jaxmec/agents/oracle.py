@@ -76,8 +76,15 @@ def oracle_cells(
     res = physics.simulate_slot(cfg, key, jnp.zeros((n, 3), jnp.int32), seed, frame, view)  # the BS row, vehicles
     present_f = res.present.astype(jnp.float32)
     every = jnp.ones(cand.shape[:1], bool)
-    c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, view), every,
-                                           res.vehicle_xy[:, 0], res.vehicle_xy[:, 1], res.present, view)
+    c_snr, c_ok = physics.eligible_uav_snr(
+        cfg,
+        lattice.cell_positions_m(cfg, cand, view),
+        every,
+        res.vehicle_xy[:, 0],
+        res.vehicle_xy[:, 1],
+        res.present,
+        view,
+    )
     c_val = association.servable_snr(c_snr, c_ok, view)  # [P, M], every UAV active
     bs_val = association.servable_snr(res.snr[0], res.eligible[0], view)
     none_best, none_idx = jnp.full_like(bs_val, -1.0), jnp.full(bs_val.shape, -1, jnp.int32)
@@ -107,14 +114,21 @@ def oracle_placement(cfg: EnvConfig, params: Any, all_altitudes: bool | None = N
     def act(_: Any, obs: Any, env_state: Any, key: Array) -> tuple[Array, None]:
         frame = env_state.start_frame + env_state.t + 1
         cells = jax.vmap(lambda s, f: oracle_cells(cfg, k_eval, s, f, params, all_altitudes))(
-            env_state.trace_seed, frame)
+            env_state.trace_seed, frame
+        )
         return cells, None
 
     return act
 
 
 def lookahead_actions(
-    cfg: EnvConfig, key: Array, uav_cell: Array, seed: Array, frame: Array, params: Any, tie_target: Array,
+    cfg: EnvConfig,
+    key: Array,
+    uav_cell: Array,
+    seed: Array,
+    frame: Array,
+    params: Any,
+    tie_target: Array,
 ) -> Array:
     """The lookahead planner's moves ``[N]`` int32 for UAVs at ``uav_cell [N, 3]`` into trace ``frame``.
 
@@ -139,16 +153,18 @@ def lookahead_actions(
     px, py = res.vehicle_xy[:, 0], res.vehicle_xy[:, 1]
     values = association.servable_snr(res.snr, res.eligible, params)  # [N+1, M]; -1: cannot serve
     hi_best, hi_idx = association.later_best_access(values[1:], 1)  # [N, M]: UAVs k+1..N-1 for UAV k
-    lo0 = association.join_below(jnp.full_like(values[0], -1.0), jnp.full(values.shape[1:], -1, jnp.int32),
-                                 values[0], 0)  # the BS
+    lo0 = association.join_below(
+        jnp.full_like(values[0], -1.0), jnp.full(values.shape[1:], -1, jnp.int32), values[0], 0
+    )  # the BS
 
     def pick(lo: tuple[Array, Array], xs: tuple[Array, Array, Array]) -> tuple[tuple[Array, Array], Array]:
         lo_best, lo_idx = lo
         k, hb, hi = xs
         cand = jnp.clip(uav_cell[k][None, :] + deltas, 0, lattice.lattice_max(cfg))  # [A, 3]; illegal: masked
         active = jnp.broadcast_to(res.active[k], (deltas.shape[0],))
-        c_snr, c_ok = physics.eligible_uav_snr(cfg, lattice.cell_positions_m(cfg, cand, params), active,
-                                               px, py, res.present, params)  # [A, M]
+        c_snr, c_ok = physics.eligible_uav_snr(
+            cfg, lattice.cell_positions_m(cfg, cand, params), active, px, py, res.present, params
+        )  # [A, M]
         c_val = association.servable_snr(c_snr, c_ok, params)
         idx, sel = association.associate_with_row(lo_best, lo_idx, c_val, k + 1, hb, hi)  # [A, M]
 
@@ -185,8 +201,9 @@ def make_lookahead_policy(cfg: EnvConfig, reads_next_frame: bool = True) -> Poli
             raise ConfigError("the lookahead planner reads the true vehicle positions: pass env_state and env_params")
         seed, frame = env_state.trace_seed, env_state.start_frame + env_state.t
         view = map_view(env_params, seed)
-        tie_target = greedy_targets(cfg, env_state.uav_cell, view.trace.positions[seed, frame],
-                                    view.trace.present[seed, frame], view)
+        tie_target = greedy_targets(
+            cfg, env_state.uav_cell, view.trace.positions[seed, frame], view.trace.present[seed, frame], view
+        )
         return lookahead_actions(cfg, k_eval, env_state.uav_cell, seed, frame + ahead, env_params, tie_target)
 
     return lookahead

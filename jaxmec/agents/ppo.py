@@ -173,9 +173,15 @@ def make_init(env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int) -> C
         k_net, k_env, k_run = jax.random.split(key, 3)
         obs, env_state = rollout.reset_batch(env, env_params, k_env, cfg.num_envs)
         params = init_params(net, k_net, obs)
-        return RunnerState(params=params, opt_state=tx.init(params), env_state=env_state, obs=obs,
-                           ep_return=jnp.zeros((cfg.num_envs,), jnp.float32), rng=k_run,
-                           update=jnp.zeros((), jnp.int32))
+        return RunnerState(
+            params=params,
+            opt_state=tx.init(params),
+            env_state=env_state,
+            obs=obs,
+            ep_return=jnp.zeros((cfg.num_envs,), jnp.float32),
+            rng=k_run,
+            update=jnp.zeros((), jnp.int32),
+        )
 
     return init
 
@@ -191,7 +197,11 @@ def _rollout_keys(rng: Array, num_steps: int) -> tuple[Array, tuple[Array, Array
 
 
 def make_update_step(
-    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int, seed_axis: str | None = None,
+    env: Any,
+    net: ActorCritic,
+    cfg: PPOConfig,
+    num_updates: int,
+    seed_axis: str | None = None,
 ) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
     """One PPO update ``(state, env_params) -> (state, metrics)`` (scalars), for one seed.
 
@@ -221,8 +231,10 @@ def make_update_step(
             expert_action = None
             if imitate:  # DAgger: the expert labels the states the learner visits (every k-th env; -1: unlabelled)
                 expert_action = jax.lax.cond(
-                    need_expert, lambda: label_states(expert, obs, es, env_params, k_act, every, env.num_agents),
-                    lambda: jnp.zeros_like(action))
+                    need_expert,
+                    lambda: label_states(expert, obs, es, env_params, k_act, every, env.num_agents),
+                    lambda: jnp.zeros_like(action),
+                )
             return action, (action_log_prob(jax.nn.log_softmax(logits, axis=-1), action), value, expert_action)
 
         def observe(carry: tuple, step: rollout.Step) -> tuple[tuple, tuple]:
@@ -249,15 +261,31 @@ def make_update_step(
         rng, keys = _rollout_keys(state.rng, cfg.num_steps)
         zero = jnp.zeros((), jnp.float32)
         (ep_ret, fin_sum, fin_cnt), last_obs, env_state, (traj, infos) = rollout.play(
-            env, env_params, state.obs, state.env_state, keys, act, (state.ep_return, zero, zero), observe,
-            autoreset=True, axis_name=seed_axis)
+            env,
+            env_params,
+            state.obs,
+            state.env_state,
+            keys,
+            act,
+            (state.ep_return, zero, zero),
+            observe,
+            autoreset=True,
+            axis_name=seed_axis,
+        )
 
         # ---------------- GAE ----------------
         _, last_val = net.apply_obs(params, last_obs)  # [B, N]
         next_vals = bootstrap_values(traj.value, last_val, traj.next_value_final, traj.done & ~traj.terminated)
         rewards = traj.reward if traj.reward.ndim == 3 else traj.reward[..., None]  # [T, B, N] or [T, B, 1]
-        adv, targets = compute_gae(rewards * cfg.reward_scale, traj.value, next_vals,
-                                   traj.terminated[..., None], traj.done[..., None], cfg.gamma, cfg.gae_lambda)
+        adv, targets = compute_gae(
+            rewards * cfg.reward_scale,
+            traj.value,
+            next_vals,
+            traj.terminated[..., None],
+            traj.done[..., None],
+            cfg.gamma,
+            cfg.gae_lambda,
+        )
 
         # ---------------- epochs x minibatches ----------------
         def loss_fn(p: Any, mb: tuple) -> tuple[Array, tuple]:
@@ -319,15 +347,27 @@ def make_update_step(
             # NaN once the expert no longer runs (its labels are placeholders then).
             metrics["imitation_loss"] = jnp.where(need_expert, jnp.mean(losses[4]), jnp.nan)
             metrics["imitation_weight"] = imitation_weight
-        new_state = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=last_obs,
-                                ep_return=ep_ret, rng=rng, update=state.update + 1)
+        new_state = RunnerState(
+            params=params,
+            opt_state=opt_state,
+            env_state=env_state,
+            obs=last_obs,
+            ep_return=ep_ret,
+            rng=rng,
+            update=state.update + 1,
+        )
         return new_state, metrics
 
     return update
 
 
 def make_update_chunk(
-    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int, chunk: int, seed_axis: str | None = None,
+    env: Any,
+    net: ActorCritic,
+    cfg: PPOConfig,
+    num_updates: int,
+    chunk: int,
+    seed_axis: str | None = None,
 ) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
     """``chunk`` updates in one ``lax.scan``: ``(state, env_params) -> (state, metrics [chunk])``.
 
@@ -371,8 +411,10 @@ def build_network(num_actions: int, net_cfg: NetworkConfig, use_gat: bool) -> Ac
     """The actor-critic for ``magcdrl`` (``use_gat=True``) or ``ac`` (``False``; ConfigError with sequential decoding,
     whose moves reach the other agents only through graph attention)."""
     if net_cfg.decoding == "sequential" and not use_gat:
-        raise ConfigError("network.decoding: 'sequential' sends the chosen moves through the graph attention, which "
-                          "--algo ac does not have; use --algo magcdrl or network.decoding=parallel")
+        raise ConfigError(
+            "network.decoding: 'sequential' sends the chosen moves through the graph attention, which "
+            "--algo ac does not have; use --algo magcdrl or network.decoding=parallel"
+        )
     return ActorCritic(num_actions, dataclasses.replace(net_cfg, use_gat=use_gat))
 
 
@@ -384,17 +426,28 @@ def build(
     n_up = num_updates_for(total_steps, ppo)
     obs0, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), env_params)
     shapes = jax.eval_shape(lambda k, o: init_params(net, k, o), jax.random.PRNGKey(0), obs0)
-    describe = {"parameters": param_count(shapes),  # and the expert's env stride this run labels at (run.json)
+    describe = {
+        "parameters": param_count(shapes),  # and the expert's env stride this run labels at (run.json)
         "imitation_label_stride": label_stride(ppo.imitation_label_every, env.num_agents),
         "flops_per_agent_forward": forward_flops_per_agent(
-            net.config, env.num_actions, env.num_agents, tuple(obs0.local.shape[-3:]),
-            tuple(obs0.global_map.shape[-3:]), int(obs0.vector.shape[-1])),
+            net.config,
+            env.num_actions,
+            env.num_agents,
+            tuple(obs0.local.shape[-3:]),
+            tuple(obs0.global_map.shape[-3:]),
+            int(obs0.vector.shape[-1]),
+        ),
     }
     return Algorithm(
-        name=name, init=make_init(env, net, ppo, n_up),
+        name=name,
+        init=make_init(env, net, ppo, n_up),
         make_chunk=lambda k: make_update_chunk(env, net, ppo, n_up, k, SEED_AXIS),
-        policy=make_policy(net, True), sampled_policy=make_policy(net, False),
-        policy_params=lambda state: state.params, num_updates=n_up, steps_per_update=ppo.steps_per_update,
-        metric_names=METRIC_NAMES + (IMITATION_METRICS if ppo.imitation_coef > 0 else ()), loss_names=LOSS_METRICS,
+        policy=make_policy(net, True),
+        sampled_policy=make_policy(net, False),
+        policy_params=lambda state: state.params,
+        num_updates=n_up,
+        steps_per_update=ppo.steps_per_update,
+        metric_names=METRIC_NAMES + (IMITATION_METRICS if ppo.imitation_coef > 0 else ()),
+        loss_names=LOSS_METRICS,
         describe=describe,
     )

@@ -198,10 +198,17 @@ def build(env: Any, env_params: Any, total_steps: int, cfg: QLearningConfig) -> 
     steps = _num_envs(cfg) * env.config.episode_slots
     it = make_iteration(env, cfg)
     return Algorithm(
-        name="qlearning", init=make_init(env, cfg), make_chunk=lambda k: chunk_of(it, k),
-        policy=make_policy(env, cfg, True), sampled_policy=make_policy(env, cfg, False),
-        policy_params=lambda state: state, num_updates=max(1, int(total_steps) // steps), steps_per_update=steps,
-        metric_names=METRIC_NAMES, loss_names=("td_error",), describe={"config": dataclasses.asdict(cfg)},
+        name="qlearning",
+        init=make_init(env, cfg),
+        make_chunk=lambda k: chunk_of(it, k),
+        policy=make_policy(env, cfg, True),
+        sampled_policy=make_policy(env, cfg, False),
+        policy_params=lambda state: state,
+        num_updates=max(1, int(total_steps) // steps),
+        steps_per_update=steps,
+        metric_names=METRIC_NAMES,
+        loss_names=("td_error",),
+        describe={"config": dataclasses.asdict(cfg)},
     )
 
 

@@ -76,10 +76,13 @@ def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: A
     gx, gy = cfg.lattice_xy
     n = cfg.num_uavs
     area = env_params.trace.area
-    col = jnp.stack([
-        jnp.clip(jnp.floor(positions[:, 0] / area[0] * gx), 0, gx - 1),
-        jnp.clip(jnp.floor(positions[:, 1] / area[1] * gy), 0, gy - 1),
-    ], -1).astype(jnp.int32)  # [M, 2]
+    col = jnp.stack(
+        [
+            jnp.clip(jnp.floor(positions[:, 0] / area[0] * gx), 0, gx - 1),
+            jnp.clip(jnp.floor(positions[:, 1] / area[1] * gy), 0, gy - 1),
+        ],
+        -1,
+    ).astype(jnp.int32)  # [M, 2]
     col_id = col[:, 0] * gy + col[:, 1]  # [M]
     cells = jnp.stack([jnp.arange(gx * gy) // gy, jnp.arange(gx * gy) % gy, jnp.zeros(gx * gy, jnp.int32)], -1)
     centres = lattice.cell_positions_m(cfg, cells, env_params)[:, :2]  # [G, 2]
@@ -125,8 +128,9 @@ def make_greedy_policy(cfg: EnvConfig) -> Policy:
         env_params = map_view(env_params, env_state.trace_seed)
         pos = env_params.trace.positions[env_state.trace_seed, frame]
         present = env_params.trace.present[env_state.trace_seed, frame]
-        return greedy_actions(cfg, env_state.uav_cell, greedy_targets(cfg, env_state.uav_cell, pos, present,
-                                                                      env_params))
+        return greedy_actions(
+            cfg, env_state.uav_cell, greedy_targets(cfg, env_state.uav_cell, pos, present, env_params)
+        )
 
     return greedy
 
@@ -170,7 +174,13 @@ def build(env: Any, env_params: Any, total_steps: int, cfg: ReferenceConfig, nam
 
     steps = b * env.config.episode_slots
     return Algorithm(
-        name=name, init=init, make_chunk=lambda k: chunk_of(iteration, k), policy=policy,
-        policy_params=lambda state: None, num_updates=max(1, int(total_steps) // steps), steps_per_update=steps,
-        metric_names=METRIC_NAMES, describe={"config": dataclasses.asdict(cfg)},
+        name=name,
+        init=init,
+        make_chunk=lambda k: chunk_of(iteration, k),
+        policy=policy,
+        policy_params=lambda state: None,
+        num_updates=max(1, int(total_steps) // steps),
+        steps_per_update=steps,
+        metric_names=METRIC_NAMES,
+        describe={"config": dataclasses.asdict(cfg)},
     )

@@ -69,14 +69,45 @@ def _ppo(use_gat: bool, name: str) -> Callable[..., Algorithm]:
     return build
 
 
-register(AlgorithmSpec("magcdrl", ("ppo", "network"), _ppo(True, "magcdrl"),
-                       "M-AGCDRL: CNN + graph-attention actor-critic trained with PPO"))
-register(AlgorithmSpec("ac", ("ppo", "network"), _ppo(False, "ac"),
-                       "the same actor-critic without the GAT (the paper's ordinary actor-critic), PPO"))
-register(AlgorithmSpec("qlearning", ("baselines.qlearning",), qlearning.build,
-                       "independent tabular Q-learning on each UAV's lattice cell"))
-register(AlgorithmSpec("om-qlearning", ("baselines.om_qlearning",), om_qlearning.build,
-                       "opponent-modelling (joint-action) Q-learning, pairwise-factorised"))
+register(
+    AlgorithmSpec(
+        "magcdrl",
+        ("ppo", "network"),
+        _ppo(True, "magcdrl"),
+        "M-AGCDRL: CNN + graph-attention actor-critic trained with PPO",
+    )
+)
+register(
+    AlgorithmSpec(
+        "ac",
+        ("ppo", "network"),
+        _ppo(False, "ac"),
+        "the same actor-critic without the GAT (the paper's ordinary actor-critic), PPO",
+    )
+)
+register(
+    AlgorithmSpec(
+        "qlearning",
+        ("baselines.qlearning",),
+        qlearning.build,
+        "independent tabular Q-learning on each UAV's lattice cell",
+    )
+)
+register(
+    AlgorithmSpec(
+        "om-qlearning",
+        ("baselines.om_qlearning",),
+        om_qlearning.build,
+        "opponent-modelling (joint-action) Q-learning, pairwise-factorised",
+    )
+)
 for _name in reference.POLICIES:
-    register(AlgorithmSpec(_name, (f"baselines.{_name}",), functools.partial(reference.build, name=_name),
-                           f"the {_name} reference policy (no learning)", learns=False))
+    register(
+        AlgorithmSpec(
+            _name,
+            (f"baselines.{_name}",),
+            functools.partial(reference.build, name=_name),
+            f"the {_name} reference policy (no learning)",
+            learns=False,
+        )
+    )

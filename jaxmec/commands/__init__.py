@@ -58,12 +58,16 @@ def add_backend_flags(p: argparse.ArgumentParser, unit: str) -> None:
     """Add ``--backend`` and ``--ray-address`` (docs/scaling.md "Ray") to ``p``; ``unit``: what one task runs."""
     g = p.add_argument_group("backend (docs/scaling.md, Ray)")
     g.add_argument(
-        "--backend", default="local", choices=BACKENDS,
+        "--backend",
+        default="local",
+        choices=BACKENDS,
         help=f"local = this machine's processes; ray = each {unit} is one Ray task (one CPU each; resumable "
         "as local; pip install 'jaxmec[ray]'); --out must be on a filesystem every Ray node shares",
     )
     g.add_argument(
-        "--ray-address", default=None, metavar="HOST:PORT",
+        "--ray-address",
+        default=None,
+        metavar="HOST:PORT",
         help="with --backend ray: the cluster to join (`ray start --head` prints it; default $RAY_ADDRESS, "
         "else a local Ray instance on this machine's cores)",
     )

@@ -18,9 +18,12 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     m = export_run(args.run, args.output, train_seed=args.train_seed, step=args.step, overwrite=args.overwrite)
     t = m["training"]
-    print(f"wrote {args.output}: {m['algo']} policy of {args.run} (training seed {t['train_seed']}, update "
-          f"{t['checkpoint_update']}, N={m['num_agents']}, {m['num_actions']} actions, "
-          f"{m['parameters']['count']} parameters)", file=sys.stderr)
+    print(
+        f"wrote {args.output}: {m['algo']} policy of {args.run} (training seed {t['train_seed']}, update "
+        f"{t['checkpoint_update']}, N={m['num_agents']}, {m['num_actions']} actions, "
+        f"{m['parameters']['count']} parameters)",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -40,7 +43,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--run", required=True, help="run directory")
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="the policy file to write, e.g. policy.zip")
     p.add_argument("--train-seed", type=int, default=0, help="which training seed's policy (0..num_seeds-1)")
-    p.add_argument("--step", type=int, default=None, metavar="UPDATE",
-                   help="export the checkpoint of this update (default: the newest that restores)")
+    p.add_argument(
+        "--step",
+        type=int,
+        default=None,
+        metavar="UPDATE",
+        help="export the checkpoint of this update (default: the newest that restores)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.set_defaults(func=_cmd_export)

@@ -23,17 +23,28 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=HelpFormatter,
     )
-    p.add_argument("--profile", choices=("quick", "paper"), default="quick",
-                   help="quick = the pipeline in minutes; paper = the paper's budgets (docs/reproduce.md)")
+    p.add_argument(
+        "--profile",
+        choices=("quick", "paper"),
+        default="quick",
+        help="quick = the pipeline in minutes; paper = the paper's budgets (docs/reproduce.md)",
+    )
     p.add_argument("--out", required=True, help="output folder (resumed if it holds the same profile)")
     p.add_argument("--overwrite", action="store_true", help="delete an existing --out first")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
-    p.add_argument("--report-only", action="store_true",
-                   help="rebuild the CSVs, figures and report from the finished jobs, train nothing")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rebuild the CSVs, figures and report from the finished jobs, train nothing",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--workers", type=int, default=1,
-                   help="jobs run at once in worker processes, each on one CPU device, longest first "
-                        "(one per core: 2 on a 2-core machine); not with --backend ray")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="jobs run at once in worker processes, each on one CPU device, longest first "
+        "(one per core: 2 on a 2-core machine); not with --backend ray",
+    )
     add_logger_flag(p, "every job's training and evaluation (in OUT/runs/<job>/)")
     add_backend_flags(p, "job")
     p.set_defaults(func=_cmd_reproduce)
@@ -45,11 +56,21 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(plan(args.profile))
         return 0
-    status = reproduce(args.profile, args.out, overwrite=args.overwrite, report_only=args.report_only,
-                       progress=not args.no_progress, workers=args.workers, backend=args.backend,
-                       ray_address=args.ray_address, logger=args.logger)
+    status = reproduce(
+        args.profile,
+        args.out,
+        overwrite=args.overwrite,
+        report_only=args.report_only,
+        progress=not args.no_progress,
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        logger=args.logger,
+    )
     if status["interrupted"]:
-        print("jaxmec reproduce: interrupted; rerun the same command to continue (finished jobs are kept)",
-              file=sys.stderr)
+        print(
+            "jaxmec reproduce: interrupted; rerun the same command to continue (finished jobs are kept)",
+            file=sys.stderr,
+        )
         return 130
     return 0

@@ -15,21 +15,34 @@ def _cmd(args: argparse.Namespace) -> int:
     from jaxmec.experiment.sweep.run import run_sweep
 
     summary = run_sweep(
-        args.config, args.out, overwrite=args.overwrite, resume=args.resume, dry_run=args.dry_run,
-        evaluate=not args.no_eval, progress=not args.no_progress, memory_limit=args.memory_limit,
-        backend=args.backend, ray_address=args.ray_address, logger=args.logger,
+        args.config,
+        args.out,
+        overwrite=args.overwrite,
+        resume=args.resume,
+        dry_run=args.dry_run,
+        evaluate=not args.no_eval,
+        progress=not args.no_progress,
+        memory_limit=args.memory_limit,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        logger=args.logger,
     )
     if summary.get("dry_run"):
         return 0
     if summary.get("interrupted"):
-        print(f"jaxmec: sweep interrupted by {summary['interrupted']}; checkpoints written; continue with: "
-              f"jaxmec sweep {args.config} --out {args.out} --resume"
-              + (f" --backend {args.backend}" if args.backend != "local" else "")
-              + (f" --logger {args.logger}" if args.logger != "none" else ""), file=sys.stderr)
+        print(
+            f"jaxmec: sweep interrupted by {summary['interrupted']}; checkpoints written; continue with: "
+            f"jaxmec sweep {args.config} --out {args.out} --resume"
+            + (f" --backend {args.backend}" if args.backend != "local" else "")
+            + (f" --logger {args.logger}" if args.logger != "none" else ""),
+            file=sys.stderr,
+        )
         return 128 + int(summary["signal"])
     if summary["failed"]:
-        print(f"jaxmec: sweep finished with failed cell(s): {', '.join(summary['failed'])} "
-              f"(see their run.json)", file=sys.stderr)
+        print(
+            f"jaxmec: sweep finished with failed cell(s): {', '.join(summary['failed'])} (see their run.json)",
+            file=sys.stderr,
+        )
         return 1
     print((Path(args.out) / "results.md").read_text())
     return 0
@@ -55,7 +68,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-eval", action="store_true", help="train only (a later --resume evaluates)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
-        "--memory-limit", default=None, metavar="BYTES",
+        "--memory-limit",
+        default=None,
+        metavar="BYTES",
         help="refuse groups whose estimated memory exceeds this (e.g. 8G, none); default as jaxmec train",
     )
     add_logger_flag(p, "every cell (in its run folder)")

@@ -17,14 +17,16 @@ _FMT = HelpFormatter
 def register(subparsers: Any) -> None:
     """Add the ``traces`` command with its ``build``, ``info`` and ``plot`` subcommands."""
     p = subparsers.add_parser(
-        "traces", help="build, inspect and plot SUMO trace banks",
+        "traces",
+        help="build, inspect and plot SUMO trace banks",
         description="SUMO traffic traces, simulated once with libsumo and stored as arrays.",
         formatter_class=_FMT,
     )
     sub = p.add_subparsers(dest="traces_command", required=True, metavar="SUBCOMMAND")
 
     b = sub.add_parser(
-        "build", help="simulate a scenario with SUMO and write a trace bank (.npz)",
+        "build",
+        help="simulate a scenario with SUMO and write a trace bank (.npz)",
         description=(
             "Simulate one SUMO run per seed (1 s steps) and store frames every dt seconds "
             "after the warm-up. Give exactly one network source: --scenario, --net or --osm.\n\n"
@@ -37,99 +39,186 @@ def register(subparsers: Any) -> None:
         formatter_class=_FMT,
     )
     src = b.add_argument_group("network source (exactly one)")
-    src.add_argument("--scenario", choices=["grid10", "berlin"], default=None,
-                     help="built-in scenario: grid10 = 10x10 junction grid, 100 m spacing, "
-                     "16.67 m/s (60 km/h); berlin = 1.5 km x 1.5 km crop of SUMO's Berlin OSM net")
-    src.add_argument("--net", default=None, metavar="FILE.net.xml[.gz|.bz2]",
-                     help="a SUMO network file (plain, gzip or bzip2)")
-    src.add_argument("--routes", default=None, metavar="FILE.rou.xml",
-                     help="routes/trips for --net (default: hotspot random trips)")
-    src.add_argument("--osm", default=None, metavar="FILE.osm[.gz|.bz2]",
-                     help="an OpenStreetMap XML file (plain, gzip or bzip2), imported with "
-                     "netconvert (passenger roads, largest connected component)")
+    src.add_argument(
+        "--scenario",
+        choices=["grid10", "berlin"],
+        default=None,
+        help="built-in scenario: grid10 = 10x10 junction grid, 100 m spacing, "
+        "16.67 m/s (60 km/h); berlin = 1.5 km x 1.5 km crop of SUMO's Berlin OSM net",
+    )
+    src.add_argument(
+        "--net", default=None, metavar="FILE.net.xml[.gz|.bz2]", help="a SUMO network file (plain, gzip or bzip2)"
+    )
+    src.add_argument(
+        "--routes", default=None, metavar="FILE.rou.xml", help="routes/trips for --net (default: hotspot random trips)"
+    )
+    src.add_argument(
+        "--osm",
+        default=None,
+        metavar="FILE.osm[.gz|.bz2]",
+        help="an OpenStreetMap XML file (plain, gzip or bzip2), imported with "
+        "netconvert (passenger roads, largest connected component)",
+    )
     b.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="trace bank to write")
-    b.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
-                   help="SUMO/randomTrips seeds, one bank entry each (default: 0)")
-    b.add_argument("--num-seeds", type=int, default=None, metavar="S",
-                   help="shorthand for --seeds 0 1 ... S-1")
-    b.add_argument("--duration", type=float, default=3600.0, metavar="SECONDS",
-                   help="recorded time after the warm-up (s); a multiple of --dt")
-    b.add_argument("--dt", type=float, default=10.0, metavar="SECONDS",
-                   help="frame spacing (s); the env's slot length")
-    b.add_argument("--warmup", type=float, default=300.0, metavar="SECONDS",
-                   help="simulated but not recorded time before the first frame (s)")
-    b.add_argument("--max-slots", type=int, default=128, metavar="M",
-                   help="vehicle slots per frame; vehicles beyond M are counted as overflow")
-    b.add_argument("--margin", type=float, default=50.0, metavar="METRES",
-                   help="margin around the network's bounding box (m)")
-    b.add_argument("--period", type=float, default=None, metavar="SECONDS",
-                   help="seconds between trip departures (randomTrips -p); default: the "
-                   "scenario's tuned value (grid10 0.95 s, berlin 2.0 s); for --net/--osm the "
-                   "period calibrated for --vehicles")
-    b.add_argument("--vehicles", type=float, default=None, metavar="N",
-                   help="target mean number of vehicles in the area per frame (stored + "
-                   "overflow, at most --max-slots): the period is calibrated by pilot runs of the "
-                   "first seed until one lands within 5%% (at most 8; a given --period is the "
-                   "first guess); default: 70%% of --max-slots for --net/--osm, none for "
-                   "--scenario")
-    b.add_argument("--anti-gridlock", choices=["auto", "on", "off"], default="auto",
-                   help="SUMO's gridlock measures (rerouting devices, --max-num-vehicles M, "
-                   "randomTrips --min-distance); auto = on for --net/--osm, off for --scenario "
-                   "(the shipped banks)")
-    b.add_argument("--strict", action="store_true",
-                   help="refuse a bank that fails the health check (stuck share > 10%%, any "
-                   "overflow, vehicles off a --vehicles target by > 15%%): exit status 2 and "
-                   "nothing written (default: warn and write)")
-    b.add_argument("--hotspots", choices=["default", "none"], default="default",
-                   help="default = 3 time-varying origin/destination hotspots; none = uniform")
-    b.add_argument("--min-block-length", type=float, default=100.0, metavar="METRES",
-                   help="junctions with less incident lane length (m) are not blocks (one vehicle "
-                   "on a 50 m block is already 0.02 veh/m)")
-    b.add_argument("--keep-work", default=None, metavar="DIR",
-                   help="keep intermediate files (network, weights, trips) in DIR")
+    b.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="SEED",
+        help="SUMO/randomTrips seeds, one bank entry each (default: 0)",
+    )
+    b.add_argument("--num-seeds", type=int, default=None, metavar="S", help="shorthand for --seeds 0 1 ... S-1")
+    b.add_argument(
+        "--duration",
+        type=float,
+        default=3600.0,
+        metavar="SECONDS",
+        help="recorded time after the warm-up (s); a multiple of --dt",
+    )
+    b.add_argument("--dt", type=float, default=10.0, metavar="SECONDS", help="frame spacing (s); the env's slot length")
+    b.add_argument(
+        "--warmup",
+        type=float,
+        default=300.0,
+        metavar="SECONDS",
+        help="simulated but not recorded time before the first frame (s)",
+    )
+    b.add_argument(
+        "--max-slots",
+        type=int,
+        default=128,
+        metavar="M",
+        help="vehicle slots per frame; vehicles beyond M are counted as overflow",
+    )
+    b.add_argument(
+        "--margin", type=float, default=50.0, metavar="METRES", help="margin around the network's bounding box (m)"
+    )
+    b.add_argument(
+        "--period",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="seconds between trip departures (randomTrips -p); default: the "
+        "scenario's tuned value (grid10 0.95 s, berlin 2.0 s); for --net/--osm the "
+        "period calibrated for --vehicles",
+    )
+    b.add_argument(
+        "--vehicles",
+        type=float,
+        default=None,
+        metavar="N",
+        help="target mean number of vehicles in the area per frame (stored + "
+        "overflow, at most --max-slots): the period is calibrated by pilot runs of the "
+        "first seed until one lands within 5%% (at most 8; a given --period is the "
+        "first guess); default: 70%% of --max-slots for --net/--osm, none for "
+        "--scenario",
+    )
+    b.add_argument(
+        "--anti-gridlock",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="SUMO's gridlock measures (rerouting devices, --max-num-vehicles M, "
+        "randomTrips --min-distance); auto = on for --net/--osm, off for --scenario "
+        "(the shipped banks)",
+    )
+    b.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a bank that fails the health check (stuck share > 10%%, any "
+        "overflow, vehicles off a --vehicles target by > 15%%): exit status 2 and "
+        "nothing written (default: warn and write)",
+    )
+    b.add_argument(
+        "--hotspots",
+        choices=["default", "none"],
+        default="default",
+        help="default = 3 time-varying origin/destination hotspots; none = uniform",
+    )
+    b.add_argument(
+        "--min-block-length",
+        type=float,
+        default=100.0,
+        metavar="METRES",
+        help="junctions with less incident lane length (m) are not blocks (one vehicle "
+        "on a 50 m block is already 0.02 veh/m)",
+    )
+    b.add_argument(
+        "--keep-work", default=None, metavar="DIR", help="keep intermediate files (network, weights, trips) in DIR"
+    )
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_stuck_flags(b)
     b.set_defaults(func=cmd_build)
 
-    i = sub.add_parser("info", help="summarise a trace bank", formatter_class=_FMT,
-                       description="Print area, sizes, vehicles present, densities, "
-                       "short blocks over time and the traffic health (vehicles in the area, "
-                       "overflow, stuck vehicles; warnings above the limits) of a trace bank; "
-                       "works for banks of any jaxmec version with schema v1.")
-    i.add_argument("trace", metavar="FILE|NAME",
-                   help="a .npz file or a shipped trace name (grid10, berlin)")
-    i.add_argument("--lam", type=float, default=0.02, metavar="VEH_PER_M",
-                   help="shortage threshold lambda (veh/m): a block is short when D_k > lambda")
+    i = sub.add_parser(
+        "info",
+        help="summarise a trace bank",
+        formatter_class=_FMT,
+        description="Print area, sizes, vehicles present, densities, "
+        "short blocks over time and the traffic health (vehicles in the area, "
+        "overflow, stuck vehicles; warnings above the limits) of a trace bank; "
+        "works for banks of any jaxmec version with schema v1.",
+    )
+    i.add_argument("trace", metavar="FILE|NAME", help="a .npz file or a shipped trace name (grid10, berlin)")
+    i.add_argument(
+        "--lam",
+        type=float,
+        default=0.02,
+        metavar="VEH_PER_M",
+        help="shortage threshold lambda (veh/m): a block is short when D_k > lambda",
+    )
     _add_stuck_flags(i)
     i.set_defaults(func=cmd_info)
 
-    pl = sub.add_parser("plot", help="draw roads, vehicle density and the BS", formatter_class=_FMT,
-                        description="Draw a trace bank: road segments, time-averaged vehicle "
-                        "density heat map, base station; axes in metres.")
+    pl = sub.add_parser(
+        "plot",
+        help="draw roads, vehicle density and the BS",
+        formatter_class=_FMT,
+        description="Draw a trace bank: road segments, time-averaged vehicle "
+        "density heat map, base station; axes in metres.",
+    )
     pl.add_argument("trace", metavar="FILE|NAME", help="a .npz file or a shipped trace name")
     pl.add_argument("-o", "--output", required=True, metavar="OUT.png", help="image to write")
-    pl.add_argument("--cell", type=float, default=25.0, metavar="METRES",
-                    help="heat-map cell size (m)")
+    pl.add_argument("--cell", type=float, default=25.0, metavar="METRES", help="heat-map cell size (m)")
     pl.set_defaults(func=cmd_plot)
 
 
 def _add_stuck_flags(p: argparse.ArgumentParser) -> None:
     """``--stuck-speed`` / ``--stuck-time``: when a vehicle counts as stuck (health report)."""
-    p.add_argument("--stuck-speed", type=float, default=0.1, metavar="M_PER_S",
-                   help="health: a vehicle slower than this (m/s) stands still")
-    p.add_argument("--stuck-time", type=float, default=300.0, metavar="SECONDS",
-                   help="health: a vehicle standing still at least this long (s) is stuck")
+    p.add_argument(
+        "--stuck-speed",
+        type=float,
+        default=0.1,
+        metavar="M_PER_S",
+        help="health: a vehicle slower than this (m/s) stands still",
+    )
+    p.add_argument(
+        "--stuck-time",
+        type=float,
+        default=300.0,
+        metavar="SECONDS",
+        help="health: a vehicle standing still at least this long (s) is stuck",
+    )
 
 
 def _command_line(args: argparse.Namespace) -> list[str]:
     """The canonical ``jaxmec traces build`` command line of ``args`` (for the metadata)."""
     cmd = ["jaxmec", "traces", "build"]
     for opt, value in (
-        ("--scenario", args.scenario), ("--net", args.net), ("--routes", args.routes),
-        ("--osm", args.osm), ("--duration", args.duration), ("--dt", args.dt),
-        ("--warmup", args.warmup), ("--max-slots", args.max_slots), ("--margin", args.margin),
-        ("--period", args.period), ("--vehicles", args.vehicles), ("--hotspots", args.hotspots),
-        ("--min-block-length", args.min_block_length), ("--anti-gridlock", args.anti_gridlock),
+        ("--scenario", args.scenario),
+        ("--net", args.net),
+        ("--routes", args.routes),
+        ("--osm", args.osm),
+        ("--duration", args.duration),
+        ("--dt", args.dt),
+        ("--warmup", args.warmup),
+        ("--max-slots", args.max_slots),
+        ("--margin", args.margin),
+        ("--period", args.period),
+        ("--vehicles", args.vehicles),
+        ("--hotspots", args.hotspots),
+        ("--min-block-length", args.min_block_length),
+        ("--anti-gridlock", args.anti_gridlock),
     ):
         if value is not None:
             cmd += [opt, f"{value:g}" if isinstance(value, float) else str(value)]
@@ -150,10 +239,20 @@ def _config(args: argparse.Namespace) -> Any:
         raise ConfigError(f"--num-seeds: expected >= 1, got {args.num_seeds}")
     seeds = tuple(args.seeds) if args.seeds else tuple(range(args.num_seeds or 1))
     cfg = BuildConfig(
-        scenario=args.scenario, net=args.net, routes=args.routes, osm=args.osm, seeds=seeds,
-        duration_s=args.duration, dt_s=args.dt, warmup_s=args.warmup, max_slots=args.max_slots,
-        margin_m=args.margin, insertion_period_s=args.period, hotspots=args.hotspots,
-        min_block_length_m=args.min_block_length, anti_gridlock=args.anti_gridlock,
+        scenario=args.scenario,
+        net=args.net,
+        routes=args.routes,
+        osm=args.osm,
+        seeds=seeds,
+        duration_s=args.duration,
+        dt_s=args.dt,
+        warmup_s=args.warmup,
+        max_slots=args.max_slots,
+        margin_m=args.margin,
+        insertion_period_s=args.period,
+        hotspots=args.hotspots,
+        min_block_length_m=args.min_block_length,
+        anti_gridlock=args.anti_gridlock,
         command=_command_line(args),
     )
     cfg.validate()
@@ -194,8 +293,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     target = args.vehicles if args.vehicles is not None else default_target(cfg)
     if target is not None:
         cfg = calibrate_period(cfg, target, progress=not args.no_progress)
-    bank = build(cfg, progress=not args.no_progress,
-                 workdir=Path(args.keep_work) if args.keep_work else None)
+    bank = build(cfg, progress=not args.no_progress, workdir=Path(args.keep_work) if args.keep_work else None)
     elapsed = time.perf_counter() - t0
     report = health.assess(bank, args.stuck_speed, args.stuck_time)
     meta = bank.meta
@@ -204,12 +302,10 @@ def cmd_build(args: argparse.Namespace) -> int:
     problems = health.problems(report, cfg.target_vehicles, cfg.gridlock_measures)
     if problems and args.strict:
         raise TraceError(
-            f"--strict: the bank fails the health check, {args.output} not written: "
-            + "; ".join(problems)
+            f"--strict: the bank fails the health check, {args.output} not written: " + "; ".join(problems)
         )
     out = save(bank, args.output)
-    print(format_info(bank, str(out), stuck_speed_mps=args.stuck_speed,
-                      stuck_time_s=args.stuck_time))
+    print(format_info(bank, str(out), stuck_speed_mps=args.stuck_speed, stuck_time_s=args.stuck_time))
     print(f"built in {elapsed:.1f} s ({elapsed / bank.num_seeds:.1f} s per seed); wrote {out}")
     for msg in problems:
         print(f"jaxmec: warning: {out}: {msg} (--strict refuses such a bank)", file=sys.stderr)
@@ -227,8 +323,9 @@ def cmd_info(args: argparse.Namespace) -> int:
         raise ConfigError(f"--lam: expected a density > 0 veh/m, got {args.lam}")
     health.check_thresholds(args.stuck_speed, args.stuck_time)
     path = default_trace_path(args.trace)
-    print(format_info(load(path), str(path), lam=args.lam, stuck_speed_mps=args.stuck_speed,
-                      stuck_time_s=args.stuck_time))
+    print(
+        format_info(load(path), str(path), lam=args.lam, stuck_speed_mps=args.stuck_speed, stuck_time_s=args.stuck_time)
+    )
     return 0
 
 

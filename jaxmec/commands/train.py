@@ -17,8 +17,13 @@ from jaxmec.commands import HelpFormatter
 
 #: ``--flag`` -> the dotted TrainConfig key it sets (the help texts quote these keys' defaults).
 TRAIN_FLAGS: dict[str, str] = {
-    "algo": "algo", "scenario": "scenario", "uavs": "env.num_uavs", "envs": "ppo.num_envs",
-    "seeds": "num_seeds", "total_steps": "total_steps", "seed": "seed",
+    "algo": "algo",
+    "scenario": "scenario",
+    "uavs": "env.num_uavs",
+    "envs": "ppo.num_envs",
+    "seeds": "num_seeds",
+    "total_steps": "total_steps",
+    "seed": "seed",
 }
 #: The choices of ``--logger`` (:data:`jaxmec.experiment.trackers.LOGGERS`; not imported here, so that
 #: ``jaxmec --help`` starts without JAX; tests/test_trackers.py checks that they agree).
@@ -28,7 +33,9 @@ LOGGERS: tuple[str, ...] = ("none", "tensorboard", "wandb")
 def add_logger_flag(p: argparse.ArgumentParser, what: str = "the training", default: str | None = "none") -> None:
     """Add ``--logger`` (the experiment tracker, docs/training.md "Experiment trackers") to ``p``."""
     p.add_argument(
-        "--logger", default=default, choices=LOGGERS,
+        "--logger",
+        default=default,
+        choices=LOGGERS,
         help=f"experiment tracker of {what}: tensorboard = event files in RUN/logs/tensorboard/seed_<s>/ "
         "(pip install 'jaxmec[tensorboard]'), wandb = Weights & Biases offline runs in RUN/logs/wandb/ "
         "(pip install 'jaxmec[wandb]'; $WANDB_MODE overrides offline); one curve per training seed",
@@ -60,9 +67,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.config:
         base = merge(base, load_toml(args.config))
     cfg = train_config(merge(base, train_overrides(args)))
-    summary = train(cfg, args.out, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress,
-                    stop_after=args.stop_after_updates, memory_limit=args.memory_limit,
-                    num_devices=args.devices, shard=args.shard, logger=args.logger)
+    summary = train(
+        cfg,
+        args.out,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        progress=not args.no_progress,
+        stop_after=args.stop_after_updates,
+        memory_limit=args.memory_limit,
+        num_devices=args.devices,
+        shard=args.shard,
+        logger=args.logger,
+    )
     if devices.is_primary():
         print(json.dumps(summary))
     if summary.get("interrupted"):
@@ -95,19 +111,26 @@ def check_eval_flags(args: argparse.Namespace) -> None:
     from jaxmec.errors import ConfigError
 
     if args.run is not None and args.policy is not None:
-        raise ConfigError("--run / --policy: give one of them, not both (--run RUN evaluates a run folder, "
-                          "--policy FILE a policy written by jaxmec export)")
+        raise ConfigError(
+            "--run / --policy: give one of them, not both (--run RUN evaluates a run folder, "
+            "--policy FILE a policy written by jaxmec export)"
+        )
     if args.run is None and args.policy is None:
-        raise ConfigError("--run / --policy: expected one of them (--run RUN: a run folder; --policy FILE: a "
-                          "policy written by jaxmec export)")
+        raise ConfigError(
+            "--run / --policy: expected one of them (--run RUN: a run folder; --policy FILE: a "
+            "policy written by jaxmec export)"
+        )
     if args.scenario is not None and not args.scenario.strip():
         raise ConfigError("--scenario: expected a map (grid10, berlin, a trace .npz path or synthetic), got ''")
     if args.policy is not None and args.scenario is None:
-        raise ConfigError("--policy: needs --scenario MAP (an exported policy carries no traces; e.g. --scenario "
-                          "grid10, or the manifest's training.scenario)")
+        raise ConfigError(
+            "--policy: needs --scenario MAP (an exported policy carries no traces; e.g. --scenario "
+            "grid10, or the manifest's training.scenario)"
+        )
     if args.policy is not None and args.step is not None:
-        raise ConfigError("--step: only with --run (an exported policy holds one checkpoint; choose it with "
-                          "jaxmec export --step)")
+        raise ConfigError(
+            "--step: only with --run (an exported policy holds one checkpoint; choose it with jaxmec export --step)"
+        )
     out = eval_output(args)
     if out.is_dir():
         raise ConfigError(f"-o/--output: {out} is a directory; expected a JSON file path")
@@ -123,17 +146,27 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     # An evaluation on another map (--scenario) or of an exported file is not the run's own: not logged.
     loggers = [] if (args.no_log or args.policy) else trackers.recorded_loggers(args.run)
     if loggers and args.scenario is not None:
-        print(f"jaxmec: note: an evaluation on --scenario {args.scenario} is not logged to the run's trackers "
-              f"({', '.join(loggers)})", file=sys.stderr)
+        print(
+            f"jaxmec: note: an evaluation on --scenario {args.scenario} is not logged to the run's trackers "
+            f"({', '.join(loggers)})",
+            file=sys.stderr,
+        )
         loggers = []
     for logger in loggers:  # a missing package is reported before the evaluation runs
         try:
             trackers.check_logger(logger)
         except ConfigError as exc:
-            raise ConfigError(f"{exc}; the run logged its training to {logger}: install it, or pass --no-log "
-                              "to evaluate without logging") from exc
-    common = dict(episodes=args.episodes, replicates=args.replicates, seed=args.seed,
-                  references=not args.no_references, oracle_rows=not args.no_oracle)
+            raise ConfigError(
+                f"{exc}; the run logged its training to {logger}: install it, or pass --no-log "
+                "to evaluate without logging"
+            ) from exc
+    common = dict(
+        episodes=args.episodes,
+        replicates=args.replicates,
+        seed=args.seed,
+        references=not args.no_references,
+        oracle_rows=not args.no_oracle,
+    )
     if args.policy is not None:
         result = evaluate_policy_file(args.policy, args.scenario, **common)
     else:
@@ -154,8 +187,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_render(args: argparse.Namespace) -> int:
     from jaxmec.experiment.render import render_run
 
-    path = render_run(args.run, args.output, seed_index=args.train_seed, episode_seed=args.seed,
-                      frames=args.frames, policy=args.policy)
+    path = render_run(
+        args.run,
+        args.output,
+        seed_index=args.train_seed,
+        episode_seed=args.seed,
+        frames=args.frames,
+        policy=args.policy,
+    )
     print(f"wrote {path}")
     return 0
 
@@ -171,49 +210,90 @@ def register(subparsers: Any) -> None:
         ),
         formatter_class=HelpFormatter,
     )
-    p.add_argument("--algo", help="algorithm: magcdrl, ac, qlearning, om-qlearning, random, static, greedy "
-                   "(default magcdrl)")
-    p.add_argument("--scenario", help="grid10, berlin, a trace .npz path, or synthetic[:SEED]; several, "
-                   "comma-separated (grid10,berlin), train one policy across those maps (default grid10)")
+    p.add_argument(
+        "--algo", help="algorithm: magcdrl, ac, qlearning, om-qlearning, random, static, greedy (default magcdrl)"
+    )
+    p.add_argument(
+        "--scenario",
+        help="grid10, berlin, a trace .npz path, or synthetic[:SEED]; several, "
+        "comma-separated (grid10,berlin), train one policy across those maps (default grid10)",
+    )
     p.add_argument("--uavs", type=int, help="N, number of UAVs (env.num_uavs; default 5)")
     p.add_argument("--envs", type=int, help="parallel envs per seed (ppo.num_envs; default 64)")
     p.add_argument("--seeds", type=int, help="independent training seeds, trained in parallel (default 4)")
-    p.add_argument("--total-steps", type=int, help="training budget in env slots per seed (default 800000); "
-                   "with --resume, a larger value extends the run, finished or not (docs/training.md)")
+    p.add_argument(
+        "--total-steps",
+        type=int,
+        help="training budget in env slots per seed (default 800000); "
+        "with --resume, a larger value extends the run, finished or not (docs/training.md)",
+    )
     p.add_argument("--seed", type=int, help="master PRNG seed (default 0)")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--config", help="a TOML file of TrainConfig keys (see jaxmec.experiment.config)")
     p.add_argument(
-        "--set", action="append", metavar="KEY=VALUE",
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
         help="override any field, dotted, value as TOML (e.g. ppo.lr=1e-3, env.reward='mos'); repeatable",
     )
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    p.add_argument("--stop-after-updates", type=int, default=None, metavar="K",
-                   help="stop (with a checkpoint) after K updates in this call; continue with --resume")
     p.add_argument(
-        "--memory-limit", default=None, metavar="BYTES",
+        "--stop-after-updates",
+        type=int,
+        default=None,
+        metavar="K",
+        help="stop (with a checkpoint) after K updates in this call; continue with --resume",
+    )
+    p.add_argument(
+        "--memory-limit",
+        default=None,
+        metavar="BYTES",
         help="refuse runs whose estimated memory exceeds this (e.g. 8G, 512M, none); default "
         "$JAXMEC_MEMORY_LIMIT, else the accelerator's free memory or MemAvailable",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_logger_flag(p, "this run (not part of the config; --resume keeps the run's last logger unless given; "
-                    "default none)", default=None)
+    add_logger_flag(
+        p,
+        "this run (not part of the config; --resume keeps the run's last logger unless given; default none)",
+        default=None,
+    )
     g = p.add_argument_group("devices and hosts (docs/scaling.md)")
-    g.add_argument("--devices", type=int, default=None, metavar="N",
-                   help="use the first N of the devices JAX sees (default: all; 1 = no sharding)")
     g.add_argument(
-        "--shard", default="auto", choices=("auto", "env", "seed", "none"),
+        "--devices",
+        type=int,
+        default=None,
+        metavar="N",
+        help="use the first N of the devices JAX sees (default: all; 1 = no sharding)",
+    )
+    g.add_argument(
+        "--shard",
+        default="auto",
+        choices=("auto", "env", "seed", "none"),
         help="what to split over the devices: auto = seeds as far as num_seeds divides, the rest envs "
         "(falls back to fewer devices with a note if ppo.num_envs does not divide); env/seed = all "
         "devices on that axis (error if it does not divide); none = one device",
     )
-    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
-                   help="multi-host: address of process 0 (default $JAXMEC_COORDINATOR)")
-    g.add_argument("--num-processes", type=int, default=None, metavar="P",
-                   help="multi-host: number of processes (default $JAXMEC_NUM_PROCESSES)")
-    g.add_argument("--process-id", type=int, default=None, metavar="I",
-                   help="multi-host: this process's index, 0..P-1 (default $JAXMEC_PROCESS_ID)")
+    g.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="multi-host: address of process 0 (default $JAXMEC_COORDINATOR)",
+    )
+    g.add_argument(
+        "--num-processes",
+        type=int,
+        default=None,
+        metavar="P",
+        help="multi-host: number of processes (default $JAXMEC_NUM_PROCESSES)",
+    )
+    g.add_argument(
+        "--process-id",
+        type=int,
+        default=None,
+        metavar="I",
+        help="multi-host: this process's index, 0..P-1 (default $JAXMEC_PROCESS_ID)",
+    )
     p.set_defaults(func=_cmd_train)
 
     e = subparsers.add_parser(
@@ -224,42 +304,70 @@ def register(subparsers: Any) -> None:
             "training seed; prints mean MOS, offloading rate, UAVs offloading and the share of the "
             "oracle's gain with 95% CIs across replicates, and writes JSON. --scenario MAP evaluates on "
             "another map's held-out trace seeds (under the run's own split), --policy FILE a policy "
-            "written by jaxmec export (docs/training.md, \"Evaluate elsewhere, export a policy\")."
+            'written by jaxmec export (docs/training.md, "Evaluate elsewhere, export a policy").'
         ),
         formatter_class=HelpFormatter,
     )
     e.add_argument("--run", help="run directory (or --policy)")
-    e.add_argument("--policy", metavar="FILE",
-                   help="evaluate a policy file written by jaxmec export instead of a run (needs --scenario; "
-                   "its replicates all play the exported training seed)")
-    e.add_argument("--scenario", metavar="MAP",
-                   help="evaluate on this map's held-out trace seeds: grid10, berlin, a trace .npz path or "
-                   "synthetic[:SEED] (default: the run's own map); the table names both maps; not logged to "
-                   "the run's trackers")
+    e.add_argument(
+        "--policy",
+        metavar="FILE",
+        help="evaluate a policy file written by jaxmec export instead of a run (needs --scenario; "
+        "its replicates all play the exported training seed)",
+    )
+    e.add_argument(
+        "--scenario",
+        metavar="MAP",
+        help="evaluate on this map's held-out trace seeds: grid10, berlin, a trace .npz path or "
+        "synthetic[:SEED] (default: the run's own map); the table names both maps; not logged to "
+        "the run's trackers",
+    )
     e.add_argument("--episodes", type=int, default=32, help="episodes per replicate")
-    e.add_argument("--replicates", type=int, default=None,
-                   help="replicates of the reference policies (default: the run's seeds, at least 3; "
-                   "with --policy 3, also of the trained rows)")
+    e.add_argument(
+        "--replicates",
+        type=int,
+        default=None,
+        help="replicates of the reference policies (default: the run's seeds, at least 3; "
+        "with --policy 3, also of the trained rows)",
+    )
     e.add_argument("--seed", type=int, default=12345, help="PRNG seed of the episode draws")
-    e.add_argument("--step", type=int, default=None, metavar="UPDATE",
-                   help="evaluate the checkpoint of this update (default: the newest that restores)")
+    e.add_argument(
+        "--step",
+        type=int,
+        default=None,
+        metavar="UPDATE",
+        help="evaluate the checkpoint of this update (default: the newest that restores)",
+    )
     e.add_argument("--no-references", action="store_true", help="skip the random/static/greedy references")
-    e.add_argument("--no-oracle", action="store_true",
-                   help="skip the oracle and BS-only rows (and the share of oracle gain)")
-    e.add_argument("-o", "--output", help="JSON output (default RUN/eval.json; with --scenario "
-                   "RUN/eval_MAP.json; with --policy FILE_eval_MAP.json beside the file)")
+    e.add_argument(
+        "--no-oracle", action="store_true", help="skip the oracle and BS-only rows (and the share of oracle gain)"
+    )
+    e.add_argument(
+        "-o",
+        "--output",
+        help="JSON output (default RUN/eval.json; with --scenario "
+        "RUN/eval_MAP.json; with --policy FILE_eval_MAP.json beside the file)",
+    )
     e.add_argument("--json", action="store_true", help="also print the JSON")
-    e.add_argument("--no-log", action="store_true",
-                   help="do not log the evaluation to the run's experiment trackers (run.json's loggers)")
+    e.add_argument(
+        "--no-log",
+        action="store_true",
+        help="do not log the evaluation to the run's experiment trackers (run.json's loggers)",
+    )
     e.set_defaults(func=_cmd_eval)
 
-    r = subparsers.add_parser("render", help="draw one episode of a run (GIF animation or PNG summary)",
-                              formatter_class=HelpFormatter)
+    r = subparsers.add_parser(
+        "render", help="draw one episode of a run (GIF animation or PNG summary)", formatter_class=HelpFormatter
+    )
     r.add_argument("--run", required=True, help="run directory")
     r.add_argument("-o", "--output", required=True, help="episode.gif or episode.png")
     r.add_argument("--train-seed", type=int, default=0, help="which training seed's policy")
     r.add_argument("--seed", type=int, default=0, help="PRNG seed of the episode")
     r.add_argument("--frames", type=int, default=None, help="slots to draw (default: the whole episode)")
-    r.add_argument("--policy", default="trained", choices=("trained", "sampled", "random", "static", "greedy"),
-                   help="policy to draw: the trained one (deterministic or sampled) or a reference")
+    r.add_argument(
+        "--policy",
+        default="trained",
+        choices=("trained", "sampled", "random", "static", "greedy"),
+        help="policy to draw: the trained one (deterministic or sampled) or a reference",
+    )
     r.set_defaults(func=_cmd_render)

@@ -88,8 +88,11 @@ class JaxmecMARLState:
 def flat_observation(obs: Observation) -> Array:
     """``[N, D]`` float32: each agent's local window, global map and vector features, flattened and concatenated."""
     n = obs.vector.shape[-2]
-    parts = [obs.local.reshape(obs.local.shape[:-4] + (n, -1)),
-             obs.global_map.reshape(obs.global_map.shape[:-4] + (n, -1)), obs.vector]
+    parts = [
+        obs.local.reshape(obs.local.shape[:-4] + (n, -1)),
+        obs.global_map.reshape(obs.global_map.shape[:-4] + (n, -1)),
+        obs.vector,
+    ]
     return jnp.concatenate([p.astype(jnp.float32) for p in parts], axis=-1)
 
 
@@ -163,15 +166,20 @@ class JaxmecMARLEnv(MultiAgentEnv):
         """``(local [..., L, L, 4], global_map [..., G, G, 4], vector [..., 6])`` of flat observations ``[..., D]``."""
         nl, ng = int(np.prod(self.local_shape)), int(np.prod(self.global_shape))
         lead = flat.shape[:-1]
-        return (flat[..., :nl].reshape(lead + self.local_shape),
-                flat[..., nl:nl + ng].reshape(lead + self.global_shape), flat[..., nl + ng:])
+        return (
+            flat[..., :nl].reshape(lead + self.local_shape),
+            flat[..., nl : nl + ng].reshape(lead + self.global_shape),
+            flat[..., nl + ng :],
+        )
 
     def _by_agent(self, x: Array) -> dict[str, Array]:
         return {a: x[i] for i, a in enumerate(self.agents)}
 
 
 def make(
-    scenario: str | TraceBank = "grid10", trace_seeds: str = "train", held_out: int = DEFAULT_HELD_OUT_SEEDS,
+    scenario: str | TraceBank = "grid10",
+    trace_seeds: str = "train",
+    held_out: int = DEFAULT_HELD_OUT_SEEDS,
     **env_kwargs: Any,
 ) -> JaxmecMARLEnv:
     """A JaxMARL env on a jaxmec map.

@@ -58,10 +58,13 @@ def main(argv: list[str] | None = None) -> int:
         algo = mod.build(env, params, iters * args.num_envs * env.config.episode_slots, cfg)
         state, m = jax.jit(algo.make_chunk(iters))(algo.init(k, params), params)
         jax.block_until_ready(m)
-        train_info[name] = {"iterations": iters, "episodes": iters * args.num_envs,
-                            "wall_s_incl_compile": round(time.perf_counter() - t0, 2),
-                            "train_mean_mos_first": float(m["mean_mos"][0]),
-                            "train_mean_mos_last": float(m["mean_mos"][-1])}
+        train_info[name] = {
+            "iterations": iters,
+            "episodes": iters * args.num_envs,
+            "wall_s_incl_compile": round(time.perf_counter() - t0, 2),
+            "train_mean_mos_first": float(m["mean_mos"][0]),
+            "train_mean_mos_last": float(m["mean_mos"][-1]),
+        }
         policies[name] = (algo.policy, [state])
         print(f"trained {name}: {train_info[name]}", flush=True)
     for p in ("random", "static", "greedy"):
@@ -71,9 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     add_oracle_references(env, params, res, args.eval_envs, args.seed, 1)
     eval_s = time.perf_counter() - t0
     order = ["bs_only", "random", "static", "greedy", "qlearning", "om-qlearning", "lookahead", "oracle"]
-    print(f"\n{args.trace}, N = {args.uavs}, {args.eval_envs} evaluation episodes of {env.config.episode_slots} "
-          f"slots, deployment {env.config.deployment}; training {args.episodes} episodes "
-          f"({iters} iterations x {args.num_envs} envs); evaluation {eval_s:.1f} s")
+    print(
+        f"\n{args.trace}, N = {args.uavs}, {args.eval_envs} evaluation episodes of {env.config.episode_slots} "
+        f"slots, deployment {env.config.deployment}; training {args.episodes} episodes "
+        f"({iters} iterations x {args.num_envs} envs); evaluation {eval_s:.1f} s"
+    )
     print(f"{'method':<14}" + "".join(f"{c:>22}" for c in COLUMNS))
     for name in order:
         print(f"{name:<14}" + "".join(f"{res[name][c]['mean']:>22.4f}" for c in COLUMNS))

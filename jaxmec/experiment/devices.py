@@ -219,16 +219,22 @@ def make_layout(
             # seed sharding only adds a second kernel stream (1.4-1.5x): seeds only, on gcd devices.
             de = 1
         if de > 1 and (not env_shardable or num_envs % de):
-            why = (f"ppo.num_envs ({num_envs}) is not divisible by {de}" if env_shardable
-                   else "this algorithm's state has no env-batch axis")
+            why = (
+                f"ppo.num_envs ({num_envs}) is not divisible by {de}"
+                if env_shardable
+                else "this algorithm's state has no env-batch axis"
+            )
             if explicit or multi:
                 raise ConfigError(
                     f"--devices {d}: cannot split {num_seeds} seed(s) x {num_envs} envs over {d} devices "
                     f"({why}); pick a divisible --devices / --envs / --seeds"
                 )
             if not quiet:
-                print(f"jaxmec: note: using {ds} of {d} devices ({why}); pass --envs divisible by the "
-                      f"device count to use them all", file=sys.stderr)
+                print(
+                    f"jaxmec: note: using {ds} of {d} devices ({why}); pass --envs divisible by the "
+                    f"device count to use them all",
+                    file=sys.stderr,
+                )
             de = 1
         if ds * de == 1:
             return SINGLE
@@ -290,10 +296,16 @@ def seed_local(fn: Any, layout: Layout, shardings: Any, params_axes: Any = None)
             raise ValueError(f"seed_local: params must be mapped on axis 0 or not at all, got {axis!r}")
         return PartitionSpec() if axis is None else PartitionSpec(SEED_MESH_AXIS)
 
-    params_specs = spec_of(None) if params_axes is None else jax.tree.map(spec_of, params_axes,
-                                                                           is_leaf=lambda a: a is None)
-    return jax.shard_map(fn, mesh=layout.mesh, in_specs=(state_specs, params_specs),
-                         out_specs=(state_specs, PartitionSpec(SEED_MESH_AXIS)), check_vma=False)
+    params_specs = (
+        spec_of(None) if params_axes is None else jax.tree.map(spec_of, params_axes, is_leaf=lambda a: a is None)
+    )
+    return jax.shard_map(
+        fn,
+        mesh=layout.mesh,
+        in_specs=(state_specs, params_specs),
+        out_specs=(state_specs, PartitionSpec(SEED_MESH_AXIS)),
+        check_vma=False,
+    )
 
 
 def _is_spec(x: Any) -> bool:

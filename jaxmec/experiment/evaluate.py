@@ -85,7 +85,11 @@ def replicate_table(reps: list[dict[str, float]]) -> dict[str, Any]:
 
 
 def evaluate_policies(
-    env: Any, env_params: Any, policies: dict[str, tuple[rollout.Policy, list[Any]]], episodes: int, seed: int,
+    env: Any,
+    env_params: Any,
+    policies: dict[str, tuple[rollout.Policy, list[Any]]],
+    episodes: int,
+    seed: int,
 ) -> dict[str, Any]:
     """Evaluate ``{name: (policy, [params per replicate])}`` on shared episode draws."""
     result: dict[str, Any] = {}
@@ -93,12 +97,18 @@ def evaluate_policies(
     # On the host: each program is compiled once for its first replicate's placement, and a run's seeds may be
     # sharded over devices (numpy arguments go to the default device, as a jitted call would put them).
     policies = {name: (policy, [jax.device_get(p) for p in params]) for name, (policy, params) in policies.items()}
-    runs = compile_concurrently({
-        name: Program(jax.jit(make_episode_runner(env, policy, episodes)), (param_list[0], env_params, base))
-        for name, (policy, param_list) in policies.items() if param_list})
+    runs = compile_concurrently(
+        {
+            name: Program(jax.jit(make_episode_runner(env, policy, episodes)), (param_list[0], env_params, base))
+            for name, (policy, param_list) in policies.items()
+            if param_list
+        }
+    )
     for name, (_, param_list) in policies.items():
-        reps = [summarise(jax.device_get(runs[name](p, env_params, jax.random.fold_in(base, r))))
-                for r, p in enumerate(param_list)]
+        reps = [
+            summarise(jax.device_get(runs[name](p, env_params, jax.random.fold_in(base, r))))
+            for r, p in enumerate(param_list)
+        ]
         result[name] = replicate_table(reps)
     return result
 
@@ -113,14 +123,34 @@ def add_oracle_references(
     """
     base = jax.random.PRNGKey(seed)
     bs_params = oracle.bs_only_params(env_params)
-    play = compile_concurrently({
-        "oracle": Program(jax.jit(lambda k: rollout.episode_rollout(
-            env, env_params, k, episodes, oracle.oracle_placement(env.config, env_params), place=True)[1]), (base,)),
-        "lookahead": Program(jax.jit(lambda k: make_episode_runner(
-            env, oracle.make_lookahead_policy(env.config), episodes)(None, env_params, k)), (base,)),
-        "bs_only": Program(jax.jit(lambda k: rollout.episode_rollout(
-            env, bs_params, k, episodes, rollout.batch_policy(static_policy, None, bs_params))[1]), (base,)),
-    })
+    play = compile_concurrently(
+        {
+            "oracle": Program(
+                jax.jit(
+                    lambda k: rollout.episode_rollout(
+                        env, env_params, k, episodes, oracle.oracle_placement(env.config, env_params), place=True
+                    )[1]
+                ),
+                (base,),
+            ),
+            "lookahead": Program(
+                jax.jit(
+                    lambda k: make_episode_runner(env, oracle.make_lookahead_policy(env.config), episodes)(
+                        None, env_params, k
+                    )
+                ),
+                (base,),
+            ),
+            "bs_only": Program(
+                jax.jit(
+                    lambda k: rollout.episode_rollout(
+                        env, bs_params, k, episodes, rollout.batch_policy(static_policy, None, bs_params)
+                    )[1]
+                ),
+                (base,),
+            ),
+        }
+    )
     for name in ("oracle", "lookahead", "bs_only"):
         reps = [summarise(jax.device_get(play[name](jax.random.fold_in(base, r)))) for r in range(replicates)]
         res[name] = replicate_table(reps)
@@ -149,15 +179,18 @@ def trained_policy_params(exp: Experiment, state: Any) -> list[Any]:
 def scenario_bank(scenario: str) -> TraceBank:
     """The trace bank of map ``scenario`` (:func:`~jaxmec.traces.scenarios.load_scenario`), errors name --scenario."""
     if "," in scenario:
-        raise ConfigError(f"--scenario: expected one map to evaluate on, got {scenario!r} (several maps: "
-                          "evaluate on each in turn)")
+        raise ConfigError(
+            f"--scenario: expected one map to evaluate on, got {scenario!r} (several maps: evaluate on each in turn)"
+        )
     try:
         bank = load_scenario(scenario)
     except (TraceError, ConfigError) as exc:
         raise type(exc)(f"--scenario {scenario}: {exc}") from exc
     if not isinstance(bank, TraceBank):
-        raise ConfigError(f"--scenario: expected one map (a shipped name such as grid10, a trace .npz path, "
-                          f"or synthetic[:SEED]), got {scenario!r}")
+        raise ConfigError(
+            f"--scenario: expected one map (a shipped name such as grid10, a trace .npz path, "
+            f"or synthetic[:SEED]), got {scenario!r}"
+        )
     return bank
 
 
@@ -180,8 +213,16 @@ def scenario_env(cfg: TrainConfig, scenario: str, bank: TraceBank, expected: dic
 
 
 def policy_rows(
-    env: Any, env_params: Any, policy: rollout.Policy, sampled_policy: rollout.Policy | None, trained: list[Any],
-    n_ref: int, episodes: int, seed: int, references: bool, oracle_rows: bool,
+    env: Any,
+    env_params: Any,
+    policy: rollout.Policy,
+    sampled_policy: rollout.Policy | None,
+    trained: list[Any],
+    n_ref: int,
+    episodes: int,
+    seed: int,
+    references: bool,
+    oracle_rows: bool,
 ) -> dict[str, Any]:
     """The rows of one evaluation: ``trained`` (one replicate per entry of ``trained``), ``trained_sampled``
     (if ``sampled_policy``), the references (``n_ref`` replicates) and the oracle / BS only."""
@@ -230,8 +271,18 @@ def evaluate_run(
         env, env_params, held_out = scenario_env(exp.cfg, scenario, bank, expected)
     trained = trained_policy_params(exp, state)
     n_ref = replicates if replicates is not None else max(MIN_REPLICATES, exp.cfg.num_seeds)
-    res = policy_rows(env, env_params, exp.algo.policy, exp.algo.sampled_policy if sampled else None, trained,
-                      n_ref, episodes, seed, references, oracle_rows)
+    res = policy_rows(
+        env,
+        env_params,
+        exp.algo.policy,
+        exp.algo.sampled_policy if sampled else None,
+        trained,
+        n_ref,
+        episodes,
+        seed,
+        references,
+        oracle_rows,
+    )
     return {
         "run": str(run_dir),
         "algo": exp.cfg.algo,
@@ -273,14 +324,32 @@ def evaluate_policy_file(
     env, env_params, held_out = scenario_env(pol.train_config(scenario), scenario, bank, pol.spec["fields"])
     # Placed like a run's restored state (one device, committed): the very programs of evaluate_run.
     params = jax.device_put(pol.params, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
-    res = policy_rows(env, env_params, pol.policy, pol.sampled_policy if sampled else None, [params] * n,
-                      n, episodes, seed, references, oracle_rows)
+    res = policy_rows(
+        env,
+        env_params,
+        pol.policy,
+        pol.sampled_policy if sampled else None,
+        [params] * n,
+        n,
+        episodes,
+        seed,
+        references,
+        oracle_rows,
+    )
     training = pol.manifest["training"]
     return {
-        "policy": str(path), "algo": pol.algo, "scenario": scenario,
-        "trained_on": training.get("scenario", "?"), "evaluated_on": scenario, "train_seed": training.get("train_seed"),
-        "num_uavs": pol.num_agents, "episodes_per_replicate": episodes, "episode_slots": env.config.episode_slots,
-        "held_out_trace_seeds": held_out, "seed": seed, "checkpoint_update": training.get("checkpoint_update"),
+        "policy": str(path),
+        "algo": pol.algo,
+        "scenario": scenario,
+        "trained_on": training.get("scenario", "?"),
+        "evaluated_on": scenario,
+        "train_seed": training.get("train_seed"),
+        "num_uavs": pol.num_agents,
+        "episodes_per_replicate": episodes,
+        "episode_slots": env.config.episode_slots,
+        "held_out_trace_seeds": held_out,
+        "seed": seed,
+        "checkpoint_update": training.get("checkpoint_update"),
         "policies": res,
     }
 
@@ -288,10 +357,16 @@ def evaluate_policy_file(
 def format_table(result: dict[str, Any]) -> str:
     """A plain-text table of mean +- 95% CI per policy and metric."""
     cols = ("mean_mos", "offloading_rate", "uavs_offloading", "share_of_oracle_gain")
-    where = (f"on {result['scenario']}" if "evaluated_on" not in result
-             else f"trained on {result['trained_on']}, evaluated on {result['evaluated_on']}")
-    what = result["algo"] if "policy" not in result else (
-        f"{result['algo']} policy {Path(result['policy']).name} (training seed {result['train_seed']})")
+    where = (
+        f"on {result['scenario']}"
+        if "evaluated_on" not in result
+        else f"trained on {result['trained_on']}, evaluated on {result['evaluated_on']}"
+    )
+    what = (
+        result["algo"]
+        if "policy" not in result
+        else (f"{result['algo']} policy {Path(result['policy']).name} (training seed {result['train_seed']})")
+    )
     lines = [
         f"{what} {where} (N={result['num_uavs']}), "
         f"{result['episodes_per_replicate']} episodes x replicates, 95% CI across replicates",

@@ -78,8 +78,18 @@ def qlearning_cells(cfg: TrainConfig, train_bank: TraceBank) -> np.ndarray:
 
     Deterministic in ``cfg.seed``; settings from ``cfg.baselines.deployment``. Cached per process.
     """
-    key = json.dumps([cfg.scenario, dataclasses.asdict(cfg.env), dataclasses.asdict(cfg.env_params), cfg.seed,
-                      dataclasses.asdict(cfg.baselines.deployment), cfg.eval_trace_seeds], sort_keys=True, default=str)
+    key = json.dumps(
+        [
+            cfg.scenario,
+            dataclasses.asdict(cfg.env),
+            dataclasses.asdict(cfg.env_params),
+            cfg.seed,
+            dataclasses.asdict(cfg.baselines.deployment),
+            cfg.eval_trace_seeds,
+        ],
+        sort_keys=True,
+        default=str,
+    )
     if key not in _DEPLOYMENT_CACHE:
         env, params = make_env(cfg, train_bank)
         k = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 0xDE9)
@@ -172,6 +182,7 @@ class Experiment:
 def init_program(cfg: TrainConfig, algo: Algorithm, env_params: Any, out_shardings: Any = None) -> tuple[Any, tuple]:
     """``(jitted function, its arguments)`` whose call gives the initial states of all seeds (see
     :func:`init_states`); split so that ``jaxmec train`` can compile it beside its first chunk."""
+
     def init_all(p: Any) -> Any:
         ks = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.num_seeds)
         return jax.vmap(algo.init, in_axes=(0, None))(ks, p)

@@ -56,7 +56,7 @@ __all__ = ["export_run", "load_policy", "write_policy_file"]
 NOT_EXPORTABLE: dict[str, str] = {
     "qlearning": "tabular Q-learning's policy reads the UAVs' lattice cells from the env state, not the observation",
     "om-qlearning": "opponent-modelling Q-learning's policy reads the UAVs' lattice cells from the env state, "
-                    "not the observation",
+    "not the observation",
 }
 #: Zip member timestamp (the zip format's earliest date): equal exports give equal members.
 ZIP_DATE: tuple[int, int, int, int, int, int] = (1980, 1, 1, 0, 0, 0)
@@ -66,10 +66,15 @@ def check_exportable(algo: str) -> None:
     """ConfigError unless ``algo``'s policy reads nothing but the observation (see the module docstring)."""
     if algo in EXPORTABLE_ALGOS:
         return
-    why = NOT_EXPORTABLE.get(algo, "it is a reference policy: no learned parameters (the greedy one reads the "
-                                   "true vehicle positions through the env state)")
-    raise ConfigError(f"algo {algo!r}: cannot export this run's policy: {why}; jaxmec export supports the "
-                      f"policies that read nothing but the observation: {', '.join(EXPORTABLE_ALGOS)}")
+    why = NOT_EXPORTABLE.get(
+        algo,
+        "it is a reference policy: no learned parameters (the greedy one reads the "
+        "true vehicle positions through the env state)",
+    )
+    raise ConfigError(
+        f"algo {algo!r}: cannot export this run's policy: {why}; jaxmec export supports the "
+        f"policies that read nothing but the observation: {', '.join(EXPORTABLE_ALGOS)}"
+    )
 
 
 def check_output(output: str | Path, overwrite: bool) -> Path:
@@ -98,20 +103,38 @@ def policy_manifest(exp: Any, state: Any, train_seed: int, run_dir: str | Path) 
     check_param_leaves(leaves, arrays, f"{run_dir}: the parameters of training seed {train_seed}")
     raw = npz_bytes(arrays)
     manifest = {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "jaxmec_version": jaxmec_version(),
-        "algo": cfg.algo, "network": to_dict(net_cfg),
-        "num_agents": cfg.env.num_uavs, "num_actions": cfg.env.num_actions,
-        "action_set": {"name": cfg.env.action_set, "moves": ACTION_SETS[cfg.env.action_set].tolist(),
-                       "columns": ["dx", "dy", "dh"]},
-        "observation": spec, "env": to_dict(cfg.env), "env_params": to_dict(cfg.env_params),
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "jaxmec_version": jaxmec_version(),
+        "algo": cfg.algo,
+        "network": to_dict(net_cfg),
+        "num_agents": cfg.env.num_uavs,
+        "num_actions": cfg.env.num_actions,
+        "action_set": {
+            "name": cfg.env.action_set,
+            "moves": ACTION_SETS[cfg.env.action_set].tolist(),
+            "columns": ["dx", "dy", "dh"],
+        },
+        "observation": spec,
+        "env": to_dict(cfg.env),
+        "env_params": to_dict(cfg.env_params),
         "training": {
-            "run": str(run_dir), "scenario": cfg.scenario, "eval_trace_seeds": cfg.eval_trace_seeds,
-            "train_seed": train_seed, "num_seeds": cfg.num_seeds, "seed": cfg.seed,
-            "total_steps": cfg.total_steps, "checkpoint_update": int(jax.device_get(state.update).reshape(-1)[0]),
+            "run": str(run_dir),
+            "scenario": cfg.scenario,
+            "eval_trace_seeds": cfg.eval_trace_seeds,
+            "train_seed": train_seed,
+            "num_seeds": cfg.num_seeds,
+            "seed": cfg.seed,
+            "total_steps": cfg.total_steps,
+            "checkpoint_update": int(jax.device_get(state.update).reshape(-1)[0]),
             "config": config_dict(cfg),
         },
-        "parameters": {"file": PARAMS_NAME, "sha256": hashlib.sha256(raw).hexdigest(),
-                       "count": int(sum(a.size for a in arrays.values())), "leaves": leaves},
+        "parameters": {
+            "file": PARAMS_NAME,
+            "sha256": hashlib.sha256(raw).hexdigest(),
+            "count": int(sum(a.size for a in arrays.values())),
+            "leaves": leaves,
+        },
     }
     return manifest, raw
 
@@ -124,8 +147,10 @@ def write_policy_file(path: Path, manifest: dict[str, Any], params_raw: bytes) -
     try:
         with os.fdopen(fd, "wb") as f:
             with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as zf:
-                for name, data in ((MANIFEST_NAME, (json.dumps(manifest, indent=2) + "\n").encode()),
-                                   (PARAMS_NAME, params_raw)):
+                for name, data in (
+                    (MANIFEST_NAME, (json.dumps(manifest, indent=2) + "\n").encode()),
+                    (PARAMS_NAME, params_raw),
+                ):
                     zf.writestr(zipfile.ZipInfo(name, ZIP_DATE), data, zipfile.ZIP_DEFLATED)
             f.flush()
             os.fsync(f.fileno())
@@ -138,7 +163,11 @@ def write_policy_file(path: Path, manifest: dict[str, Any], params_raw: bytes) -
 
 
 def export_run(
-    run_dir: str | Path, output: str | Path, train_seed: int = 0, step: int | None = None, overwrite: bool = False,
+    run_dir: str | Path,
+    output: str | Path,
+    train_seed: int = 0,
+    step: int | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Write training seed ``train_seed``'s policy of ``run_dir`` (checkpoint ``step``, default the newest
     good one) to ``output``; returns the manifest. Everything is checked before anything is written
@@ -147,8 +176,10 @@ def export_run(
     cfg = load_json(Path(run_dir) / "config.json")
     check_exportable(cfg.algo)
     if not 0 <= train_seed < cfg.num_seeds:
-        raise ConfigError(f"--train-seed: expected 0..{cfg.num_seeds - 1} (the run has {cfg.num_seeds} training "
-                          f"seeds), got {train_seed}")
+        raise ConfigError(
+            f"--train-seed: expected 0..{cfg.num_seeds - 1} (the run has {cfg.num_seeds} training "
+            f"seeds), got {train_seed}"
+        )
     exp, state = load_run(run_dir, step)
     manifest, raw = policy_manifest(exp, state, train_seed, run_dir)
     write_policy_file(out, manifest, raw)

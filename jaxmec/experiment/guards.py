@@ -56,8 +56,9 @@ class StopOnSignal:
             signal.signal(sig, old)
 
 
-def first_bad_update(metrics: dict[str, Any], watched: set[str], loss_names: tuple[str, ...],
-                     k: int) -> tuple[int, str] | None:
+def first_bad_update(
+    metrics: dict[str, Any], watched: set[str], loss_names: tuple[str, ...], k: int
+) -> tuple[int, str] | None:
     """``(index in chunk, names)`` of the first update with a non-finite watched loss, else None.
 
     ``metrics``: ``name -> [seeds, k]``. A loss counts once it has been finite in this run
@@ -101,6 +102,7 @@ def poison_params(state: Any) -> Any:
     """Test hook (:data:`FAULT_NAN_ENV`): the state with NaN parameters."""
     if not hasattr(state, "params") or not hasattr(state, "replace"):
         raise JaxmecError(f"${FAULT_NAN_ENV}: this algorithm's state has no 'params'")
-    nan = jax.tree.map(lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                       state.params)
+    nan = jax.tree.map(
+        lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x, state.params
+    )
     return state.replace(params=nan)

@@ -85,8 +85,13 @@ class LoopResult:
 
 
 def jit_chunk(
-    algo: Algorithm, k: int, layout: devices.Layout = devices.SINGLE, shardings: Any = None,
-    params_axes: Any = None, label: str = "train", donate: bool = True,
+    algo: Algorithm,
+    k: int,
+    layout: devices.Layout = devices.SINGLE,
+    shardings: Any = None,
+    params_axes: Any = None,
+    label: str = "train",
+    donate: bool = True,
 ) -> Any:
     """``jit(vmap(algo.make_chunk(k), in_axes=(0, params_axes), axis_name=SEED_AXIS))``, partitioned over
     ``layout`` when it has a mesh (``shardings``: the state's; the metrics come back replicated). With the seeds
@@ -107,8 +112,12 @@ def jit_chunk(
         raise ValueError("jit_chunk: a sharded layout needs the state's shardings")
     rep = devices.replicated(layout)
     local = devices.seed_local(fn, layout, shardings, params_axes)
-    return jax.jit(fn if local is None else local, in_shardings=(shardings, rep), out_shardings=(shardings, rep),
-                   donate_argnums=donate_argnums)
+    return jax.jit(
+        fn if local is None else local,
+        in_shardings=(shardings, rep),
+        out_shardings=(shardings, rep),
+        donate_argnums=donate_argnums,
+    )
 
 
 def target_update(schedule: Schedule, start_update: int) -> int:
@@ -128,7 +137,7 @@ def chunk_size(schedule: Schedule, u: int, target: int) -> int:
 
 def replica_slice(tree: Any, i: int, num_seeds: int) -> Any:
     """Run ``i``'s replicas ``[i * S, (i + 1) * S)`` of a stacked state."""
-    return jax.tree.map(lambda x: x[i * num_seeds:(i + 1) * num_seeds], tree)
+    return jax.tree.map(lambda x: x[i * num_seeds : (i + 1) * num_seeds], tree)
 
 
 def concat_replicas(states: Sequence[Any]) -> Any:
@@ -158,8 +167,9 @@ def resume_point(dirs: Sequence[Path], abstract_state: Any, move_corrupt: bool) 
     return None
 
 
-def _rows(metrics: dict[str, np.ndarray], names: Sequence[str], u: int, k: int, steps_per_update: int,
-          sps: float, wall: float) -> list[dict[str, Any]]:
+def _rows(
+    metrics: dict[str, np.ndarray], names: Sequence[str], u: int, k: int, steps_per_update: int, sps: float, wall: float
+) -> list[dict[str, Any]]:
     """Rows of one run for a chunk: ``metrics[name]`` is ``[S, k]``."""
     seeds = next(iter(metrics.values())).shape[0]
     out = []
@@ -243,19 +253,25 @@ def train_loop(
     def diverged(i: int, u: int, k: int, bad: tuple[int, str]) -> None:
         idx, what = bad
         where = f"update {u + idx + 1}" if what != "parameters" else f"updates {u + 1}-{u + k}"
-        ckpt = (f"the last good checkpoint, checkpoints/{last_saved} (update {last_saved}), is kept"
-                if last_saved > 0 else "no checkpoint had been written yet")
+        ckpt = (
+            f"the last good checkpoint, checkpoints/{last_saved} (update {last_saved}), is kept"
+            if last_saved > 0
+            else "no checkpoint had been written yet"
+        )
         r = runs[i]
         r.active, r.status = False, "failed"
-        r.error = (f"training diverged: non-finite {what} at {where}; {ckpt}; nothing of that chunk was saved. "
-                   f"Lower ppo.lr, ppo.reward_scale or ppo.max_grad_norm (a new run), or resume with --resume "
-                   f"after fixing the cause")
+        r.error = (
+            f"training diverged: non-finite {what} at {where}; {ckpt}; nothing of that chunk was saved. "
+            f"Lower ppo.lr, ppo.reward_scale or ppo.max_grad_norm (a new run), or resume with --resume "
+            f"after fixing the cause"
+        )
         if primary:
             rundir.write_metrics(r.out_dir, r.rows, columns)
         write_info(r, updates_done=u)
 
-    bar = tqdm(total=total, initial=start_update, disable=not (progress and primary), unit="upd",
-               dynamic_ncols=True, desc=desc)
+    bar = tqdm(
+        total=total, initial=start_update, disable=not (progress and primary), unit="upd", dynamic_ncols=True, desc=desc
+    )
     t_start = time.perf_counter()
     last_flush = t_start
     u = start_update
@@ -300,8 +316,9 @@ def train_loop(
                 last = [row for r in runs if r.active for row in r.rows[-num_seeds:]]
                 rets = [row["episode_return"] for row in last if math.isfinite(row["episode_return"])]
                 mos = np.nanmean([row["mean_mos"] for row in last] or [np.nan])
-                bar.set_postfix(sps=f"{sps:,.0f}", mos=f"{mos:.3f}", ret=f"{np.mean(rets):.2f}" if rets else "-",
-                                refresh=False)
+                bar.set_postfix(
+                    sps=f"{sps:,.0f}", mos=f"{mos:.3f}", ret=f"{np.mean(rets):.2f}" if rets else "-", refresh=False
+                )
                 bar.update(k)
                 if (schedule.checkpoint_every and u % schedule.checkpoint_every == 0) or u == target:
                     save(u)

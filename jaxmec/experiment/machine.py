@@ -24,8 +24,12 @@ def cpu_details(cpuinfo: str | os.PathLike[str] = "/proc/cpuinfo") -> dict[str, 
     Read from the first processor's block of ``cpuinfo`` (Linux); elsewhere the model is
     ``platform.processor()`` (or the machine type) and the other fields are empty.
     """
-    out: dict[str, Any] = {"cpu": platform.processor() or platform.machine() or "unknown",
-                           "cpu_family_model": None, "simd": [], "cores": os.cpu_count()}
+    out: dict[str, Any] = {
+        "cpu": platform.processor() or platform.machine() or "unknown",
+        "cpu_family_model": None,
+        "simd": [],
+        "cores": os.cpu_count(),
+    }
     fields: dict[str, str] = {}
     try:
         for line in Path(cpuinfo).read_text().splitlines():

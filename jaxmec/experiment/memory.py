@@ -153,5 +153,3 @@ def check_memory(estimate: dict[str, int], limit: str | int | None = None) -> No
         f"{source}); reduce --envs, --seeds, ppo.num_steps or the network, raise "
         f"ppo.num_minibatches, or set --memory-limit / ${MEMORY_LIMIT_ENV} (see docs/reliability.md)"
     )
-
-

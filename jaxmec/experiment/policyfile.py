@@ -55,8 +55,17 @@ PARAMS_NAME: str = "params.npz"
 #: The Observation fields, in order.
 OBSERVATION_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Observation))
 #: The EnvConfig fields that determine the observation's shapes and meaning (the spec's ``env_fields``).
-SPEC_ENV_FIELDS: tuple[str, ...] = ("num_uavs", "lattice_xy", "num_altitudes", "action_set", "raster_size",
-                                    "window_size", "global_size", "observe_others", "episode_slots")
+SPEC_ENV_FIELDS: tuple[str, ...] = (
+    "num_uavs",
+    "lattice_xy",
+    "num_altitudes",
+    "action_set",
+    "raster_size",
+    "window_size",
+    "global_size",
+    "observe_others",
+    "episode_slots",
+)
 #: Algorithms whose policy reads nothing but the observation (the exportable ones) -> the network's ``use_gat``.
 EXPORTABLE_ALGOS: dict[str, bool] = {"magcdrl": True, "ac": False}
 
@@ -68,13 +77,17 @@ def observation_spec(env: EnvConfig) -> dict[str, Any]:
     (bool), ``uav_positions_m [N, 3]`` (m); they depend on the EnvConfig only, not on the trace bank.
     """
     n, c = env.num_uavs, len(OBS_CHANNELS)
-    shapes = {"local": ([n, env.window_size, env.window_size, c], "float32"),
-              "global_map": ([n, env.global_size, env.global_size, c], "float32"),
-              "vector": ([n, len(VECTOR_FEATURES)], "float32"), "action_mask": ([n, env.num_actions], "bool"),
-              "uav_positions_m": ([n, 3], "float32")}
+    shapes = {
+        "local": ([n, env.window_size, env.window_size, c], "float32"),
+        "global_map": ([n, env.global_size, env.global_size, c], "float32"),
+        "vector": ([n, len(VECTOR_FEATURES)], "float32"),
+        "action_mask": ([n, env.num_actions], "bool"),
+        "uav_positions_m": ([n, 3], "float32"),
+    }
     return {
         "fields": {k: {"shape": s, "dtype": d} for k, (s, d) in shapes.items()},
-        "channels": list(OBS_CHANNELS), "vector_features": list(VECTOR_FEATURES),
+        "channels": list(OBS_CHANNELS),
+        "vector_features": list(VECTOR_FEATURES),
         "env_fields": {f: json_value(getattr(env, f)) for f in SPEC_ENV_FIELDS},
     }
 
@@ -86,14 +99,17 @@ def json_value(x: Any) -> Any:
 
 def spec_structs(spec: Mapping[str, Any]) -> Observation:
     """The ``Observation`` of ``jax.ShapeDtypeStruct`` leaves that ``spec`` describes."""
-    return Observation(**{k: jax.ShapeDtypeStruct(tuple(v["shape"]), np.dtype(v["dtype"]))
-                          for k, v in spec["fields"].items()})
+    return Observation(
+        **{k: jax.ShapeDtypeStruct(tuple(v["shape"]), np.dtype(v["dtype"])) for k, v in spec["fields"].items()}
+    )
 
 
 def shapes_of(obs: Any) -> dict[str, dict[str, Any]]:
     """``{field: {"shape": [...], "dtype": str}}`` of an Observation (arrays or ShapeDtypeStructs)."""
-    return {k: {"shape": list(getattr(obs, k).shape), "dtype": np.dtype(getattr(obs, k).dtype).name}
-            for k in OBSERVATION_FIELDS}
+    return {
+        k: {"shape": list(getattr(obs, k).shape), "dtype": np.dtype(getattr(obs, k).dtype).name}
+        for k in OBSERVATION_FIELDS
+    }
 
 
 def check_fields_match(expected: Mapping[str, Any], got: Mapping[str, Any], what: str, where: str) -> None:
@@ -101,8 +117,10 @@ def check_fields_match(expected: Mapping[str, Any], got: Mapping[str, Any], what
     for k in OBSERVATION_FIELDS:
         e, g = expected.get(k), got.get(k)
         if e != g:
-            raise ConfigError(f"{where}: observation field {k!r}: the policy expects shape {e and e['shape']} "
-                              f"{e and e['dtype']}, {what} gives {g and g['shape']} {g and g['dtype']}")
+            raise ConfigError(
+                f"{where}: observation field {k!r}: the policy expects shape {e and e['shape']} "
+                f"{e and e['dtype']}, {what} gives {g and g['shape']} {g and g['dtype']}"
+            )
 
 
 def build_network(net: NetworkConfig, num_actions: int) -> ActorCritic:
@@ -119,21 +137,26 @@ def flatten_params(params: Any) -> dict[str, np.ndarray]:
 def param_leaves(net: ActorCritic, spec: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     """``{key: {"shape", "dtype"}}`` of the parameters ``net`` has for observations of ``spec`` (traced only)."""
     shapes = jax.eval_shape(lambda k, o: init_params(net, k, o), jax.random.PRNGKey(0), spec_structs(spec))
-    return {k: {"shape": list(v.shape), "dtype": np.dtype(v.dtype).name}
-            for k, v in sorted(traverse_util.flatten_dict(shapes, sep="/").items())}
+    return {
+        k: {"shape": list(v.shape), "dtype": np.dtype(v.dtype).name}
+        for k, v in sorted(traverse_util.flatten_dict(shapes, sep="/").items())
+    }
 
 
 def check_param_leaves(expected: Mapping[str, Any], arrays: Mapping[str, np.ndarray], where: str) -> None:
     """ConfigError naming the first parameter that is missing, extra, or of another shape/dtype."""
     missing, extra = sorted(set(expected) - set(arrays)), sorted(set(arrays) - set(expected))
     if missing or extra:
-        raise ConfigError(f"{where}: the parameters do not fit the network of the manifest: "
-                          f"missing {missing or 'none'}, unexpected {extra or 'none'}")
+        raise ConfigError(
+            f"{where}: the parameters do not fit the network of the manifest: "
+            f"missing {missing or 'none'}, unexpected {extra or 'none'}"
+        )
     for k, e in expected.items():
         got = {"shape": list(arrays[k].shape), "dtype": arrays[k].dtype.name}
         if got != e:
-            raise ConfigError(f"{where}: parameter {k!r}: expected shape {e['shape']} {e['dtype']}, "
-                              f"got {got['shape']} {got['dtype']}")
+            raise ConfigError(
+                f"{where}: parameter {k!r}: expected shape {e['shape']} {e['dtype']}, got {got['shape']} {got['dtype']}"
+            )
 
 
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
@@ -187,7 +210,8 @@ def check_format(manifest: Any, where: Path) -> None:
         fix = "upgrade jaxmec to read it" if version > FORMAT_VERSION else "re-export it with this jaxmec"
         raise ConfigError(
             f"{where}: policy format version {version} (written by jaxmec {writer}); this jaxmec "
-            f"({jaxmec_version()}) reads format version {FORMAT_VERSION}: {fix}")
+            f"({jaxmec_version()}) reads format version {FORMAT_VERSION}: {fix}"
+        )
 
 
 def jaxmec_version() -> str:
@@ -249,8 +273,7 @@ class ExportedPolicy:
     def jitted(self) -> tuple[Any, Any]:
         """``(deterministic(params, obs), sampled(params, obs, key))``, jitted."""
         det, samp = self.policy, self.sampled_policy
-        return (jax.jit(lambda p, o: det(p, o, None, None, None)),
-                jax.jit(lambda p, o, k: samp(p, o, None, None, k)))
+        return (jax.jit(lambda p, o: det(p, o, None, None, None)), jax.jit(lambda p, o, k: samp(p, o, None, None, k)))
 
     def observation(self, obs: Any) -> Observation:
         """``obs`` (an Observation or a dict of its fields; NumPy or JAX) checked against the spec and cast.
@@ -262,14 +285,19 @@ class ExportedPolicy:
         for k in OBSERVATION_FIELDS:
             x = get(k)
             if x is None:
-                raise ConfigError(f"obs: missing field {k!r} (expected the Observation fields "
-                                  f"{', '.join(OBSERVATION_FIELDS)})")
+                raise ConfigError(
+                    f"obs: missing field {k!r} (expected the Observation fields {', '.join(OBSERVATION_FIELDS)})"
+                )
             want = tuple(self.spec["fields"][k]["shape"])
             shape = tuple(np.shape(x))
-            if shape[len(shape) - len(want):] != want or (lead is not None and shape[: len(shape) - len(want)] != lead):
-                raise ConfigError(f"obs.{k}: expected shape {list(want)} (N={self.num_agents} agents"
-                                  f"{', after the leading axes ' + str(list(lead)) if lead else ''}), "
-                                  f"got {list(shape)}")
+            if shape[len(shape) - len(want) :] != want or (
+                lead is not None and shape[: len(shape) - len(want)] != lead
+            ):
+                raise ConfigError(
+                    f"obs.{k}: expected shape {list(want)} (N={self.num_agents} agents"
+                    f"{', after the leading axes ' + str(list(lead)) if lead else ''}), "
+                    f"got {list(shape)}"
+                )
             lead = shape[: len(shape) - len(want)]
             out[k] = jnp.asarray(x, np.dtype(self.spec["fields"][k]["dtype"]))
         return Observation(**out)
@@ -286,14 +314,28 @@ class ExportedPolicy:
 
     def train_config(self, scenario: str) -> TrainConfig:
         """A TrainConfig holding this policy's env (``env``, ``env_params``, the held-out split) on ``scenario``."""
-        return TrainConfig(algo=self.algo, scenario=scenario, env=self.env_config, env_params=self.physical,
-                           eval_trace_seeds=int(self.manifest["training"]["eval_trace_seeds"]))
+        return TrainConfig(
+            algo=self.algo,
+            scenario=scenario,
+            env=self.env_config,
+            env_params=self.physical,
+            eval_trace_seeds=int(self.manifest["training"]["eval_trace_seeds"]),
+        )
 
 
 def check_manifest(manifest: dict[str, Any], arrays: Mapping[str, np.ndarray], where: Path) -> ExportedPolicy:
     """Check a manifest's fields against each other and the parameters; returns the policy."""
-    for key in ("algo", "network", "num_agents", "num_actions", "action_set", "observation", "env",
-                "env_params", "training"):
+    for key in (
+        "algo",
+        "network",
+        "num_agents",
+        "num_actions",
+        "action_set",
+        "observation",
+        "env",
+        "env_params",
+        "training",
+    ):
         if key not in manifest:
             raise ConfigError(f"{where}: {MANIFEST_NAME}: missing key {key!r}")
     for key in ("network", "action_set", "observation", "env", "env_params", "training"):
@@ -301,11 +343,13 @@ def check_manifest(manifest: dict[str, Any], arrays: Mapping[str, np.ndarray], w
             raise ConfigError(f"{where}: {MANIFEST_NAME}: {key}: expected an object, got {manifest[key]!r}")
     held_out = manifest["training"].get("eval_trace_seeds")
     if not isinstance(held_out, int) or isinstance(held_out, bool) or held_out < 0:
-        raise ConfigError(f"{where}: {MANIFEST_NAME}: training.eval_trace_seeds: expected an integer >= 0, "
-                          f"got {held_out!r}")
+        raise ConfigError(
+            f"{where}: {MANIFEST_NAME}: training.eval_trace_seeds: expected an integer >= 0, got {held_out!r}"
+        )
     if manifest["algo"] not in EXPORTABLE_ALGOS:
-        raise ConfigError(f"{where}: {MANIFEST_NAME}: algo: expected one of {', '.join(EXPORTABLE_ALGOS)}, "
-                          f"got {manifest['algo']!r}")
+        raise ConfigError(
+            f"{where}: {MANIFEST_NAME}: algo: expected one of {', '.join(EXPORTABLE_ALGOS)}, got {manifest['algo']!r}"
+        )
     try:
         env = from_dict(EnvConfig, manifest["env"], "env")
         phys = from_dict(PhysicalParams, manifest["env_params"], "env_params")
@@ -316,14 +360,18 @@ def check_manifest(manifest: dict[str, Any], arrays: Mapping[str, np.ndarray], w
     obs = manifest["observation"]
     for f in SPEC_ENV_FIELDS:
         if obs.get("env_fields", {}).get(f) != spec["env_fields"][f]:
-            raise ConfigError(f"{where}: {MANIFEST_NAME}: the env config does not match the observation spec: "
-                              f"env.{f} = {spec['env_fields'][f]!r}, the spec says "
-                              f"{obs.get('env_fields', {}).get(f)!r}")
+            raise ConfigError(
+                f"{where}: {MANIFEST_NAME}: the env config does not match the observation spec: "
+                f"env.{f} = {spec['env_fields'][f]!r}, the spec says "
+                f"{obs.get('env_fields', {}).get(f)!r}"
+            )
     check_fields_match(obs.get("fields", {}), spec["fields"], f"its env config ({MANIFEST_NAME} env)", str(where))
     moves = ACTION_SETS[env.action_set].tolist()
     if manifest["action_set"].get("moves") != moves or manifest["num_actions"] != len(moves):
-        raise ConfigError(f"{where}: action_set: the moves of {env.action_set!r} differ from this jaxmec's "
-                          f"{moves} (or num_actions {manifest['num_actions']} != {len(moves)})")
+        raise ConfigError(
+            f"{where}: action_set: the moves of {env.action_set!r} differ from this jaxmec's "
+            f"{moves} (or num_actions {manifest['num_actions']} != {len(moves)})"
+        )
     if manifest["num_agents"] != env.num_uavs:
         raise ConfigError(f"{where}: num_agents: {manifest['num_agents']} differs from env.num_uavs {env.num_uavs}")
     net = build_network(net_cfg, len(moves))

@@ -129,8 +129,10 @@ def probe_address(address: str, timeout_s: float = PROBE_S) -> None:
         return
     host, sep, port = address.split("://", 1)[-1].rpartition(":")
     if not sep or not host or not port.isdigit():
-        raise ConfigError(f"--ray-address / $RAY_ADDRESS {address!r}: expected HOST:PORT (what `ray start --head` "
-                          f"prints), ray://HOST:PORT (Ray Client) or auto")
+        raise ConfigError(
+            f"--ray-address / $RAY_ADDRESS {address!r}: expected HOST:PORT (what `ray start --head` "
+            f"prints), ray://HOST:PORT (Ray Client) or auto"
+        )
     try:
         with socket.create_connection((host, int(port)), timeout=timeout_s):
             pass
@@ -150,8 +152,13 @@ def host_device_flags(flags: str, devices: int) -> str:
 def task_options(task: Task) -> dict[str, Any]:
     """The Ray options of ``task``: ``num_cpus`` from its devices, their ``XLA_FLAGS``, retries, name."""
     flags = host_device_flags(os.environ.get("XLA_FLAGS", ""), task.devices)
-    return {"num_cpus": task.devices, "max_retries": MAX_RETRIES, "retry_exceptions": False,
-            "name": task.name, "runtime_env": {"env_vars": {"XLA_FLAGS": flags}}}
+    return {
+        "num_cpus": task.devices,
+        "max_retries": MAX_RETRIES,
+        "retry_exceptions": False,
+        "name": task.name,
+        "runtime_env": {"env_vars": {"XLA_FLAGS": flags}},
+    }
 
 
 def resolve_address(ray_address: str | None) -> str | None:
@@ -283,8 +290,10 @@ def run_tasks(
                     collect(ref)
         except KeyboardInterrupt:
             outcome.interrupted = True
-            log(f"jaxmec: interrupted: cancelling the {what}s not started; the running ones write a checkpoint "
-                f"and stop (Ctrl-C again to stop waiting for them)")
+            log(
+                f"jaxmec: interrupted: cancelling the {what}s not started; the running ones write a checkpoint "
+                f"and stop (Ctrl-C again to stop waiting for them)"
+            )
             ray.get(flag.set.remote())  # first: a task starting from now on returns at once
             for ref in pending:
                 ray.cancel(ref)

@@ -63,9 +63,15 @@ def rollout_episode(
 
     def frame_of(s: Any) -> dict[str, Any]:
         res = physics.simulate_slot(env.config, k0, s.uav_cell, s.trace_seed, s.start_frame + s.t, params)
-        return {"uav_xyz": res.uav_xyz, "vehicle_xy": res.vehicle_xy, "present": res.present, "mos": res.mos,
-                "association": res.association, "mean_mos": res.metrics["mean_mos"],
-                "offloading_rate": res.metrics["offloading_rate"]}
+        return {
+            "uav_xyz": res.uav_xyz,
+            "vehicle_xy": res.vehicle_xy,
+            "present": res.present,
+            "mos": res.mos,
+            "association": res.association,
+            "mean_mos": res.metrics["mean_mos"],
+            "offloading_rate": res.metrics["offloading_rate"],
+        }
 
     def observe(carry: Any, step: rollout.Step) -> tuple[Any, dict[str, Any]]:
         return carry, jax.vmap(frame_of)(step.next_env_state)
@@ -75,8 +81,15 @@ def rollout_episode(
         k_reset, k_run = jax.random.split(key)
         obs, es = rollout.reset_batch(env, params, k_reset, 1)
         first = jax.vmap(frame_of)(es)
-        _, _, _, outs = rollout.play(env, params, obs, es, rollout.slot_keys(k_run, env.config.episode_slots),
-                                     rollout.batch_policy(pol, pol_params, params), observe=observe)
+        _, _, _, outs = rollout.play(
+            env,
+            params,
+            obs,
+            es,
+            rollout.slot_keys(k_run, env.config.episode_slots),
+            rollout.batch_policy(pol, pol_params, params),
+            observe=observe,
+        )
         return first, outs, es.trace_seed[0]
 
     first, outs, seed = jax.device_get(play(jax.random.PRNGKey(episode_seed)))
@@ -109,8 +122,16 @@ def _draw(ax: Any, ep: dict[str, Any], t: int, trail: bool = True) -> None:
     serving = ep["serving"][t][pres]
     edge = np.where(serving[:, None] > 0, colours[np.maximum(serving - 1, 0)], (0.3, 0.3, 0.3, 1))
     ax.scatter(
-        vxy[:, 0], vxy[:, 1], c=ep["mos"][t][pres], cmap="RdYlGn", vmin=1.0, vmax=4.5,
-        s=18, edgecolors=edge, linewidths=1.0, zorder=2,
+        vxy[:, 0],
+        vxy[:, 1],
+        c=ep["mos"][t][pres],
+        cmap="RdYlGn",
+        vmin=1.0,
+        vmax=4.5,
+        s=18,
+        edgecolors=edge,
+        linewidths=1.0,
+        zorder=2,
     )
     ax.scatter(*ep["bs"], marker="^", s=160, c="k", zorder=4, label="BS")
     for i in range(n):

@@ -62,9 +62,14 @@ def csv_columns(metric_names: Sequence[str]) -> tuple[str, ...]:
 def versions() -> dict[str, str]:
     """Versions of the stack (for run.json and benchmarks)."""
     return {
-        "python": sys.version.split()[0], "jax": jax.__version__, "flax": flax.__version__,
-        "optax": optax.__version__, "numpy": np.__version__, "platform": platform.platform(),
-        "machine": platform.machine(), "cpu_count": str(os.cpu_count()),
+        "python": sys.version.split()[0],
+        "jax": jax.__version__,
+        "flax": flax.__version__,
+        "optax": optax.__version__,
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "cpu_count": str(os.cpu_count()),
     }
 
 
@@ -228,8 +233,10 @@ def read_metrics(out_dir: Path) -> list[dict[str, Any]]:
             row = json.loads(line)
         except json.JSONDecodeError as exc:
             raise JaxmecError(f"{p}: line {i}: not valid JSON ({exc})") from exc
-        if not (isinstance(row, dict) and all(
-                isinstance(row.get(k), int) and not isinstance(row.get(k), bool) for k in ("update", "seed"))):
+        if not (
+            isinstance(row, dict)
+            and all(isinstance(row.get(k), int) and not isinstance(row.get(k), bool) for k in ("update", "seed"))
+        ):
             raise JaxmecError(f"{p}: line {i}: expected an object with integer 'update' and 'seed'")
         rows.append(row)
     return rows
@@ -298,8 +305,9 @@ def _install_orbax_noise_filter() -> None:
 
     class _DropUnretrieved(logging.Filter):
         def filter(self, record: logging.LogRecord) -> bool:
-            return not str(record.msg).startswith(("Future exception was never retrieved",
-                                                   "Task exception was never retrieved"))
+            return not str(record.msg).startswith(
+                ("Future exception was never retrieved", "Task exception was never retrieved")
+            )
 
     logging.getLogger("asyncio").addFilter(_DropUnretrieved())
 
@@ -329,7 +337,10 @@ def restore_state(out_dir: Path, abstract_state: Any, step: int) -> Any:
 
 
 def restore_latest_good(
-    out_dir: Path, abstract_state: Any, steps: Sequence[int] | None = None, move_corrupt: bool = True,
+    out_dir: Path,
+    abstract_state: Any,
+    steps: Sequence[int] | None = None,
+    move_corrupt: bool = True,
     verb: str = "resuming from",
 ) -> tuple[Any, int] | None:
     """``(state, step)`` of the newest checkpoint (among ``steps``, default all) that restores.

@@ -102,8 +102,11 @@ def _finite(v: Any) -> bool:
 
 def row_scalars(row: Mapping[str, Any]) -> dict[str, float]:
     """The tagged scalars of a metrics row: ``train/<metric>``, ``progress/<key>``; NaN and None skipped."""
-    return {(f"progress/{k}" if k in PROGRESS_KEYS else f"train/{k}"): float(v)
-            for k, v in row.items() if k not in INDEX_KEYS and _finite(v)}
+    return {
+        (f"progress/{k}" if k in PROGRESS_KEYS else f"train/{k}"): float(v)
+        for k, v in row.items()
+        if k not in INDEX_KEYS and _finite(v)
+    }
 
 
 def flat_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, bool | int | float | str]:
@@ -189,8 +192,14 @@ class TensorBoardTracker:
     event file yet. ``purpose="eval"`` opens the writers to add the evaluation only.
     """
 
-    def __init__(self, run_dir: Path, num_seeds: int, config: Mapping[str, Any], resume_step: int | None = None,
-                 purpose: str = "train") -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        num_seeds: int,
+        config: Mapping[str, Any],
+        resume_step: int | None = None,
+        purpose: str = "train",
+    ) -> None:
         self.tbx = require("tensorboardX", "--logger tensorboard")
         self.run_dir = Path(run_dir)
         self.root = self.run_dir / LOG_DIR / "tensorboard"
@@ -212,8 +221,12 @@ class TensorBoardTracker:
     def _writer(self, name: str, purge_step: int | None = None) -> Any:
         # The suffix keeps two writers opened in the same second from truncating each other's file
         # (tensorboardX names event files by the second) and sorts them in the order they were opened.
-        return self.tbx.SummaryWriter(str(self.root / name), purge_step=purge_step, flush_secs=30,
-                                      filename_suffix=f".{time.time_ns()}.{os.getpid()}")
+        return self.tbx.SummaryWriter(
+            str(self.root / name),
+            purge_step=purge_step,
+            flush_secs=30,
+            filename_suffix=f".{time.time_ns()}.{os.getpid()}",
+        )
 
     def log_rows(self, rows: Sequence[Mapping[str, Any]]) -> None:
         for row in rows:
@@ -251,8 +264,14 @@ class WandbTracker:
     continues the same runs and recomputed rows are not logged twice.
     """
 
-    def __init__(self, run_dir: Path, num_seeds: int, config: Mapping[str, Any], resume_step: int | None = None,
-                 purpose: str = "train") -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        num_seeds: int,
+        config: Mapping[str, Any],
+        resume_step: int | None = None,
+        purpose: str = "train",
+    ) -> None:
         self.wandb = require("wandb", "--logger wandb")
         self.run_dir = Path(run_dir)
         self.config = dict(config)
@@ -264,8 +283,10 @@ class WandbTracker:
             ids, state = [_new_id() for _ in range(num_seeds)], {}
         self.ids: list[str] = ids
         self.logged = int(state.get("logged_env_steps", -1))
-        self.runs = [self._init(ids[s], f"{self.group}-seed{s}", {**self.config, "train_seed": s}, "train")
-                     for s in range(num_seeds)]
+        self.runs = [
+            self._init(ids[s], f"{self.group}-seed{s}", {**self.config, "train_seed": s}, "train")
+            for s in range(num_seeds)
+        ]
         if not state:
             self._save_state()
 
@@ -276,8 +297,10 @@ class WandbTracker:
         return got if isinstance(got, dict) else {}
 
     def _save_state(self) -> None:
-        atomic_write_text(self.state_path, json.dumps(
-            {"group": self.group, "run_ids": self.ids, "logged_env_steps": self.logged}, indent=2) + "\n")
+        atomic_write_text(
+            self.state_path,
+            json.dumps({"group": self.group, "run_ids": self.ids, "logged_env_steps": self.logged}, indent=2) + "\n",
+        )
 
     def _init(self, run_id: str, name: str, config: dict[str, Any], job_type: str) -> Any:
         wandb = self.wandb
@@ -285,10 +308,17 @@ class WandbTracker:
         run = wandb.init(
             project=None if os.environ.get("WANDB_PROJECT") else "jaxmec",
             mode=None if os.environ.get("WANDB_MODE") else "offline",
-            dir=str(self.run_dir / LOG_DIR), group=self.group, name=name, id=run_id, job_type=job_type,
-            config=config, reinit="create_new", resume="allow",
-            settings=wandb.Settings(silent=True, console="off", disable_git=True, save_code=False,
-                                    disable_job_creation=True),
+            dir=str(self.run_dir / LOG_DIR),
+            group=self.group,
+            name=name,
+            id=run_id,
+            job_type=job_type,
+            config=config,
+            reinit="create_new",
+            resume="allow",
+            settings=wandb.Settings(
+                silent=True, console="off", disable_git=True, save_code=False, disable_job_creation=True
+            ),
         )
         run.define_metric("env_steps")
         run.define_metric("*", step_metric="env_steps")
@@ -298,8 +328,9 @@ class WandbTracker:
         new = [r for r in rows if int(r["env_steps"]) > self.logged]
         for row in new:
             # W&B's own step is the update (monotonic over resumes); the charts' x axis is env_steps.
-            self.runs[int(row["seed"])].log({"env_steps": int(row["env_steps"]), **row_scalars(row)},
-                                            step=int(row["update"]))
+            self.runs[int(row["seed"])].log(
+                {"env_steps": int(row["env_steps"]), **row_scalars(row)}, step=int(row["update"])
+            )
         if new:
             self.logged = max(self.logged, *(int(r["env_steps"]) for r in new))
             self._save_state()
@@ -312,8 +343,12 @@ class WandbTracker:
         info = {k: result.get(k) for k in ("episodes_per_replicate", "seed", "checkpoint_update")}
         run = self._init(_new_id(), f"{self.group}-eval", {**self.config, "eval": info}, "eval")
         try:
-            rows = [[pol, m, v["mean"], v.get("ci95"), v.get("n")] for pol, row in result["policies"].items()
-                    for m, v in row.items() if isinstance(v, Mapping)]
+            rows = [
+                [pol, m, v["mean"], v.get("ci95"), v.get("n")]
+                for pol, row in result["policies"].items()
+                for m, v in row.items()
+                if isinstance(v, Mapping)
+            ]
             table = self.wandb.Table(columns=["policy", "metric", "mean", "ci95", "n"], data=rows)
             text = self.wandb.Html(f"<pre>{html.escape(format_table(dict(result)))}</pre>")
             run.log({"env_steps": step, **agg, "eval/table": table, "eval/text": text})
@@ -328,8 +363,14 @@ class WandbTracker:
 
 
 # ----------------------------------------------------------------------------- the factory
-def open_tracker(logger: str, run_dir: str | Path, num_seeds: int, config: Mapping[str, Any],
-                 resume_step: int | None = None, purpose: str = "train") -> Tracker:
+def open_tracker(
+    logger: str,
+    run_dir: str | Path,
+    num_seeds: int,
+    config: Mapping[str, Any],
+    resume_step: int | None = None,
+    purpose: str = "train",
+) -> Tracker:
     """The tracker of ``logger`` (one of :data:`LOGGERS`) for a run folder of ``num_seeds`` seeds.
 
     ``config``: the nested config (``config.json``'s dict). ``resume_step``: the env step of the

@@ -28,9 +28,14 @@ def run_info(exp: Experiment) -> dict[str, Any]:
     """The facts of a run's ``run.json`` (its status is added by the loop)."""
     algo = exp.algo
     return {
-        "algo": algo.name, "describe": algo.describe, "num_updates": algo.num_updates,
-        "steps_per_update": algo.steps_per_update, "num_agents": exp.env.num_agents,
-        "num_actions": exp.env.num_actions, "metric_names": list(algo.metric_names), "versions": rundir.versions(),
+        "algo": algo.name,
+        "describe": algo.describe,
+        "num_updates": algo.num_updates,
+        "steps_per_update": algo.steps_per_update,
+        "num_agents": exp.env.num_agents,
+        "num_actions": exp.env.num_actions,
+        "metric_names": list(algo.metric_names),
+        "versions": rundir.versions(),
         "host": machine.cpu_details(),
     }
 
@@ -82,8 +87,9 @@ def train(
     extension = rundir.extension_of(out_dir, cfg) if resume else None
     exp = Experiment.build(cfg)
     check_memory(estimate_memory(exp.cfg, exp.env, exp.env_params, exp.algo, exp.abstract_state), memory_limit)
-    layout = devices.make_layout(cfg.num_seeds, cfg.ppo.num_envs, shard, num_devices,
-                                 devices.env_shardable(exp.abstract_state))
+    layout = devices.make_layout(
+        cfg.num_seeds, cfg.ppo.num_envs, shard, num_devices, devices.env_shardable(exp.abstract_state)
+    )
     primary = devices.is_primary()
     devices.barrier("jaxmec-run-dir-checked")  # every process checked before process 0 writes
     if not resume and primary:
@@ -93,8 +99,9 @@ def train(
         return _train_locked(exp, out_dir, resume, progress, stop_after, layout, logger, extension)
 
 
-def initial_state_and_first_chunk(exp: Experiment, schedule: loop.Schedule, layout: devices.Layout,
-                                  shardings: Any, abstract: Any, env_params: Any) -> tuple[Any, dict[int, Any]]:
+def initial_state_and_first_chunk(
+    exp: Experiment, schedule: loop.Schedule, layout: devices.Layout, shardings: Any, abstract: Any, env_params: Any
+) -> tuple[Any, dict[int, Any]]:
     """A new run's initial state and its first chunk's program (``{chunk size: compiled}``), the two compiled
     at the same time (:func:`jaxmec.experiment.programs.compile_concurrently`): the same programs and results,
     2-4 s sooner on 2 cores (XLA's compile of one program already keeps part of the second core busy).
@@ -103,16 +110,25 @@ def initial_state_and_first_chunk(exp: Experiment, schedule: loop.Schedule, layo
     k = loop.chunk_size(schedule, 0, loop.target_update(schedule, 0))
     if k <= 0:
         return init_fn(*init_args), {}
-    got = programs.compile_concurrently({
-        "init": programs.Program(init_fn, init_args),
-        "chunk": programs.Program(loop.jit_chunk(exp.algo, k, layout, shardings), (abstract, env_params)),
-    })
+    got = programs.compile_concurrently(
+        {
+            "init": programs.Program(init_fn, init_args),
+            "chunk": programs.Program(loop.jit_chunk(exp.algo, k, layout, shardings), (abstract, env_params)),
+        }
+    )
     return got["init"](*init_args), {k: got["chunk"]}
 
 
-def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, stop_after: int | None,
-                  layout: devices.Layout, logger: str = "none",
-                  extension: dict[str, int] | None = None) -> dict[str, Any]:
+def _train_locked(
+    exp: Experiment,
+    out_dir: Path,
+    resume: bool,
+    progress: bool,
+    stop_after: int | None,
+    layout: devices.Layout,
+    logger: str = "none",
+    extension: dict[str, int] | None = None,
+) -> dict[str, Any]:
     cfg, algo = exp.cfg, exp.algo
     primary = devices.is_primary()
     extensions = list(rundir.read_run_info(out_dir).get("extensions", [])) if resume else []
@@ -137,8 +153,11 @@ def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, 
         rows = rundir.rows_up_to(out_dir, done)
         missing = done * cfg.num_seeds - len(rows)
         if missing > 0:
-            print(f"jaxmec: warning: {out_dir / 'metrics.jsonl'} lacks {missing} row(s) up to update "
-                  f"{done}; they are not recomputed", file=sys.stderr)
+            print(
+                f"jaxmec: warning: {out_dir / 'metrics.jsonl'} lacks {missing} row(s) up to update "
+                f"{done}; they are not recomputed",
+                file=sys.stderr,
+            )
         if primary:
             rundir.write_metrics(out_dir, rows, rundir.csv_columns(algo.metric_names))
         devices.barrier("jaxmec-resume-prepared")
@@ -154,16 +173,31 @@ def _train_locked(exp: Experiment, out_dir: Path, resume: bool, progress: bool, 
     if sharded:
         info["layout"] = layout.describe()
     info.update(trackers.run_info_entries(logger, trackers.recorded_loggers(out_dir) if resume else ()))
-    tracker = trackers.open_tracker(logger if primary else "none", out_dir, cfg.num_seeds, config_dict(cfg),
-                                    resume_step=done * algo.steps_per_update if resume else None)
+    tracker = trackers.open_tracker(
+        logger if primary else "none",
+        out_dir,
+        cfg.num_seeds,
+        config_dict(cfg),
+        resume_step=done * algo.steps_per_update if resume else None,
+    )
     result = loop.train_loop(
-        algo, [loop.RunState(out_dir, rows, tracker=tracker)], state, env_params,
-        schedule, cfg.num_seeds, done, info, layout=layout, shardings=shardings, progress=progress,
-        compiled=compiled)
+        algo,
+        [loop.RunState(out_dir, rows, tracker=tracker)],
+        state,
+        env_params,
+        schedule,
+        cfg.num_seeds,
+        done,
+        info,
+        layout=layout,
+        shardings=shardings,
+        progress=progress,
+        compiled=compiled,
+    )
     run = result.runs[0]
     if run.status == "failed":
         raise TrainingError(run.error or "training diverged")
-    last = run.rows[-cfg.num_seeds:] if run.rows else []
+    last = run.rows[-cfg.num_seeds :] if run.rows else []
     summary: dict[str, Any] = {
         "out_dir": str(out_dir),
         "updates": result.updates,

@@ -30,13 +30,9 @@ ACTION_SETS: dict[str, np.ndarray] = {
         np.int32,
     ),
     # Stay + the 8 cube corners (the paper's Fig. 2 wording).
-    "cube9": np.array(
-        [(0, 0, 0)] + [(dx, dy, dh) for dx in (-1, 1) for dy in (-1, 1) for dh in (-1, 1)], np.int32
-    ),
+    "cube9": np.array([(0, 0, 0)] + [(dx, dy, dh) for dx in (-1, 1) for dy in (-1, 1) for dh in (-1, 1)], np.int32),
     # Stay, +-x, +-y, +-h (Liu et al., IEEE TVT 2019).
-    "axis7": np.array(
-        [(0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], np.int32
-    ),
+    "axis7": np.array([(0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], np.int32),
     # Stay + all 26 neighbours.
     "full27": np.array([(0, 0, 0)] + _NEIGHBOURS, np.int32),
 }

@@ -55,8 +55,10 @@ def given_cells(cfg: EnvConfig, params: EnvParams) -> Array:
     if shape is None or shape[-2:] != (cfg.num_uavs, 3):
         hint = ""
         if cfg.deployment == "qlearning":
-            hint = (" (deployment='qlearning' cells are filled in by the experiment; call "
-                    "jaxmec.agents.deployment_search.fill_deployment_cells)")
+            hint = (
+                " (deployment='qlearning' cells are filled in by the experiment; call "
+                "jaxmec.agents.deployment_search.fill_deployment_cells)"
+            )
         raise ConfigError(
             f"env_params.deployment_cells: deployment={cfg.deployment!r} needs [N, 3] = "
             f"[{cfg.num_uavs}, 3] lattice cells, got shape {list(shape) if shape else None}{hint}"

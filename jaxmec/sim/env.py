@@ -95,15 +95,15 @@ class UAVMecEnv:
         tr = params.trace
         shape = (tr.num_seeds, tr.num_frames, tr.num_slots, tr.num_blocks)
         if shape != self._trace_shape:
-            raise ConfigError(
-                f"params.trace: shape (S, T, M, K) = {shape} differs from the env's {self._trace_shape}"
-            )
+            raise ConfigError(f"params.trace: shape (S, T, M, K) = {shape} differs from the env's {self._trace_shape}")
         maps_p = None if params.maps is None else int(np.shape(params.maps.area)[-2])
         maps_env = None if self.maps is None else self.maps.num_maps
         if maps_p != maps_env:
             desc = {None: "one map"}
-            raise ConfigError(f"params.maps: the params are of {desc.get(maps_p, f'{maps_p} maps')}, the env of "
-                              f"{desc.get(maps_env, f'{maps_env} maps')}")
+            raise ConfigError(
+                f"params.maps: the params are of {desc.get(maps_p, f'{maps_p} maps')}, the env of "
+                f"{desc.get(maps_env, f'{maps_env} maps')}"
+            )
         if self.config.deployment in CELL_DEPLOYMENTS:
             cells = np.asarray(params.deployment_cells)
             if cells.shape[-2:] != (self.config.num_uavs, 3):
@@ -143,9 +143,14 @@ class UAVMecEnv:
         penalty = jnp.zeros((cfg.raster_size, cfg.raster_size), jnp.float32)
         if cfg.reward == "monitoring":
             penalty, _ = reward.monitoring_update(cfg, penalty, res, params)
-        state = EnvState(uav_cell=jnp.asarray(uav_cell, jnp.int32), trace_seed=jnp.asarray(seed, jnp.int32),
-                         start_frame=jnp.asarray(frame, jnp.int32), t=t0,
-                         prev_total_mos=res.metrics["total_mos"], penalty=penalty)
+        state = EnvState(
+            uav_cell=jnp.asarray(uav_cell, jnp.int32),
+            trace_seed=jnp.asarray(seed, jnp.int32),
+            start_frame=jnp.asarray(frame, jnp.int32),
+            t=t0,
+            prev_total_mos=res.metrics["total_mos"],
+            penalty=penalty,
+        )
         return observation.observe(cfg, res, state.uav_cell, t0, params), state
 
     def step_cells(self, key: Array, state: EnvState, uav_cell: Array, params: EnvParams) -> StepResult:

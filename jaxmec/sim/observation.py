@@ -55,8 +55,11 @@ def raster_words(num_slots: int, num_uavs: int) -> tuple[np.ndarray, np.ndarray,
     b = max(num_slots, 1).bit_length()
     bu = max(num_uavs, 1).bit_length()
     if 2 * b + bu <= 31:
-        return np.zeros(3, np.int32), np.array([0, b, 2 * b], np.int32), np.array([(1 << b) - 1] * 2 + [(1 << bu) - 1],
-                                                                                   np.int32)
+        return (
+            np.zeros(3, np.int32),
+            np.array([0, b, 2 * b], np.int32),
+            np.array([(1 << b) - 1] * 2 + [(1 << bu) - 1], np.int32),
+        )
     return np.arange(3, dtype=np.int32), np.zeros(3, np.int32), np.full(3, (1 << 31) - 1, np.int32)
 
 
@@ -124,8 +127,9 @@ def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: 
         cy = pc[None, :] * params.trace.area[1]  # [1, G]
         d2 = (cx[None] - res.uav_xyz[:, None, None, 0]) ** 2 + (cy[None] - res.uav_xyz[:, None, None, 1]) ** 2
         seen = (d2 <= params.sensing_range_m**2).astype(jnp.float32)[..., None]  # [N, G, G, 1]
-        global_map = global_map * (seen * np.array([1.0, 1.0, 1.0, 0.0], np.float32)
-                                   + np.array([0.0, 0.0, 0.0, 1.0], np.float32))
+        global_map = global_map * (
+            seen * np.array([1.0, 1.0, 1.0, 0.0], np.float32) + np.array([0.0, 0.0, 0.0, 1.0], np.float32)
+        )
 
     # Vector features.
     served = res.load[1:]  # [N]
@@ -145,5 +149,10 @@ def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: 
         ],
         axis=-1,
     )
-    return Observation(local=local, global_map=global_map, vector=vector,
-                       action_mask=lattice.action_mask(cfg, uav_cell), uav_positions_m=res.uav_xyz)
+    return Observation(
+        local=local,
+        global_map=global_map,
+        vector=vector,
+        action_mask=lattice.action_mask(cfg, uav_cell),
+        uav_positions_m=res.uav_xyz,
+    )

@@ -197,10 +197,15 @@ def map_params(maps: MapSet) -> MapParams:
     """The device arrays of ``maps``' per-map geometry."""
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return MapParams(
-        seed_map=jnp.asarray(maps.seed_map, jnp.int32), seed_start=jnp.asarray(maps.seed_start, jnp.int32),
-        seed_count=jnp.asarray(maps.seed_count, jnp.int32), area=f32(maps.area), bs_position_m=f32(maps.bs_position),
-        block_centres=f32(maps.block_centres), block_lane_length=f32(maps.block_lane_length),
-        block_mask=jnp.asarray(maps.block_mask, bool), num_slots=f32(maps.num_slots),
+        seed_map=jnp.asarray(maps.seed_map, jnp.int32),
+        seed_start=jnp.asarray(maps.seed_start, jnp.int32),
+        seed_count=jnp.asarray(maps.seed_count, jnp.int32),
+        area=f32(maps.area),
+        bs_position_m=f32(maps.bs_position),
+        block_centres=f32(maps.block_centres),
+        block_lane_length=f32(maps.block_lane_length),
+        block_mask=jnp.asarray(maps.block_mask, bool),
+        num_slots=f32(maps.num_slots),
     )
 
 
@@ -215,8 +220,12 @@ def map_view(params: EnvParams, trace_seed: Any) -> EnvParams:
     if maps is None:
         return params
     p = maps.seed_map[trace_seed]
-    trace = params.trace.replace(area=maps.area[p], bs_position=maps.bs_position_m[p],
-                                 block_centres=maps.block_centres[p], block_lane_length=maps.block_lane_length[p])
+    trace = params.trace.replace(
+        area=maps.area[p],
+        bs_position=maps.bs_position_m[p],
+        block_centres=maps.block_centres[p],
+        block_lane_length=maps.block_lane_length[p],
+    )
     return params.replace(trace=trace, bs_position_m=maps.bs_position_m[p], maps=maps.replace(index=p))
 
 
@@ -276,8 +285,16 @@ def make_params(
         )
     p = physical or PhysicalParams()
     if overrides:
-        conv = {k: (tuple(tuple(c) for c in v) if k == "deployment_cells" and v is not None
-                    else tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()}
+        conv = {
+            k: (
+                tuple(tuple(c) for c in v)
+                if k == "deployment_cells" and v is not None
+                else tuple(v)
+                if isinstance(v, list)
+                else v
+            )
+            for k, v in overrides.items()
+        }
         p = dataclasses.replace(p, **conv)
     altitudes = p.altitudes_m if p.altitudes_m is not None else tuple(50.0 * (i + 1) for i in range(num_altitudes))
     if len(altitudes) != num_altitudes:

@@ -52,8 +52,9 @@ def _atan_sq(num2: Array, den2: Array) -> Array:
     """
     big = num2 > den2
     t2 = jnp.minimum(num2, den2) * (1.0 / jnp.maximum(num2, den2))
-    poly = jnp.sqrt(t2) * (0.99997726 + t2 * (-0.33262347 + t2 * (0.19354346 + t2 * (-0.11643287
-                           + t2 * (0.05265332 + t2 * -0.01172120)))))
+    poly = jnp.sqrt(t2) * (
+        0.99997726 + t2 * (-0.33262347 + t2 * (0.19354346 + t2 * (-0.11643287 + t2 * (0.05265332 + t2 * -0.01172120))))
+    )
     return jnp.where(big, 0.5 * math.pi, 0.0) + jnp.where(big, -1.0, 1.0) * poly
 
 
@@ -69,8 +70,11 @@ def liu_snr(horiz2: Array, dh: Array, ok: Array, params: EnvParams, square_law: 
     theta = jnp.sign(dh) * _atan_sq(dh * dh, r2) * RAD_TO_DEG
     x = theta - params.liu_zeta_deg
     positive = x > 0.0
-    p_los = jnp.clip(params.liu_b1 * jnp.where(positive, jnp.exp(params.liu_b2 * jnp.log(jnp.where(positive, x, 1.0))),
-                                               0.0), 0.0, 1.0)
+    p_los = jnp.clip(
+        params.liu_b1 * jnp.where(positive, jnp.exp(params.liu_b2 * jnp.log(jnp.where(positive, x, 1.0))), 0.0),
+        0.0,
+        1.0,
+    )
     d2 = jnp.maximum(horiz2 + dh * dh + NORM_EPS_M2, 1.0)
     d_alpha = d2 if square_law else jnp.exp((0.5 * params.pathloss_exponent) * jnp.log(d2))
     denom = d_alpha * (p_los * params.mu_los + (1.0 - p_los) * params.mu_nlos)
@@ -104,15 +108,24 @@ def uav_links(cfg: EnvConfig, uav: Array, px: Array, py: Array, ok: Array, param
     mask = ok(horiz2)
     if cfg.los_model == "liu":
         # alpha = 2 (the default) needs no pow: a branch on the (unbatched) parameter, folded when it is constant.
-        snr = jax.lax.cond(params.pathloss_exponent == 2.0,
-                           lambda: liu_snr(horiz2, dh, mask, params, square_law=True),
-                           lambda: liu_snr(horiz2, dh, mask, params))
+        snr = jax.lax.cond(
+            params.pathloss_exponent == 2.0,
+            lambda: liu_snr(horiz2, dh, mask, params, square_law=True),
+            lambda: liu_snr(horiz2, dh, mask, params),
+        )
         return snr, horiz2
     horiz = jnp.sqrt(horiz2)
     d3 = channel.distance_3d(horiz, dh)
     if cfg.los_model == "al-hourani":
-        g = channel.al_hourani_gain(d3, channel.elevation_deg(horiz, dh), params.ah_a, params.ah_b,
-                                    params.eta_los_db, params.eta_nlos_db, params.carrier_hz)
+        g = channel.al_hourani_gain(
+            d3,
+            channel.elevation_deg(horiz, dh),
+            params.ah_a,
+            params.ah_b,
+            params.eta_los_db,
+            params.eta_nlos_db,
+            params.carrier_hz,
+        )
     else:  # "3gpp-uma" | "3gpp-umi" | "3gpp-rma": the UAV is TR 36.777's aerial UE, h_UT its altitude
         g = channel.tr36777_gain(horiz, d3, uav[:, None, 2], params.carrier_hz, cfg.los_model.removeprefix("3gpp-"))
     snr = channel.snr_constant_psd(params.uav_power_w, g, params.uav_bandwidth_hz, params.uav_noise_psd_w_hz)
@@ -165,9 +178,20 @@ def simulate_slot(
     # The UAV rows are the masked SNR already computed (-1 where not eligible, which `eligible` masks anyway).
     snr = jnp.concatenate([bs_snr[None, :], masked_snr], axis=0)  # [N+1, M]
     eligible = jnp.concatenate([present[None, :], uav_ok], axis=0)
-    return SlotResult(uav_xyz=uav, active=active, present=present, vehicle_xy=pos, mos=mos,
-                      association=assoc, load=load, short=short, metrics=metrics,
-                      snr=snr, eligible=eligible, bs_gain=bs_gain)
+    return SlotResult(
+        uav_xyz=uav,
+        active=active,
+        present=present,
+        vehicle_xy=pos,
+        mos=mos,
+        association=assoc,
+        load=load,
+        short=short,
+        metrics=metrics,
+        snr=snr,
+        eligible=eligible,
+        bs_gain=bs_gain,
+    )
 
 
 def metrics_from_load(mos: Array, present: Array, load: Array) -> dict[str, Array]:
@@ -179,13 +203,15 @@ def metrics_from_load(mos: Array, present: Array, load: Array) -> dict[str, Arra
     denom = jnp.maximum(n_present, 1.0)
     total = (mos * present_f).sum(-1)
     served_uav = load[..., 1:].sum(-1)
-    return dict(channel.SlotMetrics(
-        mean_mos=jnp.where(n_present > 0, total / denom, 1.0),
-        total_mos=total,
-        offloading_rate=served_uav / denom,
-        uavs_offloading=(load[..., 1:] > 0).astype(jnp.float32).sum(-1),
-        outage_share=(n_present - served_uav - load[..., 0]) / denom,
-    )._asdict())
+    return dict(
+        channel.SlotMetrics(
+            mean_mos=jnp.where(n_present > 0, total / denom, 1.0),
+            total_mos=total,
+            offloading_rate=served_uav / denom,
+            uavs_offloading=(load[..., 1:] > 0).astype(jnp.float32).sum(-1),
+            outage_share=(n_present - served_uav - load[..., 0]) / denom,
+        )._asdict()
+    )
 
 
 def mos_from_rate_fused(rate: Array, params: EnvParams) -> Array:
@@ -272,8 +298,14 @@ def serve_association(
         bandwidth = jnp.where(on_bs, params.bs_bandwidth_hz, jnp.where(on_uav, params.uav_bandwidth_hz, 0.0))
         rate = shared_rate_from_log1p_snr(bandwidth, sel_log1p_snr, sel_load)
     else:
-        bs_rate = channel.bs_rate_paper(bs_gain, params.bs_power_w, params.bs_bandwidth_hz,
-                                        params.bs_noise_psd_w_hz, load[..., 0, None], params.bs_subchannels)
+        bs_rate = channel.bs_rate_paper(
+            bs_gain,
+            params.bs_power_w,
+            params.bs_bandwidth_hz,
+            params.bs_noise_psd_w_hz,
+            load[..., 0, None],
+            params.bs_subchannels,
+        )
         uav_rate = shared_rate_from_log1p_snr(params.uav_bandwidth_hz, sel_log1p_snr, sel_load)
         rate = jnp.where(on_bs, bs_rate, jnp.where(on_uav, uav_rate, 0.0))
     return load, mos_from_rate_fused(rate, params)
@@ -348,8 +380,7 @@ def total_mos_without_each_uav(cfg: EnvConfig, res: SlotResult, params: EnvParam
     totals = []
     for i in range(1, n + 1):  # unrolled: elementwise passes over [M]
         moved = idx == i
-        _, mos = serve_association(cfg, jnp.where(moved, idx2, idx), jnp.where(moved, eff2, eff1), res.bs_gain,
-                                   params)
+        _, mos = serve_association(cfg, jnp.where(moved, idx2, idx), jnp.where(moved, eff2, eff1), res.bs_gain, params)
         totals.append((mos * present_f).sum())
     return jnp.stack(totals)
 
@@ -363,7 +394,8 @@ def total_mos_without_each_uav_by_reassociation(cfg: EnvConfig, res: SlotResult,
     totals = []
     for i in range(n):
         keep = jnp.arange(n)[:, None] != i
-        _, _, mos = serve_rows(cfg, res.snr[0], res.snr[1:], res.eligible[0], res.eligible[1:] & keep,
-                               res.bs_gain, params)
+        _, _, mos = serve_rows(
+            cfg, res.snr[0], res.snr[1:], res.eligible[0], res.eligible[1:] & keep, res.bs_gain, params
+        )
         totals.append((mos * present_f).sum())
     return jnp.stack(totals)

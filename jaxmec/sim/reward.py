@@ -46,8 +46,9 @@ def raster_cell_centres_m(cfg: EnvConfig, params: EnvParams) -> Array:
 def _coverage(cfg: EnvConfig, res: SlotResult, params: EnvParams) -> Array:
     """``[N, R, R]`` bool: the raster cells each active UAV covers."""
     centres = raster_cell_centres_m(cfg, params)
-    d = channel.horizontal_distance(centres[None, ..., 0] - res.uav_xyz[:, None, None, 0],
-                                    centres[None, ..., 1] - res.uav_xyz[:, None, None, 1])
+    d = channel.horizontal_distance(
+        centres[None, ..., 0] - res.uav_xyz[:, None, None, 0], centres[None, ..., 1] - res.uav_xyz[:, None, None, 1]
+    )
     return (d <= params.coverage_radius_m) & res.active[:, None, None]
 
 
@@ -95,7 +96,8 @@ def difference_rewards(
     if cfg.reward == "monitoring":
         cov = _coverage(cfg, res, params)  # [N, R, R]
         others = jnp.logical_or.reduce(
-            jnp.where(~jnp.eye(cfg.num_uavs, dtype=bool)[:, :, None, None], cov[None], False), axis=1)
+            jnp.where(~jnp.eye(cfg.num_uavs, dtype=bool)[:, :, None, None], cov[None], False), axis=1
+        )
         weight = _monitoring_weight(cfg, res, params)
         without = jax.vmap(lambda c: _monitoring_step(c, penalty, weight, params)[1])(others)
         return team - without

@@ -102,6 +102,7 @@ def play(
     if place:
         step_fn = jax.vmap(env.step_cells, in_axes=(0, 0, 0, None))
     elif autoreset:
+
         def step_fn(k: Array, s: Any, a: Array, p: Any) -> Any:
             return env.step_batch(k, s, a, p, axis_name=axis_name)
     else:
@@ -146,6 +147,7 @@ def episode_rollout(
     k_reset, k_run = jax.random.split(key)
     obs, env_state = reset_batch(env, env_params, k_reset, num_envs)
     t = env.config.episode_slots if num_slots is None else num_slots
-    carry, _, _, outs = play(env, env_params, obs, env_state, slot_keys(k_run, t), act, carry, observe,
-                             autoreset=False, place=place)
+    carry, _, _, outs = play(
+        env, env_params, obs, env_state, slot_keys(k_run, t), act, carry, observe, autoreset=False, place=place
+    )
     return carry, outs

@@ -76,15 +76,9 @@ class BuildConfig:
         """Raise ConfigError naming the first invalid field."""
         sources = [s for s in (self.scenario, self.net, self.osm) if s]
         if len(sources) != 1:
-            raise ConfigError(
-                "exactly one of --scenario, --net, --osm must be given, got "
-                f"{len(sources)}"
-            )
+            raise ConfigError(f"exactly one of --scenario, --net, --osm must be given, got {len(sources)}")
         if self.scenario and self.scenario not in SCENARIO_PERIODS:
-            raise ConfigError(
-                f"scenario: unknown '{self.scenario}', expected one of "
-                f"{', '.join(SCENARIO_PERIODS)}"
-            )
+            raise ConfigError(f"scenario: unknown '{self.scenario}', expected one of {', '.join(SCENARIO_PERIODS)}")
         if self.routes and not self.net:
             raise ConfigError("routes: --routes needs --net")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
@@ -94,9 +88,7 @@ class BuildConfig:
         if self.duration_s < self.dt_s:
             raise ConfigError(f"duration_s: expected >= dt_s ({self.dt_s}), got {self.duration_s}")
         if self.duration_s % self.dt_s:
-            raise ConfigError(
-                f"duration_s: expected a multiple of dt_s ({self.dt_s}), got {self.duration_s}"
-            )
+            raise ConfigError(f"duration_s: expected a multiple of dt_s ({self.dt_s}), got {self.duration_s}")
         if self.warmup_s < 0 or self.warmup_s != int(self.warmup_s):
             raise ConfigError(f"warmup_s: expected a whole number >= 0, got {self.warmup_s}")
         if self.max_slots < 1:
@@ -104,17 +96,14 @@ class BuildConfig:
         if self.margin_m < 0:
             raise ConfigError(f"margin_m: expected >= 0, got {self.margin_m}")
         if self.insertion_period_s is not None and self.insertion_period_s <= 0:
-            raise ConfigError(
-                f"insertion_period_s: expected > 0, got {self.insertion_period_s}"
-            )
+            raise ConfigError(f"insertion_period_s: expected > 0, got {self.insertion_period_s}")
         if self.hotspots not in ("default", "none"):
             raise ConfigError(f"hotspots: expected 'default' or 'none', got '{self.hotspots}'")
         if self.grid_size < 2:
             raise ConfigError(f"grid_size: expected >= 2, got {self.grid_size}")
         if self.anti_gridlock not in ANTI_GRIDLOCK_CHOICES:
             raise ConfigError(
-                f"anti_gridlock: expected one of {', '.join(ANTI_GRIDLOCK_CHOICES)}, got "
-                f"'{self.anti_gridlock}'"
+                f"anti_gridlock: expected one of {', '.join(ANTI_GRIDLOCK_CHOICES)}, got '{self.anti_gridlock}'"
             )
         if self.target_vehicles is not None and not 0 < self.target_vehicles <= self.max_slots:
             raise ConfigError(
@@ -150,9 +139,7 @@ def _prepare_network(cfg: BuildConfig, workdir: Path) -> tuple[Path, dict[str, A
     info: dict[str, Any] = {}
     if cfg.scenario == "grid10":
         out = workdir / "grid.net.xml"
-        info["netgenerate"] = network.generate_grid(
-            out, cfg.grid_size, cfg.grid_spacing_m, cfg.grid_speed_mps
-        )
+        info["netgenerate"] = network.generate_grid(out, cfg.grid_size, cfg.grid_spacing_m, cfg.grid_speed_mps)
     elif cfg.scenario == "berlin":
         src = network.berlin_source()
         full = network.read_net(src)
@@ -204,13 +191,9 @@ def prepare_network(cfg: BuildConfig, workdir: Path) -> PreparedNetwork:
 def _drop_small_blocks(net: network.NetInfo, min_len: float) -> network.NetInfo:
     keep = np.flatnonzero(net.block_lane_length >= min_len)
     if keep.size == 0:
-        raise TraceError(
-            f"network {net.path} has no junction with >= {min_len:g} m of incident lanes"
-        )
+        raise TraceError(f"network {net.path} has no junction with >= {min_len:g} m of incident lanes")
     new = {int(k): i for i, k in enumerate(keep)}
-    lane_blocks = {
-        lane: tuple(new[k] for k in ks if k in new) for lane, ks in net.lane_blocks.items()
-    }
+    lane_blocks = {lane: tuple(new[k] for k in ks if k in new) for lane, ks in net.lane_blocks.items()}
     return replace(
         net,
         block_ids=[net.block_ids[k] for k in keep],
@@ -221,7 +204,9 @@ def _drop_small_blocks(net: network.NetInfo, min_len: float) -> network.NetInfo:
 
 
 def build(
-    cfg: BuildConfig, progress: bool = True, workdir: Path | None = None,
+    cfg: BuildConfig,
+    progress: bool = True,
+    workdir: Path | None = None,
     prepared: PreparedNetwork | None = None,
 ) -> TraceBank:
     """Build the trace bank described by ``cfg`` (``S = len(cfg.seeds)`` SUMO runs).
@@ -269,18 +254,33 @@ def _build(cfg: BuildConfig, work: Path, progress: bool, prepared: PreparedNetwo
             route_file = work / f"trips_s{seed}.rou.xml"
             demand_stats.append(
                 demand.generate_trips(
-                    net, work, route_file, plan, seed, cfg.period_s, cfg.warmup_s,
-                    cfg.duration_s, measures.randomtrips,
+                    net,
+                    work,
+                    route_file,
+                    plan,
+                    seed,
+                    cfg.period_s,
+                    cfg.warmup_s,
+                    cfg.duration_s,
+                    measures.randomtrips,
                 )
             )
         per_seed.append(
             simulate_seed(
-                net, route_file, seed, origin, area, T, cfg.dt_s, cfg.warmup_s,
-                cfg.max_slots, progress=progress, sumo_extra=measures.sumo,
+                net,
+                route_file,
+                seed,
+                origin,
+                area,
+                T,
+                cfg.dt_s,
+                cfg.warmup_s,
+                cfg.max_slots,
+                progress=progress,
+                sumo_extra=measures.sumo,
             )
         )
-    sumo_args = sumo_command(Path("NET"), Path("ROUTES"), 0, cfg.warmup_s + (T - 1) * cfg.dt_s + 1,
-                             measures.sumo)
+    sumo_args = sumo_command(Path("NET"), Path("ROUTES"), 0, cfg.warmup_s + (T - 1) * cfg.dt_s + 1, measures.sumo)
     meta: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
         "scenario": cfg.scenario or ("osm" if cfg.osm else "net"),
@@ -298,23 +298,29 @@ def _build(cfg: BuildConfig, work: Path, progress: bool, prepared: PreparedNetwo
         "min_block_length_m": float(cfg.min_block_length_m),
         "block_junction_ids": net.block_ids,
         "insertion": (
-            {"routes_file": Path(cfg.routes).name,
-             "routes_sha256": sha256_file(Path(cfg.routes))}
-            if cfg.routes else
-            {"tool": "randomTrips.py", "period_s": cfg.period_s,
-             "seed_rule": "randomTrips --seed 1000*seed + period; sumo --seed seed",
-             "trip_attributes": demand.TRIP_ATTRIBUTES, "per_seed": demand_stats,
-             **({"randomtrips_options": list(measures.randomtrips)} if measures.randomtrips else {}),
-             **({"target_vehicles": cfg.target_vehicles,
-                 "calibration": [list(pn) for pn in cfg.calibration]}
-                if cfg.target_vehicles is not None else {})}
+            {"routes_file": Path(cfg.routes).name, "routes_sha256": sha256_file(Path(cfg.routes))}
+            if cfg.routes
+            else {
+                "tool": "randomTrips.py",
+                "period_s": cfg.period_s,
+                "seed_rule": "randomTrips --seed 1000*seed + period; sumo --seed seed",
+                "trip_attributes": demand.TRIP_ATTRIBUTES,
+                "per_seed": demand_stats,
+                **({"randomtrips_options": list(measures.randomtrips)} if measures.randomtrips else {}),
+                **(
+                    {"target_vehicles": cfg.target_vehicles, "calibration": [list(pn) for pn in cfg.calibration]}
+                    if cfg.target_vehicles is not None
+                    else {}
+                ),
+            }
         ),
-        "anti_gridlock": {"setting": cfg.anti_gridlock, "enabled": cfg.gridlock_measures,
-                          "sumo_options": list(measures.sumo),
-                          "randomtrips_options": list(measures.randomtrips)},
-        "hotspots": demand.resolved_plan(
-            net, plan, origin, demand.period_bounds(plan, cfg.warmup_s, cfg.duration_s)
-        ),
+        "anti_gridlock": {
+            "setting": cfg.anti_gridlock,
+            "enabled": cfg.gridlock_measures,
+            "sumo_options": list(measures.sumo),
+            "randomtrips_options": list(measures.randomtrips),
+        },
+        "hotspots": demand.resolved_plan(net, plan, origin, demand.period_bounds(plan, cfg.warmup_s, cfg.duration_s)),
         "sumo_options": sumo_args[1:],
         "teleports_per_seed": [a.teleports for a in per_seed],
         "config": {k: v for k, v in asdict(cfg).items() if k not in ("command", "calibration")},

@@ -72,11 +72,11 @@ def initial_period(net: NetInfo, target: float) -> float:
     return max(float(f"{trip_s / target:.4g}"), 0.001)
 
 
-def pilot_vehicles(cfg: BuildConfig, period_s: float, prepared: PreparedNetwork, work: Path,
-                   progress: bool = False) -> float:
+def pilot_vehicles(
+    cfg: BuildConfig, period_s: float, prepared: PreparedNetwork, work: Path, progress: bool = False
+) -> float:
     """Mean vehicles in the area per frame of a build of ``cfg``'s first seed at ``period_s``."""
-    pilot_cfg = replace(cfg, seeds=cfg.seeds[:1], insertion_period_s=period_s, target_vehicles=None,
-                        calibration=())
+    pilot_cfg = replace(cfg, seeds=cfg.seeds[:1], insertion_period_s=period_s, target_vehicles=None, calibration=())
     bank = build(pilot_cfg, progress=progress, workdir=work, prepared=prepared)
     return (float(bank.present.sum()) + float(bank.overflow.sum())) / bank.num_frames
 
@@ -112,8 +112,11 @@ def next_period(tried: list[tuple[float, float]], target: float) -> float:
 
 
 def calibrate_period(
-    cfg: BuildConfig, target_vehicles: float, progress: bool = True,
-    tolerance: float = TOLERANCE, max_pilots: int = MAX_PILOTS,
+    cfg: BuildConfig,
+    target_vehicles: float,
+    progress: bool = True,
+    tolerance: float = TOLERANCE,
+    max_pilots: int = MAX_PILOTS,
 ) -> BuildConfig:
     """``cfg`` with ``insertion_period_s`` calibrated for ``target_vehicles`` in the area.
 
@@ -140,8 +143,11 @@ def calibrate_period(
             n = pilot_vehicles(cfg, p, prepared, tmp / "pilot", progress)
             tried.append((p, round(n, 2)))
             if progress:
-                print(f"calibrating --vehicles {target_vehicles:g}: period {p:g} s -> {n:.1f} "
-                      "vehicles in the area", file=sys.stderr, flush=True)
+                print(
+                    f"calibrating --vehicles {target_vehicles:g}: period {p:g} s -> {n:.1f} vehicles in the area",
+                    file=sys.stderr,
+                    flush=True,
+                )
             if abs(n / target_vehicles - 1.0) <= tolerance:
                 return replace(cfg, insertion_period_s=p, calibration=tuple(tried))
             p = next_period(tried, target_vehicles)

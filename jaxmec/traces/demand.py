@@ -94,8 +94,9 @@ def edge_weights(net: NetInfo, plan: HotspotPlan, period: int) -> np.ndarray:
     return w * net.edge_length
 
 
-def resolved_plan(net: NetInfo, plan: HotspotPlan, origin: np.ndarray, period_bounds: list[
-        tuple[float, float]]) -> dict[str, Any]:
+def resolved_plan(
+    net: NetInfo, plan: HotspotPlan, origin: np.ndarray, period_bounds: list[tuple[float, float]]
+) -> dict[str, Any]:
     """The plan as JSON-able metadata with centres/sigmas in metres (area coordinates)."""
     x0, y0, x1, y1 = net.bbox
     lo, span = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
@@ -110,22 +111,16 @@ def resolved_plan(net: NetInfo, plan: HotspotPlan, origin: np.ndarray, period_bo
     return out
 
 
-def period_bounds(plan: HotspotPlan, warmup_s: float, duration_s: float) -> list[
-        tuple[float, float]]:
+def period_bounds(plan: HotspotPlan, warmup_s: float, duration_s: float) -> list[tuple[float, float]]:
     """Simulation-time ``[begin, end)`` of each period; the warm-up belongs to period 0."""
     edges = [warmup_s + duration_s * p / plan.periods for p in range(plan.periods + 1)]
     edges[0] = 0.0
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-def _write_weights(
-    path_prefix: Path, net: NetInfo, w: np.ndarray, begin: float, end: float
-) -> None:
+def _write_weights(path_prefix: Path, net: NetInfo, w: np.ndarray, begin: float, end: float) -> None:
     lines = ["<edgedata>", f'    <interval id="w" begin="{begin:g}" end="{end:g}">']
-    lines += [
-        f'        <edge id="{e}" value="{v:.6g}"/>' for e, v in zip(net.edge_ids, w, strict=True)
-        if v > 0
-    ]
+    lines += [f'        <edge id="{e}" value="{v:.6g}"/>' for e, v in zip(net.edge_ids, w, strict=True) if v > 0]
     lines += ["    </interval>", "</edgedata>", ""]
     text = "\n".join(lines)
     for suffix in (".src.xml", ".dst.xml"):
@@ -162,18 +157,28 @@ def generate_trips(
         trip_file = trip_files[p]
         calls.append(
             [
-                "-n", str(net.path),
-                "-o", str(trip_file),
+                "-n",
+                str(net.path),
+                "-o",
+                str(trip_file),
                 # --validate routes through duarouter; give every call its own route file
                 # (the default, ./routes.rou.xml, would be shared by the concurrent calls)
-                "-r", str(trip_file.with_suffix(".rou.xml")),
-                "--weights-prefix", str(prefix),
-                "-b", f"{begin:g}",
-                "-e", f"{end:g}",
-                "-p", f"{insertion_period_s:g}",
-                "--seed", str(1000 * seed + p),
-                "--prefix", f"p{p}_",
-                "--trip-attributes", TRIP_ATTRIBUTES,
+                "-r",
+                str(trip_file.with_suffix(".rou.xml")),
+                "--weights-prefix",
+                str(prefix),
+                "-b",
+                f"{begin:g}",
+                "-e",
+                f"{end:g}",
+                "-p",
+                f"{insertion_period_s:g}",
+                "--seed",
+                str(1000 * seed + p),
+                "--prefix",
+                f"p{p}_",
+                "--trip-attributes",
+                TRIP_ATTRIBUTES,
                 "--validate",
                 *extra,
             ]

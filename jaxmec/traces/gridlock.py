@@ -31,10 +31,14 @@ from jaxmec.traces.network import NetInfo
 
 #: SUMO options of the measures that do not depend on the bank.
 SUMO_OPTIONS: tuple[str, ...] = (
-    "--device.rerouting.probability", "1",
-    "--device.rerouting.period", "120",
-    "--device.rerouting.adaptation-interval", "10",
-    "--device.rerouting.adaptation-steps", "18",
+    "--device.rerouting.probability",
+    "1",
+    "--device.rerouting.period",
+    "120",
+    "--device.rerouting.adaptation-interval",
+    "10",
+    "--device.rerouting.adaptation-steps",
+    "18",
 )
 #: randomTrips ``--min-distance`` as a fraction of the network's bounding-box diagonal.
 MIN_TRIP_DISTANCE_FRACTION: float = 0.15

@@ -60,7 +60,10 @@ def check_thresholds(stuck_speed_mps: float, stuck_time_s: float) -> None:
 
 
 def longest_stops(
-    vehicle_ids: np.ndarray, speeds: np.ndarray, present: np.ndarray, dt_s: float,
+    vehicle_ids: np.ndarray,
+    speeds: np.ndarray,
+    present: np.ndarray,
+    dt_s: float,
     stuck_speed_mps: float = STUCK_SPEED_MPS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Longest standstill (s) of every vehicle of one seed.
@@ -88,7 +91,9 @@ def longest_stops(
 
 
 def assess(
-    bank: TraceBank, stuck_speed_mps: float = STUCK_SPEED_MPS, stuck_time_s: float = STUCK_TIME_S,
+    bank: TraceBank,
+    stuck_speed_mps: float = STUCK_SPEED_MPS,
+    stuck_time_s: float = STUCK_TIME_S,
     lam: float = DEFAULT_LAMBDA,
 ) -> dict[str, Any]:
     """The health report of ``bank`` (a JSON-able dict; see the module docstring)."""
@@ -98,8 +103,7 @@ def assess(
     stuck = vehicles = 0
     longest = 0.0
     for s in range(S):
-        _, secs = longest_stops(bank.vehicle_ids[s], bank.speeds[s], present[s], bank.dt_s,
-                                stuck_speed_mps)
+        _, secs = longest_stops(bank.vehicle_ids[s], bank.speeds[s], present[s], bank.dt_s, stuck_speed_mps)
         vehicles += secs.size
         stuck += int((secs >= stuck_time_s).sum())
         longest = max(longest, float(secs.max()) if secs.size else 0.0)
@@ -126,7 +130,9 @@ def assess(
 
 
 def problems(
-    report: dict[str, Any], target_vehicles: float | None = None, gridlock_measures: bool = True,
+    report: dict[str, Any],
+    target_vehicles: float | None = None,
+    gridlock_measures: bool = True,
 ) -> list[str]:
     """What is wrong with a bank of this ``report`` (empty when healthy), one message each,
     with what to try (``gridlock_measures``: whether the bank was built with them).
@@ -185,6 +191,5 @@ def format_health(report: dict[str, Any]) -> list[str]:
         f"{report['stuck_time_s']:g} s): {report['stuck_vehicles']} of {report['vehicles']} "
         f"vehicles ({100 * report['stuck_share']:.1f}%), longest stop {report['longest_stop_s']:g} s"
         f";   frames with a short block (D_k > {report['lambda']:g} veh/m): "
-        f"{100 * report['short_frame_share']:.1f}%"
-        + (f";   SUMO teleports: {tele}" if tele is not None else ""),
+        f"{100 * report['short_frame_share']:.1f}%" + (f";   SUMO teleports: {tele}" if tele is not None else ""),
     ]

@@ -66,9 +66,7 @@ def save(bank: TraceBank, path: str | os.PathLike[str]) -> Path:
     """Validate ``bank`` and write it to ``path`` (compressed ``.npz``) atomically."""
     path = Path(path)
     validate(bank, source=str(path))
-    members: dict[str, np.ndarray] = {
-        name: np.ascontiguousarray(np.asarray(a)) for name, a in bank.arrays().items()
-    }
+    members: dict[str, np.ndarray] = {name: np.ascontiguousarray(np.asarray(a)) for name, a in bank.arrays().items()}
     members["dt_s"] = np.asarray(bank.dt_s, np.float64)
     members["meta_json"] = np.asarray(bank.meta_json)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -103,17 +101,14 @@ def load(path: str | os.PathLike[str]) -> TraceBank:
             names = set(z.files)
             missing = [n for n in (*ARRAY_SCHEMA, "meta_json") if n not in names]
             if missing:
-                raise TraceError(
-                    f"{p}: not a jaxmec trace bank: missing array(s) {', '.join(missing)}"
-                )
+                raise TraceError(f"{p}: not a jaxmec trace bank: missing array(s) {', '.join(missing)}")
             data = {n: z[n] for n in (*ARRAY_SCHEMA, "meta_json") if n in names}
             dt = float(z["dt_s"]) if "dt_s" in names else None
     except TraceError:
         raise
     except Exception as exc:  # noqa: BLE001 - zipfile/zlib/numpy raise many kinds on corrupt files
         raise TraceError(
-            f"{p}: not a readable .npz trace bank (corrupt or truncated?): "
-            f"{type(exc).__name__}: {exc}"
+            f"{p}: not a readable .npz trace bank (corrupt or truncated?): {type(exc).__name__}: {exc}"
         ) from exc
     meta_arr = data.pop("meta_json")
     if meta_arr.dtype.kind != "U" or meta_arr.shape != ():
@@ -136,8 +131,7 @@ def _parse_meta(meta_json: str, source: str) -> dict[str, Any]:
         raise TraceError(f"{source}: field 'meta_json': expected a JSON object")
     if "schema_version" not in meta:
         raise TraceError(
-            f"{source}: field 'meta_json': no 'schema_version'; this jaxmec supports "
-            f"schema version {SCHEMA_VERSION}"
+            f"{source}: field 'meta_json': no 'schema_version'; this jaxmec supports schema version {SCHEMA_VERSION}"
         )
     if meta["schema_version"] != SCHEMA_VERSION:
         raise TraceError(
@@ -157,21 +151,15 @@ def validate(bank: TraceBank, source: str = "<trace bank>") -> None:
         if not isinstance(arr, np.ndarray):
             arr = np.asarray(arr)
         if arr.dtype != np.dtype(dtype):
-            raise TraceError(
-                f"{source}: field '{name}': expected dtype {dtype}, found {arr.dtype}"
-            )
+            raise TraceError(f"{source}: field '{name}': expected dtype {dtype}, found {arr.dtype}")
         if arr.ndim != len(dims):
             raise TraceError(
-                f"{source}: field '{name}': expected {len(dims)} dims {list(dims)}, "
-                f"found shape {arr.shape}"
+                f"{source}: field '{name}': expected {len(dims)} dims {list(dims)}, found shape {arr.shape}"
             )
         for sym, n in zip(dims, arr.shape, strict=True):
             if isinstance(sym, int):
                 if n != sym:
-                    raise TraceError(
-                        f"{source}: field '{name}': expected shape {list(dims)}, "
-                        f"found {arr.shape}"
-                    )
+                    raise TraceError(f"{source}: field '{name}': expected shape {list(dims)}, found {arr.shape}")
             elif sizes.setdefault(sym, n) != n:
                 raise TraceError(
                     f"{source}: field '{name}': size of {sym} is {n} but field "
@@ -209,6 +197,5 @@ def validate(bank: TraceBank, source: str = "<trace bank>") -> None:
     ids = np.asarray(bank.vehicle_ids)
     if ((ids >= 0) != present).any():
         raise TraceError(
-            f"{source}: field 'vehicle_ids': expected >= 0 exactly where 'present' is true "
-            "(-1 in empty slots)"
+            f"{source}: field 'vehicle_ids': expected >= 0 exactly where 'present' is true (-1 in empty slots)"
         )

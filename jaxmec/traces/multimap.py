@@ -31,8 +31,13 @@ from jaxmec.traces.scenarios import SEED_AXIS_FIELDS, held_out_seeds, load_scena
 from jaxmec.traces.schema import ARRAY_SCHEMA, SCHEMA_VERSION, TraceBank
 
 #: Padding value of each seed-axis field (the slot / block axis beyond a map's own ``M`` / ``K``).
-PAD_VALUES: dict[str, object] = {"positions": 0.0, "present": False, "speeds": 0.0, "vehicle_ids": -1,
-                                 "block_density": 0.0}
+PAD_VALUES: dict[str, object] = {
+    "positions": 0.0,
+    "present": False,
+    "speeds": 0.0,
+    "vehicle_ids": -1,
+    "block_density": 0.0,
+}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -114,22 +119,40 @@ def combine_banks(banks: Sequence[TraceBank], names: Sequence[str]) -> MapSet:
     area = np.stack([np.asarray(b.area, np.float32) for b in banks])
     bs = np.stack([np.asarray(b.bs_position, np.float32) for b in banks])
     meta = {
-        "schema_version": SCHEMA_VERSION, "scenario": ",".join(names), "maps": list(names),
-        "frames": t, "frames_per_map": [b.num_frames for b in banks], "slots_per_map": [b.num_slots for b in banks],
-        "blocks_per_map": [b.num_blocks for b in banks], "seeds_per_map": counts.tolist(),
+        "schema_version": SCHEMA_VERSION,
+        "scenario": ",".join(names),
+        "maps": list(names),
+        "frames": t,
+        "frames_per_map": [b.num_frames for b in banks],
+        "slots_per_map": [b.num_slots for b in banks],
+        "blocks_per_map": [b.num_blocks for b in banks],
+        "seeds_per_map": counts.tolist(),
         "note": "combined by jaxmec.traces.multimap: M and K padded, frames truncated to the shortest map; "
-                "area, bs_position, block_* and road_segments are map 0's (see MapSet)",
+        "area, bs_position, block_* and road_segments are map 0's (see MapSet)",
     }
     bank = TraceBank(
         **{f: np.concatenate(v, axis=0) for f, v in fields.items()},
-        block_centres=centres[0], block_lane_length=lanes[0], area=area[0], bs_position=bs[0],
-        road_segments=np.asarray(banks[0].road_segments, np.float32), dt_s=float(banks[0].dt_s),
+        block_centres=centres[0],
+        block_lane_length=lanes[0],
+        area=area[0],
+        bs_position=bs[0],
+        road_segments=np.asarray(banks[0].road_segments, np.float32),
+        dt_s=float(banks[0].dt_s),
         meta_json=json.dumps(meta, sort_keys=True),
     )
     return MapSet(
-        bank=bank, names=names, banks=banks, seed_map=np.repeat(np.arange(len(banks), dtype=np.int32), counts),
-        seed_start=starts, seed_count=counts, area=area, bs_position=bs, block_centres=centres,
-        block_lane_length=lanes, block_mask=mask, num_slots=np.array([b.num_slots for b in banks], np.int32),
+        bank=bank,
+        names=names,
+        banks=banks,
+        seed_map=np.repeat(np.arange(len(banks), dtype=np.int32), counts),
+        seed_start=starts,
+        seed_count=counts,
+        area=area,
+        bs_position=bs,
+        block_centres=centres,
+        block_lane_length=lanes,
+        block_mask=mask,
+        num_slots=np.array([b.num_slots for b in banks], np.int32),
     )
 
 

@@ -157,9 +157,7 @@ def _net_info(
         for j in (frm, to):
             length_by_junction[j] = length_by_junction.get(j, 0.0) + length
     block_ids = [
-        j
-        for j, (_, _, jtype, _) in junctions.items()
-        if jtype != "internal" and length_by_junction.get(j, 0.0) > 0.0
+        j for j, (_, _, jtype, _) in junctions.items() if jtype != "internal" and length_by_junction.get(j, 0.0) > 0.0
     ]
     index = {j: k for k, j in enumerate(block_ids)}
     lane_blocks: dict[str, tuple[int, ...]] = {}
@@ -189,9 +187,7 @@ def _net_info(
         edge_len[eid] = max(edge_len.get(eid, 0.0), length)
     edge_length = np.asarray([max(edge_len[e], 0.1) for e in edge_ids])
     segments = np.concatenate(segs) if segs else np.zeros((0, 2, 2))
-    pts = np.concatenate(
-        [segments.reshape(-1, 2), np.asarray([junctions[j][:2] for j in block_ids]).reshape(-1, 2)]
-    )
+    pts = np.concatenate([segments.reshape(-1, 2), np.asarray([junctions[j][:2] for j in block_ids]).reshape(-1, 2)])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     return NetInfo(
         path=path,
@@ -219,7 +215,10 @@ def _net_info(
 
 
 def generate_grid(
-    out: Path, junctions: int = 10, spacing_m: float = 100.0, speed_mps: float = 16.67,
+    out: Path,
+    junctions: int = 10,
+    spacing_m: float = 100.0,
+    speed_mps: float = 16.67,
     lanes: int = 1,
 ) -> list[str]:
     """``netgenerate --grid``: ``junctions x junctions`` nodes ``spacing_m`` apart.
@@ -232,14 +231,22 @@ def generate_grid(
     """
     args = [
         "--grid",
-        "--grid.number", str(junctions),
-        "--grid.length", f"{spacing_m:g}",
-        "--default.speed", f"{speed_mps:g}",
-        "--default.lanenumber", str(lanes),
-        "--no-turnarounds", "true",
-        "--default-junction-type", "traffic_light",
-        "--tls.default-type", "actuated",
-        "--seed", "0",
+        "--grid.number",
+        str(junctions),
+        "--grid.length",
+        f"{spacing_m:g}",
+        "--default.speed",
+        f"{speed_mps:g}",
+        "--default.lanenumber",
+        str(lanes),
+        "--no-turnarounds",
+        "true",
+        "--default-junction-type",
+        "traffic_light",
+        "--tls.default-type",
+        "actuated",
+        "--seed",
+        "0",
     ]
     run_tool("netgenerate", [*args, "--output-file", str(out)])
     return args
@@ -253,9 +260,7 @@ def berlin_source() -> Path:
     return path
 
 
-def busiest_window(
-    net: NetInfo, size_m: float = 1500.0, step_m: float = 50.0
-) -> tuple[float, float, float, float]:
+def busiest_window(net: NetInfo, size_m: float = 1500.0, step_m: float = 50.0) -> tuple[float, float, float, float]:
     """The ``size_m`` square (network coords) holding the most passenger lane-km.
 
     Candidate lower-left corners lie on a ``step_m`` grid over the network's bbox; a
@@ -277,9 +282,7 @@ def busiest_window(
     return (round(bx, 2), round(by, 2), round(bx + size_m, 2), round(by + size_m, 2))
 
 
-def crop_net(
-    net: NetInfo, out: Path, window: tuple[float, float, float, float]
-) -> list[str]:
+def crop_net(net: NetInfo, out: Path, window: tuple[float, float, float, float]) -> list[str]:
     """Cut ``window`` (network coords) out of ``net`` with netconvert, passenger roads only.
 
     An edge is kept when all of its passenger lanes' shape points lie inside the
@@ -289,23 +292,28 @@ def crop_net(
     """
     x0, y0, x1, y1 = window
     keep = [
-        e for e in net.edge_ids
-        if net.edge_bounds[e][0] >= x0 and net.edge_bounds[e][1] >= y0
-        and net.edge_bounds[e][2] <= x1 and net.edge_bounds[e][3] <= y1
+        e
+        for e in net.edge_ids
+        if net.edge_bounds[e][0] >= x0
+        and net.edge_bounds[e][1] >= y0
+        and net.edge_bounds[e][2] <= x1
+        and net.edge_bounds[e][3] <= y1
     ]
     if not keep:
         raise TraceError(f"no passenger edge of {net.path} lies inside the window {window}")
     edge_file = Path(out).with_suffix(".keep.txt")
     edge_file.write_text("\n".join(keep) + "\n")
     args = [
-        "--remove-edges.isolated", "true",
-        "--keep-edges.components", "1",
-        "--no-warnings", "true",
+        "--remove-edges.isolated",
+        "true",
+        "--keep-edges.components",
+        "1",
+        "--no-warnings",
+        "true",
     ]
     run_tool(
         "netconvert",
-        ["--sumo-net-file", str(net.path), "--keep-edges.input-file", str(edge_file), *args,
-         "--output-file", str(out)],
+        ["--sumo-net-file", str(net.path), "--keep-edges.input-file", str(edge_file), *args, "--output-file", str(out)],
     )
     return [f"--keep-edges: {len(keep)} passenger edges inside the window", *args]
 
@@ -335,17 +343,28 @@ def check_osm(src: Path) -> None:
 #: netconvert options of every OSM import (passenger roads, guessed signals/roundabouts/ramps,
 #: joined junctions, largest connected component).
 OSM_IMPORT_OPTIONS: tuple[str, ...] = (
-    "--geometry.remove", "true",
-    "--roundabouts.guess", "true",
-    "--ramps.guess", "true",
-    "--junctions.join", "true",
-    "--tls.guess-signals", "true",
-    "--tls.discard-simple", "true",
-    "--tls.join", "true",
-    "--keep-edges.by-vclass", VCLASS,
-    "--remove-edges.isolated", "true",
-    "--keep-edges.components", "1",
-    "--no-warnings", "true",
+    "--geometry.remove",
+    "true",
+    "--roundabouts.guess",
+    "true",
+    "--ramps.guess",
+    "true",
+    "--junctions.join",
+    "true",
+    "--tls.guess-signals",
+    "true",
+    "--tls.discard-simple",
+    "true",
+    "--tls.join",
+    "true",
+    "--keep-edges.by-vclass",
+    VCLASS,
+    "--remove-edges.isolated",
+    "true",
+    "--keep-edges.components",
+    "1",
+    "--no-warnings",
+    "true",
 )
 
 

@@ -74,9 +74,7 @@ class SlotAllocator:
         return self.slot_of, dropped
 
 
-def sumo_command(
-    net_file: Path, route_file: Path, seed: int, end_s: float, extra: tuple[str, ...] = ()
-) -> list[str]:
+def sumo_command(net_file: Path, route_file: Path, seed: int, end_s: float, extra: tuple[str, ...] = ()) -> list[str]:
     """The SUMO command line used for one seed (1 s steps, fixed ``--seed``).
 
     ``extra`` options (``--option value`` pairs, the gridlock measures of
@@ -85,18 +83,30 @@ def sumo_command(
     """
     cmd = [
         str(sumo_binary("sumo")),
-        "--net-file", str(net_file),
-        "--route-files", str(route_file),
-        "--begin", "0",
-        "--end", f"{end_s:g}",
-        "--step-length", "1",
-        "--seed", str(seed),
-        "--time-to-teleport", "300",
-        "--ignore-route-errors", "true",
-        "--no-step-log", "true",
-        "--no-warnings", "true",
-        "--duration-log.disable", "true",
-        "--xml-validation", "never",
+        "--net-file",
+        str(net_file),
+        "--route-files",
+        str(route_file),
+        "--begin",
+        "0",
+        "--end",
+        f"{end_s:g}",
+        "--step-length",
+        "1",
+        "--seed",
+        str(seed),
+        "--time-to-teleport",
+        "300",
+        "--ignore-route-errors",
+        "true",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--duration-log.disable",
+        "true",
+        "--xml-validation",
+        "never",
     ]
     for opt, value in zip(extra[::2], extra[1::2], strict=True):
         if opt in cmd:
@@ -142,8 +152,7 @@ def simulate_seed(
     except Exception as exc:  # libsumo raises TraCIException / FatalTraCIError
         raise SumoError(f"libsumo could not start SUMO: {exc}\n  command: {' '.join(cmd)}") from exc
     try:
-        bar = tqdm(total=int(end_s), desc=f"SUMO seed {seed}", unit="s", disable=not progress,
-                   leave=False)
+        bar = tqdm(total=int(end_s), desc=f"SUMO seed {seed}", unit="s", disable=not progress, leave=False)
         now = 0.0
         for t in range(T):
             target = warmup_s + t * dt_s
@@ -171,12 +180,10 @@ def simulate_seed(
     except SumoError:
         raise
     except Exception as exc:
-        raise SumoError(f"SUMO failed during the run of seed {seed}: {exc}\n"
-                        f"  command: {' '.join(cmd)}") from exc
+        raise SumoError(f"SUMO failed during the run of seed {seed}: {exc}\n  command: {' '.join(cmd)}") from exc
     finally:
         libsumo.close()
     np.clip(positions, 0.0, area.astype(np.float32), out=positions)
     positions[~present] = 0.0
     density = (counts / net.block_lane_length[None, :]).astype(np.float32)
-    return SeedArrays(positions, present, speeds, vehicle_ids, density, alloc.overflow, running,
-                      teleports)
+    return SeedArrays(positions, present, speeds, vehicle_ids, density, alloc.overflow, running, teleports)

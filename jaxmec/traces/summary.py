@@ -31,22 +31,33 @@ def summarize(bank: TraceBank, lam: float = DEFAULT_LAMBDA) -> dict[str, Any]:
     quarters = [short[:, q * T // 4 : (q + 1) * T // 4] for q in range(4)] if T >= 4 else [short]
     return {
         "area_m": [float(v) for v in np.asarray(bank.area)],
-        "S": bank.num_seeds, "T": bank.num_frames, "M": bank.num_slots, "K": bank.num_blocks,
+        "S": bank.num_seeds,
+        "T": bank.num_frames,
+        "M": bank.num_slots,
+        "K": bank.num_blocks,
         "E": int(np.asarray(bank.road_segments).shape[0]),
         "dt_s": bank.dt_s,
-        "present_min": int(n.min()), "present_mean": float(n.mean()), "present_max": int(n.max()),
+        "present_min": int(n.min()),
+        "present_mean": float(n.mean()),
+        "present_max": int(n.max()),
         "overflow": [int(v) for v in np.asarray(bank.overflow)],
-        "density_mean": float(dens.mean()), "density_max": float(dens.max()),
+        "density_mean": float(dens.mean()),
+        "density_max": float(dens.max()),
         "lambda": lam,
-        "short_min": int(short.min()), "short_mean": float(short.mean()),
-        "short_max": int(short.max()), "short_share": float((short >= 1).mean()),
+        "short_min": int(short.min()),
+        "short_mean": float(short.mean()),
+        "short_max": int(short.max()),
+        "short_share": float((short >= 1).mean()),
         "short_mean_by_quarter": [float(q.mean()) for q in quarters],
     }
 
 
 def format_info(
-    bank: TraceBank, name: str, lam: float = DEFAULT_LAMBDA,
-    stuck_speed_mps: float = STUCK_SPEED_MPS, stuck_time_s: float = STUCK_TIME_S,
+    bank: TraceBank,
+    name: str,
+    lam: float = DEFAULT_LAMBDA,
+    stuck_speed_mps: float = STUCK_SPEED_MPS,
+    stuck_time_s: float = STUCK_TIME_S,
 ) -> str:
     """The text printed by ``jaxmec traces info``: sizes, vehicles, short blocks, the demand
     and the health report (:mod:`jaxmec.traces.health`, with warnings above its limits)."""
@@ -72,13 +83,15 @@ def format_info(
     ]
     ins = meta.get("insertion", {})
     if "period_s" in ins:
-        lines.append(f"  insertion: randomTrips, one trip every {ins['period_s']:g} s"
-                     + _calibration_text(ins))
+        lines.append(f"  insertion: randomTrips, one trip every {ins['period_s']:g} s" + _calibration_text(ins))
     gl = meta.get("anti_gridlock") or {}
     lines.append(
         "  gridlock measures: "
-        + (("on: " + " ".join(gl.get("sumo_options", []) + gl.get("randomtrips_options", [])))
-           if gl.get("enabled") else "off")
+        + (
+            ("on: " + " ".join(gl.get("sumo_options", []) + gl.get("randomtrips_options", [])))
+            if gl.get("enabled")
+            else "off"
+        )
     )
     report = health.assess(bank, stuck_speed_mps, stuck_time_s, lam)
     lines += health.format_health(report)
@@ -95,8 +108,7 @@ def format_info(
         for h in plan["hotspots"]:
             lines.append(
                 f"    {h['name']:<6} centre ({h['centre_m'][0]:.0f}, {h['centre_m'][1]:.0f}) m  "
-                f"sigma {h['sigma_m']:.0f} m  strength per period "
-                + " ".join(f"{v:g}" for v in h["strength"])
+                f"sigma {h['sigma_m']:.0f} m  strength per period " + " ".join(f"{v:g}" for v in h["strength"])
             )
     else:
         lines.append("  hotspot plan: none (uniform or user-given demand)")
@@ -107,8 +119,10 @@ def _calibration_text(ins: dict[str, Any]) -> str:
     """``', calibrated for --vehicles N in K pilot runs'`` when the bank was calibrated."""
     if ins.get("target_vehicles") is None:
         return ""
-    return (f", calibrated for --vehicles {ins['target_vehicles']:g} in "
-            f"{len(ins.get('calibration', []))} pilot runs of the first seed")
+    return (
+        f", calibrated for --vehicles {ins['target_vehicles']:g} in "
+        f"{len(ins.get('calibration', []))} pilot runs of the first seed"
+    )
 
 
 def plot_bank(bank: TraceBank, out: Path, title: str | None = None, cell_m: float = 25.0) -> Path:
@@ -121,25 +135,33 @@ def plot_bank(bank: TraceBank, out: Path, title: str | None = None, cell_m: floa
     area = np.asarray(bank.area, np.float64)
     nx, ny = max(int(np.ceil(area[0] / cell_m)), 1), max(int(np.ceil(area[1] / cell_m)), 1)
     pos = np.asarray(bank.positions)[np.asarray(bank.present)]
-    hist, _, _ = np.histogram2d(
-        pos[:, 0], pos[:, 1], bins=[nx, ny], range=[[0, nx * cell_m], [0, ny * cell_m]]
-    )
+    hist, _, _ = np.histogram2d(pos[:, 0], pos[:, 1], bins=[nx, ny], range=[[0, nx * cell_m], [0, ny * cell_m]])
     hist /= bank.num_seeds * bank.num_frames
     fig, ax = plt.subplots(figsize=(7.5, 7.5 * area[1] / area[0] * 0.9 + 0.8), dpi=120)
     im = ax.imshow(
-        np.ma.masked_equal(hist.T, 0.0), origin="lower", extent=(0, nx * cell_m, 0, ny * cell_m),
-        cmap="inferno_r", interpolation="nearest", alpha=0.9,
+        np.ma.masked_equal(hist.T, 0.0),
+        origin="lower",
+        extent=(0, nx * cell_m, 0, ny * cell_m),
+        cmap="inferno_r",
+        interpolation="nearest",
+        alpha=0.9,
     )
-    ax.add_collection(
-        LineCollection(np.asarray(bank.road_segments), colors="0.55", linewidths=0.6, zorder=2)
-    )
+    ax.add_collection(LineCollection(np.asarray(bank.road_segments), colors="0.55", linewidths=0.6, zorder=2))
     bs = np.asarray(bank.bs_position)
-    ax.plot(bs[0], bs[1], marker="^", color="tab:blue", markersize=12, markeredgecolor="k",
-            zorder=4, label="BS", linestyle="none")
+    ax.plot(
+        bs[0],
+        bs[1],
+        marker="^",
+        color="tab:blue",
+        markersize=12,
+        markeredgecolor="k",
+        zorder=4,
+        label="BS",
+        linestyle="none",
+    )
     plan = bank.meta.get("hotspots") or {}
     for h in plan.get("hotspots", []):
-        ax.annotate(h["name"], h["centre_m"], color="tab:green", fontsize=9, ha="center",
-                    zorder=5)
+        ax.annotate(h["name"], h["centre_m"], color="tab:green", fontsize=9, ha="center", zorder=5)
     ax.set_xlim(0, area[0])
     ax.set_ylim(0, area[1])
     ax.set_aspect("equal")
@@ -147,7 +169,8 @@ def plot_bank(bank: TraceBank, out: Path, title: str | None = None, cell_m: floa
     ax.set_ylabel("y (m)")
     s = summarize(bank)
     ax.set_title(
-        title or f"{bank.meta.get('scenario')}: S={s['S']}, T={s['T']} x {bank.dt_s:g} s, "
+        title
+        or f"{bank.meta.get('scenario')}: S={s['S']}, T={s['T']} x {bank.dt_s:g} s, "
         f"mean {s['present_mean']:.0f} vehicles"
     )
     ax.legend(loc="upper right")

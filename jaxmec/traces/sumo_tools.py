@@ -81,16 +81,13 @@ def run_tool(name: str, args: list[str], cwd: Path | None = None) -> str:
     else:
         cmd = [str(sumo_binary(name)), *args]
     try:
-        proc = subprocess.run(
-            cmd, cwd=cwd, env=tool_env(), capture_output=True, text=True, check=False
-        )
+        proc = subprocess.run(cmd, cwd=cwd, env=tool_env(), capture_output=True, text=True, check=False)
     except OSError as exc:
         raise SumoError(f"{name}: cannot run {' '.join(cmd)}: {exc}") from exc
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout or "").strip()[-STDERR_TAIL_CHARS:]
         raise SumoError(
-            f"{name} failed with exit status {proc.returncode}\n"
-            f"  command: {' '.join(cmd)}\n  stderr (tail):\n{tail}"
+            f"{name} failed with exit status {proc.returncode}\n  command: {' '.join(cmd)}\n  stderr (tail):\n{tail}"
         )
     return proc.stdout
 

@@ -35,9 +35,16 @@ from jaxmec.experiment.stats import mean_ci, welch
 VERDICTS = ("holds", "not significant", "fails", "not assessable")
 ORDER = ("magcdrl", "ac", "qlearning")
 LABELS = {
-    "magcdrl": "M-AGCDRL", "ac": "AC", "qlearning": "Q-learning", "om-qlearning": "OM Q-learning",
-    "random": "random", "static": "static", "greedy": "greedy", "lookahead": "lookahead planner",
-    "oracle": "oracle", "bs_only": "BS only",
+    "magcdrl": "M-AGCDRL",
+    "ac": "AC",
+    "qlearning": "Q-learning",
+    "om-qlearning": "OM Q-learning",
+    "random": "random",
+    "static": "static",
+    "greedy": "greedy",
+    "lookahead": "lookahead planner",
+    "oracle": "oracle",
+    "bs_only": "BS only",
 }
 
 
@@ -48,19 +55,25 @@ def label(method: str) -> str:
     return LABELS.get(method, method)
 
 
-def eval_values(evals: list[dict], map_: str, method: str, n: int, metric: str = "mean_mos",
-                reward: str = "mos") -> np.ndarray:
+def eval_values(
+    evals: list[dict], map_: str, method: str, n: int, metric: str = "mean_mos", reward: str = "mos"
+) -> np.ndarray:
     """Per-replicate values of ``metric`` for ``method`` in the ``(map, N, reward)`` cell."""
-    vals = [r[metric] for r in evals
-            if r["map"] == map_ and r["method"] == method and r["num_uavs"] == n and r["reward"] == reward]
+    vals = [
+        r[metric]
+        for r in evals
+        if r["map"] == map_ and r["method"] == method and r["num_uavs"] == n and r["reward"] == reward
+    ]
     return np.asarray(vals, np.float64)
 
 
-def final_returns(curves: list[dict], map_: str, algo: str, n: int, reward: str = "mos",
-                  tail: float = 0.1) -> np.ndarray:
+def final_returns(
+    curves: list[dict], map_: str, algo: str, n: int, reward: str = "mos", tail: float = 0.1
+) -> np.ndarray:
     """Per seed: mean training return over the last ``tail`` share of the episode bins."""
-    rows = [r for r in curves if r["map"] == map_ and r["algo"] == algo and r["num_uavs"] == n
-            and r["reward"] == reward]
+    rows = [
+        r for r in curves if r["map"] == map_ and r["algo"] == algo and r["num_uavs"] == n and r["reward"] == reward
+    ]
     out = []
     for seed in sorted({r["seed"] for r in rows}):
         srows = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["episode"])
@@ -96,8 +109,10 @@ def order_claim(values: dict[str, np.ndarray], order: tuple[str, ...], what: str
         verdict = "holds"
     else:  # some step within noise (whichever way its mean points)
         verdict = "not significant"
-    diffs = "; ".join(f"{label(a)} − {label(b)} = {_fmt_diff(d, digits)}"
-                      for (a, b), d in zip(zip(order, order[1:], strict=False), steps, strict=True))
+    diffs = "; ".join(
+        f"{label(a)} − {label(b)} = {_fmt_diff(d, digits)}"
+        for (a, b), d in zip(zip(order, order[1:], strict=False), steps, strict=True)
+    )
     return {"verdict": verdict, "evidence": f"{what}: {', '.join(parts)} ({diffs})"}
 
 
@@ -113,8 +128,7 @@ def trend_claims(evals: list[dict], map_: str, method: str, counts: list[int]) -
     mos_txt = ", ".join(f"N={n}: {fmt(mean_ci(mos[n]))}" for n in ns)
     rise = welch(off[ns[-1]], off[ns[0]])
     if len(ns) < 3:
-        sat = {"verdict": "not assessable",
-               "evidence": f"offloading rate {off_txt}; saturation needs >= 3 UAV counts"}
+        sat = {"verdict": "not assessable", "evidence": f"offloading rate {off_txt}; saturation needs >= 3 UAV counts"}
     else:
         m = {n: float(off[n].mean()) for n in ns}
         first = (m[ns[1]] - m[ns[0]]) / (ns[1] - ns[0])
@@ -127,12 +141,19 @@ def trend_claims(evals: list[dict], map_: str, method: str, counts: list[int]) -
             verdict = "fails"
         else:
             verdict = "not significant"
-        sat = {"verdict": verdict,
-               "evidence": (f"offloading rate {off_txt}; N={ns[-1]} − N={ns[0]} = {_fmt_diff(rise)}; gain per "
-                            f"added UAV {first:+.4f} (N {ns[0]}→{ns[1]}) vs {last:+.4f} (N {ns[-2]}→{ns[-1]})")}
+        sat = {
+            "verdict": verdict,
+            "evidence": (
+                f"offloading rate {off_txt}; N={ns[-1]} − N={ns[0]} = {_fmt_diff(rise)}; gain per "
+                f"added UAV {first:+.4f} (N {ns[0]}→{ns[1]}) vs {last:+.4f} (N {ns[-2]}→{ns[-1]})"
+            ),
+        }
     up = welch(mos[ns[-1]], mos[ns[0]])
-    drops = [(a, b) for a, b in zip(ns, ns[1:], strict=False)
-             if (d := welch(mos[b], mos[a]))["diff"] < 0 and d["significant"]]
+    drops = [
+        (a, b)
+        for a, b in zip(ns, ns[1:], strict=False)
+        if (d := welch(mos[b], mos[a]))["diff"] < 0 and d["significant"]
+    ]
     if up["diff"] > 0 and up["significant"] and not drops:
         verdict = "holds"
     elif drops or (up["diff"] < 0 and up["significant"]):
@@ -140,8 +161,10 @@ def trend_claims(evals: list[dict], map_: str, method: str, counts: list[int]) -
     else:
         verdict = "not significant"
     drop_txt = f"; significant drops: {', '.join(f'N {a}→{b}' for a, b in drops)}" if drops else ""
-    rises_claim = {"verdict": verdict,
-                   "evidence": f"mean MOS {mos_txt}; N={ns[-1]} − N={ns[0]} = {_fmt_diff(up)}{drop_txt}"}
+    rises_claim = {
+        "verdict": verdict,
+        "evidence": f"mean MOS {mos_txt}; N={ns[-1]} − N={ns[0]} = {_fmt_diff(up)}{drop_txt}",
+    }
     return sat, rises_claim
 
 
@@ -156,14 +179,24 @@ def reward_mode_answer(evals: list[dict], map_: str, n: int) -> dict[str, Any]:
         verdict = "no significant difference"
     else:
         verdict = "mos learns better" if d["diff"] > 0 else "paper learns better"
-    return {"verdict": verdict,
-            "evidence": (f"evaluated mean MOS: reward mos {fmt(mean_ci(a))}, reward paper {fmt(mean_ci(b))}; "
-                         f"mos − paper = {_fmt_diff(d)}")}
+    return {
+        "verdict": verdict,
+        "evidence": (
+            f"evaluated mean MOS: reward mos {fmt(mean_ci(a))}, reward paper {fmt(mean_ci(b))}; "
+            f"mos − paper = {_fmt_diff(d)}"
+        ),
+    }
 
 
-def all_claims(curves: list[dict], evals: list[dict], maps: list[str], curve_uavs: int,
-               counts: list[int], order: tuple[str, ...] = ORDER,
-               reward_maps: list[str] | None = None) -> list[dict[str, Any]]:
+def all_claims(
+    curves: list[dict],
+    evals: list[dict],
+    maps: list[str],
+    curve_uavs: int,
+    counts: list[int],
+    order: tuple[str, ...] = ORDER,
+    reward_maps: list[str] | None = None,
+) -> list[dict[str, Any]]:
     """Every claim for every map: rows ``{id, map, claim, verdict, evidence}`` (``reward-mode`` only on
     ``reward_maps``, every map when None)."""
     out: list[dict[str, Any]] = []
@@ -176,12 +209,23 @@ def all_claims(curves: list[dict], evals: list[dict], maps: list[str], curve_uav
         c = order_claim({m: v for m, v in mos.items() if v.size}, order, "evaluated mean MOS")
         out.append({"id": "order-mos", "map": map_, "claim": f"{names} in mean MOS (N = {curve_uavs})", **c})
         sat, rises = trend_claims(evals, map_, "magcdrl", counts)
-        out.append({"id": "offloading-saturates", "map": map_,
-                    "claim": "offloading rises, then saturates, as N grows (M-AGCDRL)", **sat})
+        out.append(
+            {
+                "id": "offloading-saturates",
+                "map": map_,
+                "claim": "offloading rises, then saturates, as N grows (M-AGCDRL)",
+                **sat,
+            }
+        )
         out.append({"id": "mos-rises", "map": map_, "claim": "mean MOS rises with N (M-AGCDRL)", **rises})
         if reward_maps is not None and map_ not in reward_maps:
             continue
-        out.append({"id": "reward-mode", "map": map_,
-                    "claim": f"training reward: mos vs paper (M-AGCDRL, N = {curve_uavs})",
-                    **reward_mode_answer(evals, map_, curve_uavs)})
+        out.append(
+            {
+                "id": "reward-mode",
+                "map": map_,
+                "claim": f"training reward: mos vs paper (M-AGCDRL, N = {curve_uavs})",
+                **reward_mode_answer(evals, map_, curve_uavs),
+            }
+        )
     return out

@@ -40,8 +40,18 @@ from jaxmec.experiment.rundir import read_metrics
 
 CURVE_FIELDS = ("map", "algo", "num_uavs", "reward", "seed", "bin", "episode", "episode_return", "mean_mos")
 EVAL_FIELDS = (
-    "map", "algo", "num_uavs", "reward", "policy", "method", "replicate",
-    "mean_mos", "offloading_rate", "uavs_offloading", "outage_share", "episode_return",
+    "map",
+    "algo",
+    "num_uavs",
+    "reward",
+    "policy",
+    "method",
+    "replicate",
+    "mean_mos",
+    "offloading_rate",
+    "uavs_offloading",
+    "outage_share",
+    "episode_return",
 )
 _INT_FIELDS = {"num_uavs", "seed", "bin", "replicate"}
 _STR_FIELDS = {"map", "algo", "reward", "policy", "method"}
@@ -68,11 +78,19 @@ def curve_rows(job: Job, metrics: list[dict[str, Any]], episode_slots: int, bins
             sel = idx == b
             if not sel.any():
                 continue
-            out.append({
-                "map": _map_name(job.map), "algo": job.algo, "num_uavs": job.num_uavs, "reward": job.reward,
-                "seed": seed, "bin": b, "episode": float(ep[sel].max()),
-                "episode_return": _nanmean(ret[sel]), "mean_mos": _nanmean(mos[sel]),
-            })
+            out.append(
+                {
+                    "map": _map_name(job.map),
+                    "algo": job.algo,
+                    "num_uavs": job.num_uavs,
+                    "reward": job.reward,
+                    "seed": seed,
+                    "bin": b,
+                    "episode": float(ep[sel].max()),
+                    "episode_return": _nanmean(ret[sel]),
+                    "mean_mos": _nanmean(mos[sel]),
+                }
+            )
     return out
 
 
@@ -83,8 +101,13 @@ def eval_rows(job: Job, result: dict[str, Any]) -> list[dict[str, Any]]:
         method = {"trained": job.algo, "trained_sampled": f"{job.algo}-sampled"}.get(policy, policy)
         for r, rep in enumerate(res["replicates"]):
             row = {
-                "map": _map_name(job.map), "algo": job.algo, "num_uavs": job.num_uavs, "reward": job.reward,
-                "policy": policy, "method": method, "replicate": r,
+                "map": _map_name(job.map),
+                "algo": job.algo,
+                "num_uavs": job.num_uavs,
+                "reward": job.reward,
+                "policy": policy,
+                "method": method,
+                "replicate": r,
             }
             for m in EVAL_FIELDS[7:]:
                 row[m] = _num(rep.get(m))

@@ -19,11 +19,15 @@ from jaxmec.experiment.stats import mean_ci
 
 REFERENCES = ("random", "static", "greedy", "lookahead", "oracle")
 _STYLE = {
-    "magcdrl": dict(color="C0", marker="o"), "ac": dict(color="C1", marker="s"),
-    "qlearning": dict(color="C2", marker="^"), "random": dict(color="0.55", marker="x", ls=":"),
-    "static": dict(color="C5", marker="v", ls=":"), "greedy": dict(color="C4", marker="D", ls=":"),
+    "magcdrl": dict(color="C0", marker="o"),
+    "ac": dict(color="C1", marker="s"),
+    "qlearning": dict(color="C2", marker="^"),
+    "random": dict(color="0.55", marker="x", ls=":"),
+    "static": dict(color="C5", marker="v", ls=":"),
+    "greedy": dict(color="C4", marker="D", ls=":"),
     "lookahead": dict(color="0.3", marker="+", ls="-."),
-    "oracle": dict(color="k", marker="*", ls="--"), "bs_only": dict(color="C3", ls="--"),
+    "oracle": dict(color="k", marker="*", ls="--"),
+    "bs_only": dict(color="C3", ls="--"),
 }
 _UNITS = {
     "mean_mos": "mean MOS (1 to 4.5)",
@@ -47,14 +51,16 @@ def _agg(values: np.ndarray) -> tuple[float, float]:
     return c["mean"], (c["ci95"] if np.isfinite(c["ci95"]) else 0.0)
 
 
-def curve_figure(curves: list[dict], map_: str, n: int, path: Path, title: str,
-                 methods: tuple[str, ...] = ORDER, reward: str = "mos") -> Path:
+def curve_figure(
+    curves: list[dict], map_: str, n: int, path: Path, title: str, methods: tuple[str, ...] = ORDER, reward: str = "mos"
+) -> Path:
     """Training return per episode vs episode (Fig. 6 / 7) for one map."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for m in methods:
-        rows = [r for r in curves if r["map"] == map_ and r["algo"] == m and r["num_uavs"] == n
-                and r["reward"] == reward]
+        rows = [
+            r for r in curves if r["map"] == map_ and r["algo"] == m and r["num_uavs"] == n and r["reward"] == reward
+        ]
         if not rows:
             continue
         bins = sorted({r["bin"] for r in rows})
@@ -92,8 +98,13 @@ def bars_figure(evals: list[dict], maps: list[str], n: int, metric: str, path: P
     for ax, map_ in zip(axes[0], maps, strict=True):
         methods = _methods_in(evals, map_)
         stats = [_agg(eval_values(evals, map_, m, n, metric)) for m in methods]
-        ax.bar(range(len(methods)), [s[0] for s in stats], yerr=[s[1] for s in stats], capsize=4,
-               color=[_STYLE.get(m, {}).get("color", "C7") for m in methods])
+        ax.bar(
+            range(len(methods)),
+            [s[0] for s in stats],
+            yerr=[s[1] for s in stats],
+            capsize=4,
+            color=[_STYLE.get(m, {}).get("color", "C7") for m in methods],
+        )
         ax.set_xticks(range(len(methods)), [label(m) for m in methods], rotation=30, ha="right")
         ax.set_ylabel(_UNITS.get(metric, metric))
         ax.set_title(f"{map_}, N = {n}")
@@ -105,8 +116,9 @@ def bars_figure(evals: list[dict], maps: list[str], n: int, metric: str, path: P
     return path
 
 
-def versus_n_figure(evals: list[dict], maps: list[str], counts: list[int], metric: str, path: Path,
-                    title: str, floor: bool = False) -> Path:
+def versus_n_figure(
+    evals: list[dict], maps: list[str], counts: list[int], metric: str, path: Path, title: str, floor: bool = False
+) -> Path:
     """``metric`` vs number of UAVs by method (Fig. 9 offloading, Fig. 10 MOS with the BS-only floor)."""
     plt = _plt()
     fig, axes = plt.subplots(1, len(maps), figsize=(5.5 * len(maps), 4.2), squeeze=False)
@@ -147,8 +159,14 @@ def reward_mode_figure(evals: list[dict], maps: list[str], n: int, path: Path) -
     width = 0.38
     for i, reward in enumerate(("mos", "paper")):
         stats = [_agg(eval_values(evals, m, "magcdrl", n, reward=reward)) for m in maps]
-        ax.bar(np.arange(len(maps)) + (i - 0.5) * width, [s[0] for s in stats], width,
-               yerr=[s[1] for s in stats], capsize=4, label=f"reward {reward}")
+        ax.bar(
+            np.arange(len(maps)) + (i - 0.5) * width,
+            [s[0] for s in stats],
+            width,
+            yerr=[s[1] for s in stats],
+            capsize=4,
+            label=f"reward {reward}",
+        )
     ax.set_xticks(range(len(maps)), maps)
     ax.set_ylabel(_UNITS["mean_mos"])
     ax.set_title(f"M-AGCDRL: training reward mode (N = {n})")
@@ -160,23 +178,54 @@ def reward_mode_figure(evals: list[dict], maps: list[str], n: int, path: Path) -
     return path
 
 
-def all_figures(curves: list[dict], evals: list[dict], maps: list[str], curve_uavs: int, counts: list[int],
-                reward_maps: list[str], out_dir: Path) -> dict[str, Path]:
+def all_figures(
+    curves: list[dict],
+    evals: list[dict],
+    maps: list[str],
+    curve_uavs: int,
+    counts: list[int],
+    reward_maps: list[str],
+    out_dir: Path,
+) -> dict[str, Path]:
     """Write every figure into ``out_dir``; returns ``{figure id: path}``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     figs: dict[str, Path] = {}
     titles = {0: "Fig. 6", 1: "Fig. 7"}
     for i, map_ in enumerate(maps):
         fid = f"fig{6 + i}" if i < 2 else f"fig_curve_{map_}"
-        figs[fid] = curve_figure(curves, map_, curve_uavs, out_dir / f"{fid}_{map_}_reward.png",
-                                 f"{titles.get(i, 'Training')}: total reward per episode, {map_}, N = {curve_uavs}")
-    figs["fig8"] = bars_figure(evals, maps, curve_uavs, "uavs_offloading", out_dir / "fig8_uavs_offloading.png",
-                               "Fig. 8: UAVs performing offloading, by method")
+        figs[fid] = curve_figure(
+            curves,
+            map_,
+            curve_uavs,
+            out_dir / f"{fid}_{map_}_reward.png",
+            f"{titles.get(i, 'Training')}: total reward per episode, {map_}, N = {curve_uavs}",
+        )
+    figs["fig8"] = bars_figure(
+        evals,
+        maps,
+        curve_uavs,
+        "uavs_offloading",
+        out_dir / "fig8_uavs_offloading.png",
+        "Fig. 8: UAVs performing offloading, by method",
+    )
     all_counts = sorted({curve_uavs, *counts})
-    figs["fig9"] = versus_n_figure(evals, maps, all_counts, "offloading_rate", out_dir / "fig9_offloading_vs_n.png",
-                                   "Fig. 9: offloading rate vs number of UAVs")
-    figs["fig10"] = versus_n_figure(evals, maps, all_counts, "mean_mos", out_dir / "fig10_mos_vs_n.png",
-                                    "Fig. 10: mean MOS vs number of UAVs (BS only = floor)", floor=True)
+    figs["fig9"] = versus_n_figure(
+        evals,
+        maps,
+        all_counts,
+        "offloading_rate",
+        out_dir / "fig9_offloading_vs_n.png",
+        "Fig. 9: offloading rate vs number of UAVs",
+    )
+    figs["fig10"] = versus_n_figure(
+        evals,
+        maps,
+        all_counts,
+        "mean_mos",
+        out_dir / "fig10_mos_vs_n.png",
+        "Fig. 10: mean MOS vs number of UAVs (BS only = floor)",
+        floor=True,
+    )
     if reward_maps:
         figs["reward"] = reward_mode_figure(evals, reward_maps, curve_uavs, out_dir / "reward_mode.png")
     return figs

@@ -103,8 +103,15 @@ def _train(job: Job, rdir: Path, progress: bool, logger: str = "none") -> dict[s
     return train(cfg, rdir, resume=resume, overwrite=not resume, progress=progress, logger=logger)
 
 
-def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, progress: bool,
-            sampled: bool = True, logger: str = "none") -> tuple[dict[str, Any], bool]:
+def run_job(
+    out: Path,
+    job: Job,
+    entry: dict[str, Any],
+    eval_episodes: int,
+    progress: bool,
+    sampled: bool = True,
+    logger: str = "none",
+) -> tuple[dict[str, Any], bool]:
     """Train (or continue) and evaluate one job; returns ``(updated entry, finished)``.
 
     It writes only inside the job's run folder (so it can run in a worker process); the
@@ -125,8 +132,9 @@ def run_job(out: Path, job: Job, entry: dict[str, Any], eval_episodes: int, prog
         entry["status"] = "trained"
     if entry["status"] == "trained":
         t0 = time.perf_counter()
-        res = evaluate_run(rdir, episodes=eval_episodes, references=job.references, oracle_rows=job.references,
-                           sampled=sampled)
+        res = evaluate_run(
+            rdir, episodes=eval_episodes, references=job.references, oracle_rows=job.references, sampled=sampled
+        )
         write_json(rdir / "eval.json", res)
         trackers.log_eval_to_run(rdir, res)
         entry["eval_s"] = time.perf_counter() - t0
@@ -149,9 +157,16 @@ def one_device_flags(flags: str) -> str:
     return " ".join([*kept, "--xla_force_host_platform_device_count=1"])
 
 
-def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress: bool = True,
-            workers: int = 1, backend: str = "local", ray_address: str | None = None,
-            logger: str = "none") -> dict[str, Any]:
+def run_all(
+    profile: Profile,
+    out: str | Path,
+    overwrite: bool = False,
+    progress: bool = True,
+    workers: int = 1,
+    backend: str = "local",
+    ray_address: str | None = None,
+    logger: str = "none",
+) -> dict[str, Any]:
     """Run every job of ``profile`` not yet done in ``out``; returns ``{"done", "total", "interrupted", "wall_s"}``.
 
     ``workers > 1`` runs that many jobs at once in worker processes (``spawn``), longest jobs
@@ -183,8 +198,11 @@ def run_all(profile: Profile, out: str | Path, overwrite: bool = False, progress
         todo.sort(key=lambda ij: -job_cost(ij[1]))
 
     def announce(i: int, job: Job) -> None:
-        print(f"jaxmec reproduce [{i}/{len(jobs)}] {job.name}: {table[job.name]['status']} -> done "
-              f"({profile.num_seeds} seeds, {profile.episodes_of(job.algo)} episodes each)", file=sys.stderr)
+        print(
+            f"jaxmec reproduce [{i}/{len(jobs)}] {job.name}: {table[job.name]['status']} -> done "
+            f"({profile.num_seeds} seeds, {profile.episodes_of(job.algo)} episodes each)",
+            file=sys.stderr,
+        )
 
     interrupted = False
     args = (profile.eval_episodes, progress and workers == 1 and backend == "local", profile.eval_sampled, logger)
@@ -231,8 +249,11 @@ def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[
                 save_table(out, table)
                 interrupted |= not finished
                 e = table[job.name]
-                print(f"jaxmec reproduce: {k}/{len(todo)} {job.name}: {e['status']} (training "
-                      f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)", file=sys.stderr)
+                print(
+                    f"jaxmec reproduce: {k}/{len(todo)} {job.name}: {e['status']} (training "
+                    f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)",
+                    file=sys.stderr,
+                )
         except KeyboardInterrupt:  # the workers got the signal too: let them write their checkpoints
             interrupted = True
             for fut in futures:
@@ -247,8 +268,9 @@ def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[
     return interrupted
 
 
-def _run_ray(todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple,
-             ray_address: str | None) -> bool:
+def _run_ray(
+    todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple, ray_address: str | None
+) -> bool:
     """``--backend ray``: each job of ``todo`` is one Ray task running :func:`run_job` with ``args``, on one CPU
     device; each entry is recorded in ``jobs.json`` as its task returns. True if interrupted (Ctrl-C, or a
     job stopped by a signal: it continues from its checkpoint on the next call)."""
@@ -265,8 +287,11 @@ def _run_ray(todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args
             stopped.append(task.name)
         e = table[task.name]
         state = e["status"] if finished else "stopped (it continues from its checkpoint)"
-        print(f"jaxmec reproduce: {len(recorded)}/{len(todo)} {task.name}: {state} (training "
-              f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)", file=sys.stderr)
+        print(
+            f"jaxmec reproduce: {len(recorded)}/{len(todo)} {task.name}: {state} (training "
+            f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)",
+            file=sys.stderr,
+        )
 
     try:
         outcome = ray_backend.run_tasks(tasks, record, ray_address, what="job")

@@ -21,15 +21,23 @@ from jaxmec.experiment.reproduce.figures import REFERENCES, all_figures
 from jaxmec.experiment.rundir import versions
 from jaxmec.experiment.stats import mean_ci
 
-_VERDICT_MARK = {"holds": "✅ holds", "not significant": "➖ not significant", "fails": "❌ fails",
-                 "not assessable": "❔ not assessable"}
+_VERDICT_MARK = {
+    "holds": "✅ holds",
+    "not significant": "➖ not significant",
+    "fails": "❌ fails",
+    "not assessable": "❔ not assessable",
+}
 
 
 def share_of_oracle_gain(evals: list[dict], map_: str, method: str, n: int) -> dict[str, float] | None:
     """Per replicate ``(MOS - MOS_bs_only) / (MOS_oracle - MOS_bs_only)`` (same episodes), mean +- CI."""
+
     def by_rep(m: str) -> dict[int, float]:
-        return {r["replicate"]: r["mean_mos"] for r in evals
-                if r["map"] == map_ and r["method"] == m and r["num_uavs"] == n and r["reward"] == "mos"}
+        return {
+            r["replicate"]: r["mean_mos"]
+            for r in evals
+            if r["map"] == map_ and r["method"] == m and r["num_uavs"] == n and r["reward"] == "mos"
+        }
 
     mine, orc, bso = by_rep(method), by_rep("oracle"), by_rep("bs_only")
     reps = [r for r in sorted(mine) if r in orc and r in bso and orc[r] != bso[r]]
@@ -48,10 +56,15 @@ def _cell(evals: list[dict], map_: str, method: str, n: int, metric: str, digits
 
 def method_table(evals: list[dict], map_: str, n: int) -> list[str]:
     """Markdown table: every method at ``(map, N)``: MOS, offloading, UAVs offloading, oracle share."""
-    methods = [m for m in (*cl.ORDER, *(f"{a}-sampled" for a in cl.ORDER), *REFERENCES, "bs_only")
-               if cl.eval_values(evals, map_, m, n).size]
-    lines = ["| method | mean MOS | offloading rate | UAVs offloading | share of oracle gain |",
-             "|---|---|---|---|---|"]
+    methods = [
+        m
+        for m in (*cl.ORDER, *(f"{a}-sampled" for a in cl.ORDER), *REFERENCES, "bs_only")
+        if cl.eval_values(evals, map_, m, n).size
+    ]
+    lines = [
+        "| method | mean MOS | offloading rate | UAVs offloading | share of oracle gain |",
+        "|---|---|---|---|---|",
+    ]
     for m in methods:
         share = share_of_oracle_gain(evals, map_, m, n)
         lines.append(
@@ -64,16 +77,18 @@ def method_table(evals: list[dict], map_: str, n: int) -> list[str]:
 
 def versus_n_table(evals: list[dict], map_: str, counts: list[int], metric: str) -> list[str]:
     """Markdown table: ``metric`` by method (rows) and N (columns)."""
-    methods = [m for m in (*cl.ORDER, *REFERENCES, "bs_only")
-               if any(cl.eval_values(evals, map_, m, n).size for n in counts)]
+    methods = [
+        m for m in (*cl.ORDER, *REFERENCES, "bs_only") if any(cl.eval_values(evals, map_, m, n).size for n in counts)
+    ]
     lines = ["| method | " + " | ".join(f"N = {n}" for n in counts) + " |", "|---" * (len(counts) + 1) + "|"]
     for m in methods:
         lines.append(f"| {cl.label(m)} | " + " | ".join(_cell(evals, map_, m, n, metric) for n in counts) + " |")
     return lines
 
 
-def render_report(profile: Any, claims: list[dict], evals: list[dict], figures: dict[str, str],
-                  meta: dict[str, Any]) -> str:
+def render_report(
+    profile: Any, claims: list[dict], evals: list[dict], figures: dict[str, str], meta: dict[str, Any]
+) -> str:
     """The report's Markdown text. ``figures``: ``{id: relative path}``; ``meta``: command, machine, timings."""
     maps = list(profile.maps)
     counts = sorted({profile.curve_uavs, *profile.uav_counts})
@@ -100,12 +115,16 @@ def render_report(profile: Any, claims: list[dict], evals: list[dict], figures: 
         "",
     ]
     if profile.name == "quick":
-        lines += ["> **quick profile**: tiny budgets that check the pipeline, not the claims. The numbers below "
-                  "say nothing about the methods.", ""]
+        lines += [
+            "> **quick profile**: tiny budgets that check the pipeline, not the claims. The numbers below "
+            "say nothing about the methods.",
+            "",
+        ]
     lines += ["## The paper's claims", "", "| claim | map | verdict | evidence |", "|---|---|---|---|"]
     for c in claims:
-        lines.append(f"| {c['claim']} | {c['map']} | {_VERDICT_MARK.get(c['verdict'], c['verdict'])} | "
-                     f"{c['evidence']} |")
+        lines.append(
+            f"| {c['claim']} | {c['map']} | {_VERDICT_MARK.get(c['verdict'], c['verdict'])} | {c['evidence']} |"
+        )
     lines += ["", "## Figures", ""]
     captions = {
         "fig6": "Fig. 6: training return per episode on the grid map",
@@ -118,11 +137,15 @@ def render_report(profile: Any, claims: list[dict], evals: list[dict], figures: 
     for fid, rel in figures.items():
         lines += [f"### {captions.get(fid, fid)}", "", f"![{captions.get(fid, fid)}]({rel})", ""]
     for map_ in maps:
-        lines += [f"## {map_}: every method at N = {profile.curve_uavs}", ""] + method_table(
-            evals, map_, profile.curve_uavs) + [""]
+        lines += (
+            [f"## {map_}: every method at N = {profile.curve_uavs}", ""]
+            + method_table(evals, map_, profile.curve_uavs)
+            + [""]
+        )
         lines += [f"### {map_}: mean MOS vs N", ""] + versus_n_table(evals, map_, counts, "mean_mos") + [""]
-        lines += [f"### {map_}: offloading rate vs N", ""] + versus_n_table(
-            evals, map_, counts, "offloading_rate") + [""]
+        lines += (
+            [f"### {map_}: offloading rate vs N", ""] + versus_n_table(evals, map_, counts, "offloading_rate") + [""]
+        )
     lines += [
         "## Notes",
         "",
@@ -154,11 +177,19 @@ def write_outputs(out: Path, profile: Any, curves: list[dict], evals: list[dict]
     write_csv(out / "curves.csv", curves, CURVE_FIELDS)
     write_csv(out / "eval.csv", evals, EVAL_FIELDS)
     counts = sorted({profile.curve_uavs, *profile.uav_counts})
-    claims = cl.all_claims(curves, evals, list(profile.maps), profile.curve_uavs, counts,
-                          reward_maps=list(profile.reward_maps))
+    claims = cl.all_claims(
+        curves, evals, list(profile.maps), profile.curve_uavs, counts, reward_maps=list(profile.reward_maps)
+    )
     write_csv(out / "claims.csv", claims, ("id", "map", "claim", "verdict", "evidence"))
-    figs = all_figures(curves, evals, list(profile.maps), profile.curve_uavs, list(profile.uav_counts),
-                       list(profile.reward_maps), out / "figures")
+    figs = all_figures(
+        curves,
+        evals,
+        list(profile.maps),
+        profile.curve_uavs,
+        list(profile.uav_counts),
+        list(profile.reward_maps),
+        out / "figures",
+    )
     meta = {"machine": machine.describe(), "versions": ", ".join(f"{k} {v}" for k, v in versions().items()), **meta}
     text = render_report(profile, claims, evals, {k: str(p.relative_to(out)) for k, p in figs.items()}, meta)
     atomic_write_text(out / "report.md", text)

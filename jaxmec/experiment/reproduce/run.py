@@ -47,14 +47,25 @@ def record_call(out: Path, entry: dict[str, Any]) -> list[dict[str, Any]]:
 def plan(profile_name: str) -> str:
     """The job list of a profile, one line per job (``--dry-run``)."""
     profile = PROFILES[profile_name]
-    lines = [f"{j.name:<32} {j.kind:<7} seeds={profile.num_seeds} total_steps={j.config['total_steps']}"
-             f"{'  +references' if j.references else ''}" for j in make_jobs(profile)]
+    lines = [
+        f"{j.name:<32} {j.kind:<7} seeds={profile.num_seeds} total_steps={j.config['total_steps']}"
+        f"{'  +references' if j.references else ''}"
+        for j in make_jobs(profile)
+    ]
     return "\n".join([*lines, f"{len(lines)} jobs"])
 
 
-def reproduce(profile_name: str, out: str | Path, overwrite: bool = False, report_only: bool = False,
-              progress: bool = True, workers: int = 1, backend: str = "local",
-              ray_address: str | None = None, logger: str = "none") -> dict[str, Any]:
+def reproduce(
+    profile_name: str,
+    out: str | Path,
+    overwrite: bool = False,
+    report_only: bool = False,
+    progress: bool = True,
+    workers: int = 1,
+    backend: str = "local",
+    ray_address: str | None = None,
+    logger: str = "none",
+) -> dict[str, Any]:
     """Run (or continue) a reproduction and rebuild its outputs.
 
     ``backend``/``ray_address``: where the jobs run (:func:`jaxmec.experiment.reproduce.jobs.run_all`).
@@ -72,8 +83,16 @@ def reproduce(profile_name: str, out: str | Path, overwrite: bool = False, repor
             raise ConfigError(f"--report-only: {out} holds no reproduction (no jobs.json)")
         status: dict[str, Any] = {"interrupted": False}
     else:
-        status = run_all(profile, out, overwrite=overwrite, progress=progress, workers=workers, backend=backend,
-                         ray_address=ray_address, logger=logger)
+        status = run_all(
+            profile,
+            out,
+            overwrite=overwrite,
+            progress=progress,
+            workers=workers,
+            backend=backend,
+            ray_address=ray_address,
+            logger=logger,
+        )
     table = json.loads((out / "jobs.json").read_text())["jobs"]
     train_s = sum(e.get("train_s") or 0.0 for e in table.values())
     eval_s = sum(e.get("eval_s") or 0.0 for e in table.values())
@@ -84,16 +103,29 @@ def reproduce(profile_name: str, out: str | Path, overwrite: bool = False, repor
     if backend != "local":
         command += f" --backend {backend}" + (f" --ray-address {shlex.quote(ray_address)}" if ray_address else "")
     if not report_only:
-        calls = record_call(out, {"command": command, "started_utc": started, "wall_s": time.perf_counter() - t0,
-                                  "load_start": load_start, "load_end": load_average(), "jobs_done": done})
+        calls = record_call(
+            out,
+            {
+                "command": command,
+                "started_utc": started,
+                "wall_s": time.perf_counter() - t0,
+                "load_start": load_start,
+                "load_end": load_average(),
+                "jobs_done": done,
+            },
+        )
     else:
         calls = read_calls(out)
-    wall = (f"{_fmt_s(train_s + eval_s)} of job time over {done} of {len(job_list)} jobs "
-            f"(training {_fmt_s(train_s)}, evaluation {_fmt_s(eval_s)})")
+    wall = (
+        f"{_fmt_s(train_s + eval_s)} of job time over {done} of {len(job_list)} jobs "
+        f"(training {_fmt_s(train_s)}, evaluation {_fmt_s(eval_s)})"
+    )
     if calls:
         total = sum(c["wall_s"] for c in calls)
-        wall += (f"; {len(calls)} call{'s' if len(calls) > 1 else ''} of `jaxmec reproduce` "
-                 f"({', '.join(_fmt_s(c['wall_s']) for c in calls)}): **{_fmt_s(total)}** wall clock in all")
+        wall += (
+            f"; {len(calls)} call{'s' if len(calls) > 1 else ''} of `jaxmec reproduce` "
+            f"({', '.join(_fmt_s(c['wall_s']) for c in calls)}): **{_fmt_s(total)}** wall clock in all"
+        )
     else:
         wall += f"; this call {_fmt_s(time.perf_counter() - t0)}"
     curves, evals = collect(out, profile, job_list)

@@ -37,7 +37,12 @@ def summary(res: dict[str, Any]) -> dict[str, Any]:
 
 
 def evaluate_group(
-    spec: SweepSpec, group: Group, out: Path, banks: dict[str, Any], episodes: int, seed: int,
+    spec: SweepSpec,
+    group: Group,
+    out: Path,
+    banks: dict[str, Any],
+    episodes: int,
+    seed: int,
     cell_ids: set[str] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Evaluate the group's cells (those in ``cell_ids``, default all); ``{cell id: summary}``.
@@ -64,10 +69,15 @@ def evaluate_group(
     for i, c in enumerate(cells):
         reps = [summarise({k: np.asarray(v)[i * seeds + s] for k, v in per_slot.items()}) for s in range(seeds)]
         res = {
-            "run": str(out / c.dirname), "algo": c.cfg.algo, "scenario": c.cfg.scenario,
-            "num_uavs": c.cfg.num_uavs, "episodes_per_replicate": episodes,
-            "episode_slots": env.config.episode_slots, "held_out_trace_seeds": exp.held_out_trace_seeds,
-            "seed": seed, "policies": {"trained": replicate_table(reps)},
+            "run": str(out / c.dirname),
+            "algo": c.cfg.algo,
+            "scenario": c.cfg.scenario,
+            "num_uavs": c.cfg.num_uavs,
+            "episodes_per_replicate": episodes,
+            "episode_slots": env.config.episode_slots,
+            "held_out_trace_seeds": exp.held_out_trace_seeds,
+            "seed": seed,
+            "policies": {"trained": replicate_table(reps)},
             "sweep": {"group": group.id, "cells_in_program": len(cells)},
         }
         atomic_write_text(out / c.dirname / "eval.json", json.dumps(res, indent=2) + "\n")

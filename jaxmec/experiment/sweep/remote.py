@@ -55,14 +55,23 @@ def run_group(
 
     trained = None
     if not all(status[c.id] in finished for c in group.cells):
-        trained = train_group(spec, group, out, on_cell, banks, progress=False, log=lines.append,
-                              **(train_kwargs or {}))
+        trained = train_group(
+            spec, group, out, on_cell, banks, progress=False, log=lines.append, **(train_kwargs or {})
+        )
     evals: dict[str, Any] = {}
     eval_time = None
     todo = {c.id for c in group.cells if status[c.id] == "trained"}
     if evaluate and todo and (trained is None or trained["status"] != "interrupted"):
         t0 = time.perf_counter()
-        evals = evaluate_group(spec, group, out, banks, spec.options["eval_episodes"], spec.options["eval_seed"],
-                               todo, **(eval_kwargs or {}))
+        evals = evaluate_group(
+            spec,
+            group,
+            out,
+            banks,
+            spec.options["eval_episodes"],
+            spec.options["eval_seed"],
+            todo,
+            **(eval_kwargs or {}),
+        )
         eval_time = time.perf_counter() - t0
     return {"train": trained, "cells": updates, "eval": evals, "eval_time_s": eval_time, "log": lines}

@@ -52,10 +52,15 @@ class JobFile:
             "version": 1,
             "config_file": str(spec.path),
             "spec": spec.to_json(),
-            "groups": [{"id": g.id, "cells": [c.id for c in g.cells], "status": "pending",
-                        "varied": g.varying()} for g in spec.groups],
-            "cells": [{"id": c.id, "dir": c.dirname, "group": g.id, "values": c.values, "status": "pending"}
-                      for g in spec.groups for c in g.cells],
+            "groups": [
+                {"id": g.id, "cells": [c.id for c in g.cells], "status": "pending", "varied": g.varying()}
+                for g in spec.groups
+            ],
+            "cells": [
+                {"id": c.id, "dir": c.dirname, "group": g.id, "values": c.values, "status": "pending"}
+                for g in spec.groups
+                for c in g.cells
+            ],
         }
         data["cells"].sort(key=lambda c: c["id"])
         return cls(path, data)
@@ -121,14 +126,29 @@ def write_results(out: Path, jobs: JobFile) -> tuple[Path, Path]:
     w = csv.DictWriter(buf, fieldnames=cols)
     w.writeheader()
     for r in rows:
-        w.writerow({k: ("" if v is None else (json.dumps(v) if isinstance(v, list | dict) else v))
-                    for k, v in r.items()})
+        w.writerow(
+            {k: ("" if v is None else (json.dumps(v) if isinstance(v, list | dict) else v)) for k, v in r.items()}
+        )
     atomic_write_text(out / "results.csv", buf.getvalue())
 
-    ci = lambda r, m: (f"{_fmt(r[f'eval_{m}'])} ± {_fmt(r[f'eval_{m}_ci95'])}"  # noqa: E731
-                       if r[f"eval_{m}"] is not None else "-")
-    head = ["cell", "group", *keys, "status", "final train MOS", "eval MOS (greedy)", "offloading rate",
-            "UAVs offloading", "seeds", "train wall s (group)", "eval s (group)"]
+    ci = lambda r, m: (
+        f"{_fmt(r[f'eval_{m}'])} ± {_fmt(r[f'eval_{m}_ci95'])}"  # noqa: E731
+        if r[f"eval_{m}"] is not None
+        else "-"
+    )
+    head = [
+        "cell",
+        "group",
+        *keys,
+        "status",
+        "final train MOS",
+        "eval MOS (greedy)",
+        "offloading rate",
+        "UAVs offloading",
+        "seeds",
+        "train wall s (group)",
+        "eval s (group)",
+    ]
     lines = [
         f"# Sweep results: {jobs.data['config_file']}",
         "",
@@ -140,10 +160,19 @@ def write_results(out: Path, jobs: JobFile) -> tuple[Path, Path]:
         "|" + "|".join("---" for _ in head) + "|",
     ]
     for r in rows:
-        vals = [r["cell"], r["group"], *(json.dumps(r[k]) if not isinstance(r[k], str) else r[k] for k in keys),
-                r["status"], _fmt(r["final_train_mos"]), ci(r, "mean_mos"), ci(r, "offloading_rate"),
-                ci(r, "uavs_offloading"), _fmt(r["eval_seeds"]), _fmt(r["train_wall_time_s"], 1),
-                _fmt(r["eval_time_s"], 1)]
+        vals = [
+            r["cell"],
+            r["group"],
+            *(json.dumps(r[k]) if not isinstance(r[k], str) else r[k] for k in keys),
+            r["status"],
+            _fmt(r["final_train_mos"]),
+            ci(r, "mean_mos"),
+            ci(r, "offloading_rate"),
+            ci(r, "uavs_offloading"),
+            _fmt(r["eval_seeds"]),
+            _fmt(r["train_wall_time_s"], 1),
+            _fmt(r["eval_time_s"], 1),
+        ]
         lines.append("| " + " | ".join(str(v) for v in vals) + " |")
     atomic_write_text(out / "results.md", "\n".join(lines) + "\n")
     return out / "results.csv", out / "results.md"
@@ -160,9 +189,12 @@ def _prepare_out(out: Path, spec: SweepSpec, overwrite: bool, resume: bool) -> J
         jobs = JobFile.load(out / JOB_FILE)
         saved, now = jobs.data["spec"], spec.to_json()
         if saved != now:
-            diff = sorted(f"{t}.{k}" for t in ("base", "grid", "sweep")
-                          for k in set(saved.get(t, {})) | set(now.get(t, {}))
-                          if saved.get(t, {}).get(k) != now.get(t, {}).get(k))
+            diff = sorted(
+                f"{t}.{k}"
+                for t in ("base", "grid", "sweep")
+                for k in set(saved.get(t, {})) | set(now.get(t, {}))
+                if saved.get(t, {}).get(k) != now.get(t, {}).get(k)
+            )
             raise ConfigError(
                 f"--resume: {spec.path} differs from the sweep saved in {out / JOB_FILE} in "
                 f"{', '.join(diff) or 'its layout'}; resume continues the saved sweep unchanged "
@@ -221,8 +253,15 @@ def run_sweep(
         jobs = JobFile.new(out / JOB_FILE, spec)
         jobs.save()
         atomic_write_text(out / "sweep.toml", Path(config).read_text())
-    summary: dict[str, Any] = {"out": str(out), "cells": len(spec.cells), "groups": len(spec.groups),
-                               "trained": [], "skipped": [], "evaluated": [], "failed": []}
+    summary: dict[str, Any] = {
+        "out": str(out),
+        "cells": len(spec.cells),
+        "groups": len(spec.groups),
+        "trained": [],
+        "skipped": [],
+        "evaluated": [],
+        "failed": [],
+    }
     if backend == "ray":
         with rundir.run_lock(out):
             return run_on_ray(spec, out, jobs, summary, evaluate, ray_address, log, logger)
@@ -234,8 +273,10 @@ def run_sweep(
                 log(f"jaxmec sweep: group {g.id}: skipped (finished: {', '.join(c.id for c in g.cells)})")
                 summary["skipped"] += [c.id for c in g.cells]
                 continue
-            log(f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program"
-                + (f" (varied: {', '.join(g.varying())})" if g.varying() else ""))
+            log(
+                f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program"
+                + (f" (varied: {', '.join(g.varying())})" if g.varying() else "")
+            )
             gj["status"] = "running"
             jobs.save()
 
@@ -247,8 +288,9 @@ def run_sweep(
                 jobs.save()
 
             res = train_group(spec, g, out, on_cell, banks, progress=progress, log=log, logger=logger)
-            gj.update(status=res["status"], wall_time_s=res["wall_time_s"], updates=res["updates"],
-                      chunk_traces=res["traces"])
+            gj.update(
+                status=res["status"], wall_time_s=res["wall_time_s"], updates=res["updates"], chunk_traces=res["traces"]
+            )
             jobs.save()
             if res["status"] == "interrupted":
                 for c in g.cells:
@@ -272,16 +314,26 @@ def run_sweep(
                     jobs.cell(cid).update(eval=ev, eval_time_s=dt, status="done")
                     summary["evaluated"].append(cid)
                 jobs.save()
-                log(f"jaxmec sweep: group {g.id}: evaluated {len(sums)} cell(s) in {dt:.1f} s: eval MOS "
-                    + ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(sums.items())))
+                log(
+                    f"jaxmec sweep: group {g.id}: evaluated {len(sums)} cell(s) in {dt:.1f} s: eval MOS "
+                    + ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(sums.items()))
+                )
         summary["failed"] = [c["id"] for c in jobs.data["cells"] if c["status"] == "failed"]
         csv_path, md_path = write_results(out, jobs)
     log(f"jaxmec sweep: wrote {csv_path} and {md_path}")
     return summary
 
 
-def run_on_ray(spec: SweepSpec, out: Path, jobs: JobFile, summary: dict[str, Any], evaluate: bool,
-               ray_address: str | None, log: Callable[[str], None], logger: str = "none") -> dict[str, Any]:
+def run_on_ray(
+    spec: SweepSpec,
+    out: Path,
+    jobs: JobFile,
+    summary: dict[str, Any],
+    evaluate: bool,
+    ray_address: str | None,
+    log: Callable[[str], None],
+    logger: str = "none",
+) -> dict[str, Any]:
     """``--backend ray``: each group with work left is one Ray task (:func:`~jaxmec.experiment.sweep.remote.run_group`:
     ``train_group``, then ``evaluate_group`` unless ``--no-eval``), all queued at once; each task's cell updates,
     group result and evaluations are applied to ``sweep.json`` as it returns, with the local driver's rules."""
@@ -294,8 +346,10 @@ def run_on_ray(spec: SweepSpec, out: Path, jobs: JobFile, summary: dict[str, Any
             if not (evaluate and "trained" in statuses.values()):
                 continue
         else:
-            log(f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program, one Ray task"
-                + (f" (varied: {', '.join(g.varying())})" if g.varying() else ""))
+            log(
+                f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program, one Ray task"
+                + (f" (varied: {', '.join(g.varying())})" if g.varying() else "")
+            )
             queued[g.id] = jobs.group(g.id)["status"]
             jobs.group(g.id)["status"] = "running"
         groups[f"group {g.id}"] = g
@@ -314,8 +368,9 @@ def run_on_ray(spec: SweepSpec, out: Path, jobs: JobFile, summary: dict[str, Any
         r = res["train"]
         if r is not None:
             queued.pop(g.id, None)
-            jobs.group(g.id).update(status=r["status"], wall_time_s=r["wall_time_s"], updates=r["updates"],
-                                    chunk_traces=r["traces"])
+            jobs.group(g.id).update(
+                status=r["status"], wall_time_s=r["wall_time_s"], updates=r["updates"], chunk_traces=r["traces"]
+            )
             if r["status"] == "interrupted":
                 stopped.append(r)
                 for c in g.cells:
@@ -329,8 +384,10 @@ def run_on_ray(spec: SweepSpec, out: Path, jobs: JobFile, summary: dict[str, Any
         jobs.save()
         if res["eval"]:
             mos = ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(res["eval"].items()))
-            log(f"jaxmec sweep: group {g.id}: evaluated {len(res['eval'])} cell(s) in {res['eval_time_s']:.1f} s: "
-                f"eval MOS {mos}")
+            log(
+                f"jaxmec sweep: group {g.id}: evaluated {len(res['eval'])} cell(s) in {res['eval_time_s']:.1f} s: "
+                f"eval MOS {mos}"
+            )
 
     try:
         outcome = ray_backend.run_tasks(tasks, record, ray_address, what="group", log=log)

@@ -261,8 +261,10 @@ def format_plan(spec: SweepSpec) -> str:
         c0 = g.cells[0]
         shared = ", ".join(f"{k}={json.dumps(v)}" for k, v in c0.values.items() if k not in g.varying())
         vary = ", ".join(g.varying()) or "-"
-        lines.append(f"group {g.id}: {len(g.cells)} cell(s), one program; varied inside: {vary}"
-                     + (f"; fixed: {shared}" if shared else ""))
+        lines.append(
+            f"group {g.id}: {len(g.cells)} cell(s), one program; varied inside: {vary}"
+            + (f"; fixed: {shared}" if shared else "")
+        )
         for c in g.cells:
             vals = ", ".join(f"{k}={json.dumps(v)}" for k, v in c.values.items())
             lines.append(f"  {c.id}  {vals}  -> {c.dirname}  ({c.cfg.total_steps} slots x {c.cfg.num_seeds} seeds)")

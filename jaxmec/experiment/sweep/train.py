@@ -109,8 +109,9 @@ def validate(spec: SweepSpec, memory_limit: str | int | None = None) -> None:
             exp = Experiment.build(gcfg, banks[gcfg.scenario])
             check_memory(estimate_memory(gcfg, exp.env, exp.env_params, exp.algo, exp.abstract_state), memory_limit)
         except JaxmecError as exc:
-            raise ConfigError(f"{spec.path}: group {g.id} ({len(g.cells)} cells x {gb.exp.cfg.num_seeds} "
-                              f"seeds in one program): {exc}") from exc
+            raise ConfigError(
+                f"{spec.path}: group {g.id} ({len(g.cells)} cells x {gb.exp.cfg.num_seeds} seeds in one program): {exc}"
+            ) from exc
 
 
 def _resume(cells: Sequence[Any], dirs: Sequence[Path], abstract: Any) -> tuple[int, list[Any], list[list]]:
@@ -168,24 +169,45 @@ def train_group(
     prefix = f"{group.id}:"
     traces_before = sum(v for key, v in loop.TRACE_COUNTS.items() if key.startswith(prefix))
     resume_step = done * algo.steps_per_update if states else None
-    runs = [loop.RunState(d, r, tracker=trackers.open_tracker(logger, d, seeds, config_dict(c.cfg), resume_step))
-            for c, d, r in zip(cells, dirs, rows, strict=True)]
-    result = loop.train_loop(algo, runs, state, stacked, schedule_of(exp.cfg, algo.num_updates), seeds, done, info,
-                             params_axes=axes, progress=progress, desc=f"{group.id} ({len(cells)} cells)",
-                             label=group.id)
+    runs = [
+        loop.RunState(d, r, tracker=trackers.open_tracker(logger, d, seeds, config_dict(c.cfg), resume_step))
+        for c, d, r in zip(cells, dirs, rows, strict=True)
+    ]
+    result = loop.train_loop(
+        algo,
+        runs,
+        state,
+        stacked,
+        schedule_of(exp.cfg, algo.num_updates),
+        seeds,
+        done,
+        info,
+        params_axes=axes,
+        progress=progress,
+        desc=f"{group.id} ({len(cells)} cells)",
+        label=group.id,
+    )
     n_traces = sum(v for key, v in loop.TRACE_COUNTS.items() if key.startswith(prefix)) - traces_before
     for cell, run in zip(cells, result.runs, strict=True):
         if run.status == "failed":
             log(f"jaxmec sweep: cell {cell.id}: {run.error}; the other cells of group {group.id} continue")
             on_cell(cell, {"status": "failed", "error": run.error})
     if result.interrupted:
-        return {"status": "interrupted", "signal": int(result.signum), "signal_name": result.interrupted,
-                "updates": result.updates, "wall_time_s": result.wall_time_s, "traces": n_traces}
+        return {
+            "status": "interrupted",
+            "signal": int(result.signum),
+            "signal_name": result.interrupted,
+            "updates": result.updates,
+            "wall_time_s": result.wall_time_s,
+            "traces": n_traces,
+        }
     for cell, run in zip(cells, result.runs, strict=True):
         if run.status == "finished":
             last = run.rows[-seeds:]
             mos = float(np.nanmean([r["mean_mos"] for r in last])) if last else float("nan")
             on_cell(cell, {"status": "trained", "final_train_mos": mos, "updates": result.updates})
-    log(f"jaxmec sweep: group {group.id}: {len(cells)} cell(s) trained in {result.wall_time_s:.1f} s "
-        f"({n_traces} chunk trace(s) in this process)")
+    log(
+        f"jaxmec sweep: group {group.id}: {len(cells)} cell(s) trained in {result.wall_time_s:.1f} s "
+        f"({n_traces} chunk trace(s) in this process)"
+    )
     return {"status": "done", "updates": result.updates, "wall_time_s": result.wall_time_s, "traces": n_traces}

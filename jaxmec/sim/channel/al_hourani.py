@@ -50,8 +50,9 @@ def _fspl_1m_db(carrier_hz: ArrayLike) -> Array:
     return 20.0 * jnp.log10(4.0 * math.pi * jnp.asarray(carrier_hz, jnp.float32) / SPEED_OF_LIGHT_M_S)
 
 
-def _mean_excess_db(elevation_deg_: ArrayLike, a: ArrayLike, b: ArrayLike, eta_los_db: ArrayLike,
-                    eta_nlos_db: ArrayLike) -> Array:
+def _mean_excess_db(
+    elevation_deg_: ArrayLike, a: ArrayLike, b: ArrayLike, eta_los_db: ArrayLike, eta_nlos_db: ArrayLike
+) -> Array:
     p = los_probability_al_hourani(elevation_deg_, a, b)
     return p * jnp.asarray(eta_los_db, jnp.float32) + (1.0 - p) * jnp.asarray(eta_nlos_db, jnp.float32)
 
@@ -73,8 +74,9 @@ def al_hourani_path_loss_db(
     taken over the dB values, as the paper does (not over linear ratios).
     """
     d = jnp.maximum(jnp.asarray(distance_m, jnp.float32), 1.0)
-    return (_fspl_1m_db(carrier_hz) + 20.0 * jnp.log10(d)
-            + _mean_excess_db(elevation_deg_, a, b, eta_los_db, eta_nlos_db))
+    return (
+        _fspl_1m_db(carrier_hz) + 20.0 * jnp.log10(d) + _mean_excess_db(elevation_deg_, a, b, eta_los_db, eta_nlos_db)
+    )
 
 
 def al_hourani_gain(
@@ -113,15 +115,19 @@ def al_hourani_coverage_radius_m(
     altitude is ``h = R tan(theta)``. ``theta`` is clipped to [0, 90) degrees (R = 0 at 90).
     """
     theta = jnp.clip(jnp.asarray(elevation_deg_, jnp.float32), 0.0, 90.0)
-    budget = (jnp.asarray(max_path_loss_db, jnp.float32) - _fspl_1m_db(carrier_hz)
-              - _mean_excess_db(theta, a, b, eta_los_db, eta_nlos_db))
+    budget = (
+        jnp.asarray(max_path_loss_db, jnp.float32)
+        - _fspl_1m_db(carrier_hz)
+        - _mean_excess_db(theta, a, b, eta_los_db, eta_nlos_db)
+    )
     return jnp.maximum(jnp.cos(theta * _DEG_TO_RAD), 0.0) * jnp.exp(budget / _TWENTY_OVER_LN10)
 
 
 def _objective(theta_deg: Array, a: Array, b: Array, gap_db: Array) -> Array:
     """``F(theta) = 20 log10(cos theta) + (eta_NLoS - eta_LoS) P_LoS(theta)`` (dB)."""
     return _TWENTY_OVER_LN10 * jnp.log(jnp.cos(theta_deg * _DEG_TO_RAD)) + gap_db * los_probability_al_hourani(
-        theta_deg, a, b)
+        theta_deg, a, b
+    )
 
 
 def _objective_slope(theta_deg: Array, a: Array, b: Array, gap_db: Array) -> Array:
@@ -165,8 +171,9 @@ def al_hourani_optimal_elevation_deg(
     Jit- and vmap-compatible (parameters broadcast); the result is a search, not a smooth
     function of the parameters, so no gradient flows through it (``stop_gradient``).
     """
-    a, b, eta_los_db, eta_nlos_db = (jax.lax.stop_gradient(jnp.asarray(x, jnp.float32))
-                                     for x in (a, b, eta_los_db, eta_nlos_db))
+    a, b, eta_los_db, eta_nlos_db = (
+        jax.lax.stop_gradient(jnp.asarray(x, jnp.float32)) for x in (a, b, eta_los_db, eta_nlos_db)
+    )
     a, b, gap = jnp.broadcast_arrays(a, b, eta_nlos_db - eta_los_db)
     flat = jax.vmap(_optimal_elevation_one)(a.reshape(-1), b.reshape(-1), gap.reshape(-1))
     return flat.reshape(a.shape)

@@ -49,8 +49,9 @@ def _atan_nonneg(z: Array) -> Array:
     inv = z > 1.0
     t = jnp.where(inv, 1.0 / jnp.where(inv, z, 1.0), z)
     t2 = t * t
-    poly = t * (0.99997726 + t2 * (-0.33262347 + t2 * (0.19354346 + t2 * (-0.11643287
-                + t2 * (0.05265332 + t2 * -0.01172120)))))
+    poly = t * (
+        0.99997726 + t2 * (-0.33262347 + t2 * (0.19354346 + t2 * (-0.11643287 + t2 * (0.05265332 + t2 * -0.01172120))))
+    )
     return jnp.where(inv, 0.5 * math.pi - poly, poly)
 
 

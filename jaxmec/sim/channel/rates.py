@@ -11,9 +11,7 @@ Array = jax.Array
 ArrayLike = jax.typing.ArrayLike
 
 
-def snr_constant_psd(
-    power_w: ArrayLike, gain: ArrayLike, bandwidth_hz: ArrayLike, noise_psd_w_hz: ArrayLike
-) -> Array:
+def snr_constant_psd(power_w: ArrayLike, gain: ArrayLike, bandwidth_hz: ArrayLike, noise_psd_w_hz: ArrayLike) -> Array:
     """SNR (linear) at constant power spectral density: ``P g / (n0 W)``."""
     return jnp.asarray(power_w) * jnp.asarray(gain) / (jnp.asarray(noise_psd_w_hz) * jnp.asarray(bandwidth_hz))
 

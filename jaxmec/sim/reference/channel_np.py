@@ -126,9 +126,7 @@ def bs_snr(distance_m, power_w, bandwidth_hz, noise_psd_w_hz, shadowing_db=0.0) 
     return _f64(power_w) * gain / (_f64(noise_psd_w_hz) * _f64(bandwidth_hz))
 
 
-def bs_rate_paper(
-    gain, power_w, bandwidth_hz, noise_psd_w_hz, num_users, num_subchannels
-) -> np.ndarray:
+def bs_rate_paper(gain, power_w, bandwidth_hz, noise_psd_w_hz, num_users, num_subchannels) -> np.ndarray:
     """The paper's Eq. (2) (bit/s), ``K = max(num_users, 1)`` users, ``X`` sub-channels.
 
     ``K < X``: ``(W/K) log2(1 + P g / ((W/K) n_0))``;
@@ -201,8 +199,9 @@ def al_hourani_path_loss_db(distance_m, elevation_deg_, a, b, eta_los_db, eta_nl
 
 def al_hourani_gain(distance_m, elevation_deg_, a, b, eta_los_db, eta_nlos_db, carrier_hz=2e9) -> np.ndarray:
     """Linear gain of the Al-Hourani mean path loss: ``10^(-PL_dB / 10)``."""
-    return 10.0 ** (-al_hourani_path_loss_db(distance_m, elevation_deg_, a, b, eta_los_db, eta_nlos_db,
-                                             carrier_hz) / 10.0)
+    return 10.0 ** (
+        -al_hourani_path_loss_db(distance_m, elevation_deg_, a, b, eta_los_db, eta_nlos_db, carrier_hz) / 10.0
+    )
 
 
 # 3GPP TR 36.777 Annex B (aerial UE = the UAV at height h; the vehicle antenna plays the BS).
@@ -312,9 +311,7 @@ def mos_from_delay(delay_s, c1=1.120, c2=4.6746) -> np.ndarray:
         return np.clip(-_f64(c1) * np.log(_f64(delay_s)) + _f64(c2), 1.0, 4.5)
 
 
-def mos_from_rate(
-    rate_bps, rtt_s=0.1, file_size_bit=8e6, mss_bit=11680.0, c1=1.120, c2=4.6746
-) -> np.ndarray:
+def mos_from_rate(rate_bps, rtt_s=0.1, file_size_bit=8e6, mss_bit=11680.0, c1=1.120, c2=4.6746) -> np.ndarray:
     """MOS in [1, 4.5] from the rate (bit/s); outage (rate <= 0) gives 1."""
     r = _f64(rate_bps)
     served = r > 0.0

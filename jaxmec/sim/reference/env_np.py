@@ -77,8 +77,9 @@ class NumpyUAVMecEnv:
         return np.concatenate([np.array(chosen), np.full((self.cfg.num_uavs, 1), level)], axis=1)
 
     # ------------------------------------------------------------------ physics
-    def evaluate(self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray,
-                 drop: np.ndarray | None = None) -> dict[str, Any]:
+    def evaluate(
+        self, cell: np.ndarray, seed: np.ndarray, frame: np.ndarray, drop: np.ndarray | None = None
+    ) -> dict[str, Any]:
         """Association, MOS and metrics for ``cell [B, N, 3]`` at trace ``(seed [B], frame [B])``.
 
         ``drop [B, N]`` bool: UAVs that serve nobody (the counterfactuals of the difference rewards).
@@ -125,16 +126,17 @@ class NumpyUAVMecEnv:
         if cfg.bs_model == "psd":
             bs_rate = ch.shared_rate(p["bs_bandwidth_hz"], bs_snr, load[:, :1])
         else:
-            bs_rate = ch.bs_rate_paper(bs_gain, p["bs_power_w"], p["bs_bandwidth_hz"], p["bs_noise_psd_w_hz"],
-                                       load[:, :1], p["bs_subchannels"])
+            bs_rate = ch.bs_rate_paper(
+                bs_gain, p["bs_power_w"], p["bs_bandwidth_hz"], p["bs_noise_psd_w_hz"], load[:, :1], p["bs_subchannels"]
+            )
         uav_rate = ch.shared_rate(p["uav_bandwidth_hz"], uav_snr, load[:, 1:, None])
         rate = (assoc * np.concatenate([bs_rate[:, None, :], uav_rate], axis=1)).sum(1)
-        mos = ch.mos_from_rate(rate, p["mos_rtt_s"], p["mos_file_size_bit"], p["mos_mss_bit"],
-                               p["mos_c1"], p["mos_c2"])
+        mos = ch.mos_from_rate(rate, p["mos_rtt_s"], p["mos_file_size_bit"], p["mos_mss_bit"], p["mos_c1"], p["mos_c2"])
         metrics = ch.slot_metrics(mos, present, assoc)
         metrics["short_blocks"] = n_short.astype(np.float64)
-        return dict(uav=uav, active=active, present=present, pos=pos, mos=mos, assoc=assoc, short=short,
-                    metrics=metrics)
+        return dict(
+            uav=uav, active=active, present=present, pos=pos, mos=mos, assoc=assoc, short=short, metrics=metrics
+        )
 
     # -------------------------------------------------------------- observation
     def raster_cell(self, xy: np.ndarray) -> np.ndarray:
@@ -189,8 +191,9 @@ class NumpyUAVMecEnv:
                 ]
         nxt = cell[:, :, None, :] + self.deltas[None, None]
         mask = ((nxt >= 0) & (nxt <= self.lattice_max)).all(-1)
-        return self._partial(dict(local=local, global_map=global_map, vector=vector, action_mask=mask,
-                                  uav_positions_m=res["uav"]), res)
+        return self._partial(
+            dict(local=local, global_map=global_map, vector=vector, action_mask=mask, uav_positions_m=res["uav"]), res
+        )
 
     def _partial(self, obs: dict[str, np.ndarray], res: dict[str, Any]) -> dict[str, np.ndarray]:
         """Partial observation (``observe_others=False``): no other-UAV channel; the global map within range."""
@@ -235,35 +238,52 @@ class NumpyUAVMecEnv:
         win = padded[np.arange(b)[:, None, None, None], ox[:, :, :, None], oy[:, :, None, :]]  # [B, N, w, w, 3]
         own = np.zeros((w, w))
         own[half, half] = 1.0
-        local = np.concatenate([win[..., :2], (win[..., 2] - own)[..., None],
-                                np.broadcast_to(own, (b, n, w, w))[..., None]], axis=-1)
+        local = np.concatenate(
+            [win[..., :2], (win[..., 2] - own)[..., None], np.broadcast_to(own, (b, n, w, w))[..., None]], axis=-1
+        )
         pooled = raster.reshape(b, g, k, g, k, 3).mean(axis=(2, 4))  # [B, G, G, 3]
         own_g = np.zeros((b, n, g, g))
         gc = uc // k
         own_g[np.arange(b)[:, None], np.arange(n)[None, :], gc[..., 0], gc[..., 1]] = 1.0 / (k * k)
-        global_map = np.concatenate([np.broadcast_to(pooled[:, None, ..., :2], (b, n, g, g, 2)),
-                                     (pooled[:, None, ..., 2] - own_g)[..., None], own_g[..., None]], axis=-1)
+        global_map = np.concatenate(
+            [
+                np.broadcast_to(pooled[:, None, ..., :2], (b, n, g, g, 2)),
+                (pooled[:, None, ..., 2] - own_g)[..., None],
+                own_g[..., None],
+            ],
+            axis=-1,
+        )
         served = (res["assoc"][:, 1:] * present[:, None, :]).sum(-1)
         n_present = np.maximum(present.sum(-1), 1.0)
         d2 = ((self.blocks[None, None] - res["uav"][:, :, None, :2]) ** 2).sum(-1)  # [B, N, K]
         r_sq = p["coverage_radius_m"] * abs(p["coverage_radius_m"])  # signed: a negative radius covers nothing
         shortage = ((d2 <= r_sq) & res["short"][:, None, :]).any(-1)
-        vector = np.stack([res["uav"][..., 0] / self.area[0], res["uav"][..., 1] / self.area[1],
-                           res["uav"][..., 2] / p["altitudes_m"][-1],
-                           np.broadcast_to((t / cfg.episode_slots)[:, None], (b, n)),
-                           served / n_present[:, None], shortage.astype(float)], axis=-1)
+        vector = np.stack(
+            [
+                res["uav"][..., 0] / self.area[0],
+                res["uav"][..., 1] / self.area[1],
+                res["uav"][..., 2] / p["altitudes_m"][-1],
+                np.broadcast_to((t / cfg.episode_slots)[:, None], (b, n)),
+                served / n_present[:, None],
+                shortage.astype(float),
+            ],
+            axis=-1,
+        )
         nxt = cell[:, :, None, :] + self.deltas[None, None]
         mask = ((nxt >= 0) & (nxt <= self.lattice_max)).all(-1)
-        return self._partial(dict(local=local, global_map=global_map, vector=vector, action_mask=mask,
-                                  uav_positions_m=res["uav"]), res)
+        return self._partial(
+            dict(local=local, global_map=global_map, vector=vector, action_mask=mask, uav_positions_m=res["uav"]), res
+        )
 
     # ------------------------------------------------------------------- reward
     def _monitoring(self, penalty: np.ndarray, res: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         r, p = self.cfg.raster_size, self.p
         c = (np.arange(r) + 0.5) / r
         cx, cy = np.meshgrid(c * self.area[0], c * self.area[1], indexing="ij")
-        d = np.sqrt((cx[None, None] - res["uav"][:, :, 0, None, None]) ** 2
-                    + (cy[None, None] - res["uav"][:, :, 1, None, None]) ** 2)  # [B, N, R, R]
+        d = np.sqrt(
+            (cx[None, None] - res["uav"][:, :, 0, None, None]) ** 2
+            + (cy[None, None] - res["uav"][:, :, 1, None, None]) ** 2
+        )  # [B, N, R, R]
         covered = ((d <= p["coverage_radius_m"]) & res["active"][:, :, None, None]).any(1)
         new = np.where(covered, 0.0, np.minimum(penalty + p["monitoring_beta"], p["monitoring_r_max"]))
         weight = np.ones_like(new)
@@ -293,8 +313,7 @@ class NumpyUAVMecEnv:
         if self.cfg.reward == "monitoring":
             penalty, _ = self._monitoring(penalty, res)
         t = np.zeros(cell.shape[0], int)
-        state = dict(cell=cell, seed=seed, frame=frame, t=t, prev_total=res["metrics"]["total_mos"],
-                     penalty=penalty)
+        state = dict(cell=cell, seed=seed, frame=frame, t=t, prev_total=res["metrics"]["total_mos"], penalty=penalty)
         return self._observe(res, cell, t), state
 
     def _observe(self, res: dict[str, Any], cell: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
