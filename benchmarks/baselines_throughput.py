@@ -10,7 +10,7 @@ synchronised episode in each of the B envs, learning every slot) is timed (media
 
 Usage::
 
-    python benchmarks/baselines_throughput.py            # writes benchmarks/results/baselines_throughput.json
+    python benchmarks/baselines_throughput.py            # writes benchmarks/results/throughput/baselines.json
     python benchmarks/baselines_throughput.py --quick    # B = 256, one repeat: a smoke test
 """
 
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunk", type=int, default=1, help="iterations per timed jitted call")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "baselines_throughput.json"))
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "throughput" / "baselines.json"))
     args = ap.parse_args(argv)
     if args.quick:
         args.batches, args.repeats = [256], 1

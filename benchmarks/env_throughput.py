@@ -24,7 +24,7 @@ UAVs acting, full observations, random actions) for:
 
 Usage::
 
-    python benchmarks/env_throughput.py                 # full run, writes benchmarks/results/env_throughput.json
+    python benchmarks/env_throughput.py                 # full run, writes benchmarks/results/throughput/env.json
     python benchmarks/env_throughput.py --quick         # small batches, a smoke test
 
 ``x_vs_best_numpy`` is every row's throughput over the best ``numpy-batched`` row (not the slow
@@ -303,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         "--quick", action="store_true", help="B in {1, 64, 256} (numpy-batched {64, 256}), fewer slots: a smoke test"
     )
     ap.add_argument("--no-sumo", action="store_true", help="skip the live libsumo coupling")
-    ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "env_throughput.json"))
+    ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "throughput" / "env.json"))
     args = ap.parse_args(argv)
     if args.quick:
         args.batches = [1, 64, 256]

@@ -9,7 +9,7 @@
 # frames), M = 128 slots, ~100 vehicles (--vehicles 100 calibrates the insertion period).
 # Junctions get actuated traffic lights, as in the built-in grid10: with priority junctions,
 # spider and random networks of this size sat at the 128-vehicle cap in 10-44% of the frames
-# at 100 vehicles (measured; docs/traces.md "Any road network"). --strict: stop rather than
+# at 100 vehicles (docs/traces.md, "Generated networks"). --strict: stop rather than
 # write an unhealthy bank.
 #
 # usage: bash benchmarks/generated_maps.sh OUT_DIR      (~75 s for both on 2 cores)

@@ -5,7 +5,7 @@ so the ratios survive the shared host's drift.
 Usage::
 
     python benchmarks/ingredient_cost.py [--uavs 5,10] [--rounds 2] [--repeats 3] [--scenario grid10]
-        [--out benchmarks/results/ingredient_cost.json] [--set KEY=VALUE ...]
+        [--out benchmarks/results/throughput/ingredients.json] [--set KEY=VALUE ...]
 
 Each case is the runner's jitted, seed-vmapped training chunk as ``jaxmec train`` runs it (seeds sharded over
 the host devices), timed by ``train_throughput.time_chunk`` (median of ``--repeats`` calls after the compile).
@@ -60,7 +60,7 @@ def main() -> None:
     ap.add_argument("--uavs", default="5,10", help="N values (default 5,10)")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds over all cases (default 2)")
     ap.add_argument("--repeats", type=int, default=3, help="timed calls per case and round (default 3)")
-    ap.add_argument("--out", default="benchmarks/results/ingredient_cost.json")
+    ap.add_argument("--out", default="benchmarks/results/throughput/ingredients.json")
     ap.add_argument("--set", action="append", default=[], help="config overrides for every case (KEY=VALUE)")
     args = ap.parse_args()
     base = merge({"scenario": args.scenario, "ppo": {"imitation_coef": 0.0}}, parse_set(args.set))

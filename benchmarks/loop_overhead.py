@@ -2,27 +2,22 @@
 
 Usage::
 
-    python benchmarks/loop_overhead.py [--updates 80] [--rounds 2] [--out benchmarks/results/loop_overhead.json]
+    python benchmarks/loop_overhead.py [--updates 80] [--rounds 2]
+        [--out benchmarks/results/throughput/loop_overhead.json]
 
 ``jaxmec train`` (:func:`jaxmec.experiment.train.train`, in this process, the default config: grid10, N = 5, 4 seeds
-sharded over the 2 host devices, chunks of 10 updates) trains ``--updates`` updates from scratch. Between two chunks
-the loop turns the metrics into rows, checks the parameters are finite, updates the progress bar, rewrites the
-metrics files now and then. From each run's ``metrics.jsonl``: the chunk's call (its ``sps`` column: dispatch to
-metrics on the host) and the wall clock at the end of each chunk (``wall_time_s``); the loop's time between chunks
-is their difference, per chunk, over the chunks after the first. The start is the time from the call of
-``train.train`` to the end of the first chunk (the config checks, the trace bank, the initial state and the first
-chunk compiled and run) (``jax.clear_caches()`` before each run and no persistent
-compilation cache, so every run compiles).
+sharded over the 2 host devices, chunks of 10 updates) trains ``--updates`` updates from scratch, ``--rounds``
+times. Between two chunks the loop turns the metrics into rows, checks the parameters are finite (one compiled
+check per layout, ``devices.finite_program``), updates the progress bar and rewrites the metrics files now and
+then. From each run's ``metrics.jsonl``: the chunk's call (its ``sps`` column: dispatch to metrics on the host) and
+the wall clock at the end of each chunk (``wall_time_s``); the loop's time between chunks is their difference, per
+chunk, over the chunks after the first. The start is the time from the call of ``train.train`` to the end of the
+first chunk (the config checks, the trace bank, and the initial state and first chunk compiled together by
+``train.initial_state_and_first_chunk``, then run). ``jax.clear_caches()`` runs before each run and no persistent
+compilation cache is set, so every run compiles.
 
-Two forms, interleaved over ``--rounds`` rounds (the host drifts 20-40% between processes, so only in-process
-ratios are claimed):
-
-* ``previous``: the parameter check built a new ``jax.jit`` per call (re-traced and re-lowered after every chunk),
-  and the initial state was compiled and run before the first chunk was traced;
-* ``now``: one check program per layout (``devices.finite_program``), and the initial state and the first chunk
-  compiled together (``train.initial_state_and_first_chunk``).
-
-The previous forms are rebound in the modules for the runs of that form (``_common.traced_with``).
+The result has one row (``case`` ``"now"``) with the per-round figures, their medians and the loop's share of the
+training wall.
 """
 
 from __future__ import annotations
@@ -42,26 +37,10 @@ import train_throughput  # noqa: E402, F401  (sets the host devices before JAX s
 
 # isort: split
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-from _common import machine_info, traced_with, write_json  # noqa: E402
+from _common import machine_info, write_json  # noqa: E402
 
-from jaxmec.experiment import devices, train  # noqa: E402
+from jaxmec.experiment import train  # noqa: E402
 from jaxmec.experiment.config import TrainConfig  # noqa: E402
-
-
-def previous_all_finite(tree: Any, layout: devices.Layout) -> bool:
-    """The check before: a fresh jitted closure per call."""
-
-    def fin(t: Any) -> Any:
-        oks = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(t) if jnp.issubdtype(x.dtype, jnp.inexact)]
-        return jnp.all(jnp.stack(oks)) if oks else jnp.asarray(True)
-
-    return bool(jax.device_get(jax.jit(fin, out_shardings=devices.replicated(layout))(tree)))
-
-
-def previous_start(exp: Any, schedule: Any, layout: Any, shardings: Any, abstract: Any, env_params: Any) -> Any:
-    """The start before: the initial state compiled and run, the first chunk jitted when the loop first needs it."""
-    return exp.init_state(out_shardings=shardings), {}
 
 
 def one_run(updates: int, work: Path) -> dict[str, Any]:
@@ -97,53 +76,32 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--updates", type=int, default=80)
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--out", default="benchmarks/results/loop_overhead.json")
+    ap.add_argument("--out", default="benchmarks/results/throughput/loop_overhead.json")
     args = ap.parse_args()
     load_before = os.getloadavg()
-    runs: dict[str, list[dict[str, Any]]] = {"previous": [], "now": []}
+    rs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as work:
         for r in range(args.rounds):
-            for form in runs:
-                if form == "previous":
-                    got = traced_with(
-                        devices,
-                        "all_finite",
-                        previous_all_finite,
-                        lambda: traced_with(
-                            train,
-                            "initial_state_and_first_chunk",
-                            previous_start,
-                            lambda: one_run(args.updates, Path(work)),
-                        ),
-                    )
-                else:
-                    got = one_run(args.updates, Path(work))
-                runs[form].append(got)
-                print(
-                    f"round {r}  {form:<9} start {got['start_s']:6.1f} s   between chunks "
-                    f"{got['between_chunks_ms']:6.0f} ms   chunk call {got['chunk_call_s']:.2f} s",
-                    flush=True,
-                )
-    rows = []
-    for form, rs in runs.items():
-        rows.append(
-            {
-                "case": form,
-                "rounds": rs,
-                "start_s_median": statistics.median(r["start_s"] for r in rs),
-                "between_chunks_ms_median": statistics.median(r["between_chunks_ms"] for r in rs),
-                "chunk_call_s_median": statistics.median(r["chunk_call_s"] for r in rs),
-            }
-        )
-    prev, now = rows
-    for row in rows:
-        row["loop_share_of_wall"] = (
-            row["between_chunks_ms_median"] / 1e3 / (row["between_chunks_ms_median"] / 1e3 + row["chunk_call_s_median"])
-        )
+            got = one_run(args.updates, Path(work))
+            rs.append(got)
+            print(
+                f"round {r}  start {got['start_s']:6.1f} s   between chunks "
+                f"{got['between_chunks_ms']:6.0f} ms   chunk call {got['chunk_call_s']:.2f} s",
+                flush=True,
+            )
+    row = {
+        "case": "now",
+        "rounds": rs,
+        "start_s_median": statistics.median(r["start_s"] for r in rs),
+        "between_chunks_ms_median": statistics.median(r["between_chunks_ms"] for r in rs),
+        "chunk_call_s_median": statistics.median(r["chunk_call_s"] for r in rs),
+    }
+    between_s = row["between_chunks_ms_median"] / 1e3
+    row["loop_share_of_wall"] = between_s / (between_s + row["chunk_call_s_median"])
+    rows = [row]
     print(
-        f"\nstart: {prev['start_s_median']:.1f} -> {now['start_s_median']:.1f} s;  between chunks: "
-        f"{prev['between_chunks_ms_median']:.0f} -> {now['between_chunks_ms_median']:.0f} ms per chunk "
-        f"({100 * prev['loop_share_of_wall']:.1f}% -> {100 * now['loop_share_of_wall']:.1f}% of the wall)"
+        f"\nstart {row['start_s_median']:.1f} s;  between chunks {row['between_chunks_ms_median']:.0f} ms per chunk "
+        f"({100 * row['loop_share_of_wall']:.1f}% of the wall)"
     )
     write_json(
         args.out,

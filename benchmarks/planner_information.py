@@ -5,11 +5,11 @@ Usage::
     python benchmarks/planner_information.py [--scenarios grid10,berlin] [--uavs 5,10] [--episodes 32]
         [--out benchmarks/results/planner_information.json]
 
-Issue 13 asks for a deterministic learner at >= 0.90 of the oracle's gain. The learner chooses its move from an
-observation of the frame just played, while the slot it moves into plays the *next* frame (``dt`` = 10 s later on
-the shipped maps, where a vehicle drives ~65-80 m, more than a raster cell). This script measures how much of the
-oracle's gain the movement-limited lookahead planner (:func:`jaxmec.agents.oracle.lookahead_actions`, one pass of
-coordinate ascent on the slot's true total MOS) reaches when it knows:
+A learner chooses its move from an observation of the frame just played, while the slot it moves into plays the
+*next* frame (``dt`` = 10 s later on the shipped maps, where a vehicle drives ~65-80 m, more than a raster cell).
+This script measures how much of the oracle's gain the movement-limited lookahead planner
+(:func:`jaxmec.agents.oracle.lookahead_actions`, one pass of coordinate ascent on the slot's true total MOS)
+reaches when it knows:
 
 * ``lookahead`` (next frame): the true positions of the frame about to be played, as in ``jaxmec eval`` (a
   reference no mover can fly);

@@ -4,10 +4,10 @@ Usage::
 
     python benchmarks/quality_vs_budget.py run --scenario grid10 --uavs 5 \\
         --budgets 100000,200000,400000,800000,1600000 --label defaults \\
-        --out benchmarks/results/quality_vs_budget_grid10_defaults.json [--set KEY=VALUE ...]
-    python benchmarks/quality_vs_budget.py plot benchmarks/results/quality_vs_budget_*.json \\
+        --out benchmarks/results/budget/grid10_n5_defaults.json [--set KEY=VALUE ...]
+    python benchmarks/quality_vs_budget.py plot benchmarks/results/budget/*_n5_*.json \\
         --out docs/results/budget/quality_vs_budget.png
-    python benchmarks/quality_vs_budget.py table benchmarks/results/quality_vs_budget_*.json
+    python benchmarks/quality_vs_budget.py table benchmarks/results/budget/*_n5_*.json
 
 ``run``: one whole training run per budget (``--seeds`` seeds, that many env slots per seed, the training
 config's defaults plus ``--set``). Each run is complete: its learning rate anneals and its imitation share

@@ -18,7 +18,7 @@ Usage::
     python benchmarks/roofline.py [-o PATH] [--batch 4096] [--quick]
 
 Prints a markdown table for docs/performance.md and writes JSON (default
-``benchmarks/results/roofline.json``). ``--quick``: B = 256, 10 slots, a smoke test.
+``benchmarks/results/throughput/roofline.json``). ``--quick``: B = 256, 10 slots, a smoke test.
 """
 
 from __future__ import annotations
@@ -340,7 +340,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "roofline.json"))
+    ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "throughput" / "roofline.json"))
     ap.add_argument("--batch", type=int, default=4096, help="vmapped envs B of the env parts")
     ap.add_argument("--quick", action="store_true", help="B = 256, 10 slots: a smoke test")
     args = ap.parse_args(argv)

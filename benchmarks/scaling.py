@@ -2,7 +2,8 @@
 
 Usage::
 
-    python benchmarks/scaling.py [--envs 64] [--seeds 2] [--repeats 7] [--out benchmarks/results/scaling.json]
+    python benchmarks/scaling.py [--envs 64] [--seeds 2] [--repeats 7]
+        [--out benchmarks/results/throughput/scaling.json]
 
 Each layout runs in its own subprocess (the host device count,
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N``, and ``jax.distributed`` must be set
@@ -178,7 +179,7 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=2, help="updates per timed chunk")
     ap.add_argument("--repeats", type=int, default=7, help="timed chunks after the first")
     ap.add_argument("--layouts", default=",".join(LAYOUTS), help="comma-separated subset of the layouts")
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "scaling.json"))
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "throughput" / "scaling.json"))
     # worker mode (internal)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--shard", default="none", help=argparse.SUPPRESS)

@@ -351,7 +351,7 @@ def main() -> None:
     ap.add_argument("--loop-slots", type=int, default=300)
     ap.add_argument("--torch-updates", type=int, default=3)
     ap.add_argument("--no-torch", action="store_true", help="skip the PyTorch row even if torch is installed")
-    ap.add_argument("--out", default="benchmarks/results/train_throughput.json")
+    ap.add_argument("--out", default="benchmarks/results/throughput/training.json")
     ap.add_argument("--set", action="append", default=[], help="config overrides (KEY=VALUE)")
     args = ap.parse_args()
 

@@ -1,9 +1,24 @@
-"""Public face of the environment (the user's ``jaxmec/env.py``): the simulator lives in :mod:`jaxmec.sim`.
+"""The multi-UAV MEC environment: its configuration, its parameters, the functional env and its data types.
 
-``from jaxmec.env import EnvConfig, UAVMecEnv`` keeps working; the pieces are
-:mod:`jaxmec.sim.env` (reset / step / step_batch), :mod:`jaxmec.sim.config` (static
-config, action sets), :mod:`jaxmec.sim.params` (physical and dynamic params) and
-:mod:`jaxmec.sim.types` (observation, state, metric names).
+```python
+import jax
+import jax.numpy as jnp
+from jaxmec.env import EnvConfig, UAVMecEnv
+from jaxmec.traces.scenarios import load_scenario
+
+env = UAVMecEnv(EnvConfig(num_uavs=5), load_scenario("grid10"))
+params = env.default_params(uav_power_w=2.0)          # PhysicalParams fields, SI units
+obs, state = env.reset(jax.random.PRNGKey(0), params)
+actions = jnp.zeros(env.num_agents, jnp.int32)        # action 0: every UAV stays
+obs, state, reward, terminated, truncated, info = env.step(jax.random.PRNGKey(1), state, actions, params)
+```
+
+`EnvConfig` fixes the shapes and branches of the compiled step (static, hashable);
+`PhysicalParams` holds the physical constants in the units of their names, and `make_params`
+turns them into `EnvParams`, the vmappable pytree the step reads. `UAVMecEnv` is pure
+(``jax.vmap`` over keys, states and params). The definitions live in `jaxmec.sim.config`,
+`jaxmec.sim.params`, `jaxmec.sim.env` and `jaxmec.sim.types`; the model they implement is
+stated in docs/model.md.
 """
 
 from jaxmec.sim.config import ACTION_SETS, EnvConfig

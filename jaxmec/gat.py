@@ -1,5 +1,11 @@
-"""Public face of the network (the user's ``jaxmec/gat.py``): the CNN + graph-attention actor-critic lives in
-:mod:`jaxmec.agents.network`, its attention layers in :mod:`jaxmec.agents.attention`."""
+"""The CNN + graph-attention actor-critic of M-AGCDRL (Flax linen), with its attention layers.
+
+`ActorCritic` encodes each UAV's local window and global map with CNN encoders, mixes the agents'
+embeddings with a masked multi-head graph-attention layer (`GATLayer`; `adjacency_matrix` says who
+hears whom) and maps the result to move logits and a value per agent. `NetworkConfig` holds the sizes
+and options (``use_gat=False`` is the AC baseline; ``decoding="sequential"`` adds `IntentionLayer`).
+The definitions live in `jaxmec.agents.network` and `jaxmec.agents.attention`.
+"""
 
 from jaxmec.agents.attention import GATLayer, IntentionLayer, adjacency_matrix
 from jaxmec.agents.network import (

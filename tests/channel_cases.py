@@ -52,7 +52,7 @@ PRESETS = list(R.AL_HOURANI_PRESETS)
 LOS_MODELS = ["liu", *PRESETS]
 SLOT_FIELDS = list(C.SlotMetrics._fields)
 
-# Scene constants (MODEL.md 1 and 3 defaults).
+# Scene constants (the defaults of docs/model.md).
 H_VEH = 1.5
 H_BS = 25.0
 P_BS, W_BS, X_SUB, NF_BS = 40.0, 10e6, 50, 9.0

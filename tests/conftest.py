@@ -27,10 +27,10 @@ def pytest_configure(config: pytest.Config) -> None:
 
     Most of the suite's time is XLA compiling small programs, and a random draw alone costs ~0.3 s of LLVM
     optimisation at the default level (~0.08 s at 0; a tiny `jaxmec train` compiles its init and chunk in ~20 s).
-    At level 0 the same suite ran in 17 min 9 s instead of 23 min 52 s on the 2-core AMD host (2026-12-18),
-    every test passing. The tests compare programs with each other at the same level and with NumPy at a
-    tolerance; ``JAXMEC_TEST_XLA_OPT=default`` (or a level in ``XLA_FLAGS``) runs them at the level `jaxmec`
-    itself uses. Subprocesses inherit the flags (several tests already ran theirs at level 0). Only the default
+    Level 0 cuts the suite's wall time by about a third on a 2-core host, every test passing. The tests compare
+    programs with each other at the same level and with NumPy at a tolerance; ``JAXMEC_TEST_XLA_OPT=default`` (or
+    a level in ``XLA_FLAGS``) runs them at the level `jaxmec` itself uses. Subprocesses inherit the flags (several
+    tests run theirs at level 0 in any case). Only the default
     selection (``-m 'not slow'``) does this: the slow tests (``-m slow``, the learning bars) train for minutes,
     where unoptimised code would cost more than the compiles it saves.
 

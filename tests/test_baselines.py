@@ -175,8 +175,8 @@ def test_qlearning_converges_to_brute_force_best(scene1, brute1):
     state, m = jax.jit(algo.make_chunk(40))(algo.init(jax.random.PRNGKey(0), params), params)
     assert float(m["td_error"][-1]) < float(m["td_error"][0])
     assert float(m["mean_mos"][-1]) > float(m["mean_mos"][0])
-    # From every start cell the greedy policy walks to the best cell and stays there.
-    paths = jax.jit(jax.vmap(lambda c: ql.greedy_path(env, state.q, c[None], 8)))(jnp.asarray(cand))
+    # From every start cell the deterministic policy walks to the best cell and stays there.
+    paths = jax.jit(jax.vmap(lambda c: ql.deterministic_path(env, state.q, c[None], 8)))(jnp.asarray(cand))
     paths = np.asarray(paths)[:, :, 0]  # [starts, steps + 1, 3]
     for start, path in zip(cand, paths, strict=True):
         assert np.array_equal(path[-1], best) and np.array_equal(path[-2], best), (start, path)

@@ -16,8 +16,8 @@ from jaxmec.traces.synthetic import make_synthetic_trace
 
 def test_bs_only_serves_no_vehicle_even_under_a_uav():
     """A vehicle right below a UAV (0 m horizontally) is in coverage with the real radius and out of it with
-    ``bs_only_params`` (-1 m). Squaring the radius made -1 m cover every vehicle within 1 m: the grid10 N = 10
-    BS-only floor offloaded 5e-5 of its vehicles before 2026-12-21."""
+    ``bs_only_params`` (-1 m). The coverage test compares with the signed square ``r |r|``: squaring the radius
+    would make -1 m cover every vehicle within 1 m of a UAV, and the BS-only floor would offload some vehicles."""
     bank = make_synthetic_trace(num_seeds=1, num_frames=4, num_slots=8)
     env = UAVMecEnv(EnvConfig(num_uavs=2, episode_slots=3), bank)
     params = env.default_params()
@@ -37,7 +37,7 @@ def test_bs_only_serves_no_vehicle_even_under_a_uav():
 def test_numpy_reference_shortage_flag_reads_the_signed_square():
     """The NumPy reference's shortage flag (a short block within the coverage radius of the UAV) covers nothing
     with a negative radius either, and agrees with the JAX env's: a short block right under UAV 0 is flagged with
-    the real radius and not with -1 m (``r ** 2`` flagged it before 2026-12-21)."""
+    the real radius and not with -1 m (``r ** 2`` would flag it)."""
     bank = make_synthetic_trace(num_seeds=1, num_frames=4, num_slots=8)
     env = UAVMecEnv(EnvConfig(num_uavs=2, episode_slots=3), bank)
     params = env.default_params().replace(shortage_density=jnp.asarray(-1.0, jnp.float32))  # every block short

@@ -1,6 +1,6 @@
-"""Tests of jaxmec.channel (MODEL.md sections 3-4).
+"""Tests of jaxmec.channel (docs/model.md: Channels, Association and rates, QoE (MOS)).
 
-* MODEL.md check values (MOS, BS path loss, K0, Al-Hourani presets, noise);
+* the model's check values (MOS, BS path loss, K0, Al-Hourani presets, noise);
 * JAX (float32) against the NumPy reference on random inputs: ``test_channel_reference.py``;
 * properties (hypothesis) and differentiability: ``test_channel_properties.py``;
 * jit / vmap / broadcasting invariance: ``test_channel_jit.py``;
@@ -72,7 +72,7 @@ def test_al_hourani_presets_match_model():
 
 
 # ----------------------------------------------------------------------------
-# MODEL.md check values
+# The model's check values (docs/model.md)
 # ----------------------------------------------------------------------------
 @pytest.mark.parametrize("m", [C, R], ids=["jax", "numpy"])
 @pytest.mark.parametrize("rate, mos", [(1e6, 2.28), (5e6, 3.76), (10e6, 4.18)])

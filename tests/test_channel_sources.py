@@ -1,4 +1,4 @@
-"""Every UAV -> vehicle channel model checked against its source (issue 17, docs/model.md).
+"""Every UAV -> vehicle channel model checked against its source (docs/model.md).
 
 * Al-Hourani et al. (IEEE WCL 2014): the dB-averaged mean path loss at hand-computed points and the
   paper's four optimal elevation angles (20.34 / 42.44 / 54.62 / 75.52 degrees);

@@ -344,7 +344,7 @@ def test_raster_binning_is_robust_to_one_ulp_at_cell_boundaries(trace):
 
 
 def test_mos_is_the_default_reward_everywhere(trace):
-    """The env and training share one default reward: the dense mean MOS (the paper's Eq. 10 is ``paper``)."""
+    """The env and training share one default reward: the dense mean MOS (the paper's Eq. 12 is ``paper``)."""
     from jaxmec.experiment.config import TrainConfig
 
     assert EnvConfig().reward == TrainConfig().env.reward == "mos"

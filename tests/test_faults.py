@@ -3,7 +3,7 @@
 The runs are tiny (synthetic trace, 2 UAVs, 2 envs x 4 slots, a 4-unit network) and
 run as real ``jaxmec train`` subprocesses sharing one persistent XLA compilation
 cache, so that each process after the first compiles nothing. docs/reliability.md
-records what these tests found.
+describes what the user sees in each case.
 """
 
 from __future__ import annotations

@@ -101,11 +101,11 @@ def test_masked_actions_never_sampled() -> None:
     logits, _ = jax.jit(net.apply_obs)(params, obs)
     mask = np.asarray(obs.action_mask)
     assert np.all(np.asarray(logits)[~mask] == MASK_LOGIT)
-    sampled, greedy = jax.jit(make_policy(net, False)), jax.jit(make_policy(net, True))
+    sampled, deterministic = jax.jit(make_policy(net, False)), jax.jit(make_policy(net, True))
     for k in range(20):
         a = np.asarray(sampled(params, obs, None, None, jax.random.PRNGKey(100 + k)))
         assert np.all(np.take_along_axis(mask, a[..., None], -1))
-    g = np.asarray(greedy(params, obs, None, None, jax.random.PRNGKey(0)))
+    g = np.asarray(deterministic(params, obs, None, None, jax.random.PRNGKey(0)))
     assert np.all(np.take_along_axis(mask, g[..., None], -1))
 
 

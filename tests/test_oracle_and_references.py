@@ -127,7 +127,7 @@ def test_oracle_equals_brute_force_n1(scene1, brute1):
     assert np.array_equal(np.asarray(cells[0]), cand[int(np.argmax(totals))])
 
 
-def test_oracle_n2_is_greedy_sequential_and_duplicates_are_inert(scene1, scene2, brute1):
+def test_oracle_n2_is_sequential_and_duplicates_are_inert(scene1, scene2, brute1):
     env1, p1 = scene1
     env2, p2 = scene2
     cand, totals1 = brute1

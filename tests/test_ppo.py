@@ -208,12 +208,12 @@ def test_imitation_pulls_the_policy_towards_the_expert(tiny, expert, every) -> N
     )
     chunk = jax.jit(make_update_chunk(env, net, cfg, 40, 20))
     state = jax.jit(make_init(env, net, cfg, 40))(jax.random.PRNGKey(0), params)
-    greedy = jax.vmap(make_expert(env.config, expert), in_axes=(None, 0, 0, None, None))
+    expert_policy = jax.vmap(make_expert(env.config, expert), in_axes=(None, 0, 0, None, None))
 
     def agreement(p):
         obs, es = reset_batch(env, params, jax.random.PRNGKey(7), 64)
         mine = jnp.argmax(net.apply_obs(p, obs)[0], -1)
-        return float(jnp.mean(mine == greedy(None, obs, es, params, jax.random.PRNGKey(0))))
+        return float(jnp.mean(mine == expert_policy(None, obs, es, params, jax.random.PRNGKey(0))))
 
     before = agreement(state.params)
     state, metrics = chunk(state, params)

@@ -245,8 +245,8 @@ STOPPED_WITHIN_S: float = 60.0
 LOOPS: tuple[str, ...] = ("loop0", "loop1", "loop2")
 
 
-# In the full suite queued stand-in loops used to run to their limit after Ctrl-C (Ray's cancellation race with
-# a worker that has not begun the task; docs/scaling.md): the stop flag of `run_unless_stopped` covers it.
+# Ray's cancellation of a queued task can race with a worker that has not begun it, so a cancelled stand-in loop
+# could run to its limit after Ctrl-C (docs/scaling.md): the stop flag of `run_unless_stopped` covers that.
 def test_ctrl_c_cancels_queued_tasks_and_stops_running_ones(ray_cluster: Any, tmp_path: Path) -> None:
     got: dict[str, Any] = {}
 

@@ -69,10 +69,10 @@ def test_sampled_moves_follow_the_conditional_distributions(net_params) -> None:
     freq = np.bincount(np.asarray(acts[:, 0, 0]), minlength=A) / len(keys)
     p = np.asarray(jax.nn.softmax(logits[0, 0, 0]))
     np.testing.assert_allclose(freq, p, atol=0.03)
-    greedy = jax.jit(make_policy(net, True))
+    deterministic = jax.jit(make_policy(net, True))
     np.testing.assert_array_equal(
-        np.asarray(greedy(params, obs, None, None, jax.random.PRNGKey(0))),
-        np.asarray(greedy(params, obs, None, None, jax.random.PRNGKey(1))),
+        np.asarray(deterministic(params, obs, None, None, jax.random.PRNGKey(0))),
+        np.asarray(deterministic(params, obs, None, None, jax.random.PRNGKey(1))),
     )
 
 
@@ -84,8 +84,8 @@ def test_parallel_decoding_picks_from_the_logits_at_once() -> None:
     key = jax.random.PRNGKey(5)
     _, _, sampled = net.decode_obs(params, obs, key, False)
     np.testing.assert_array_equal(np.asarray(sampled), np.asarray(jax.random.categorical(key, logits)))
-    _, _, greedy = net.decode_obs(params, obs, key, True)
-    np.testing.assert_array_equal(np.asarray(greedy), np.asarray(jnp.argmax(logits, -1)))
+    _, _, deterministic = net.decode_obs(params, obs, key, True)
+    np.testing.assert_array_equal(np.asarray(deterministic), np.asarray(jnp.argmax(logits, -1)))
 
 
 def test_sequential_decoding_needs_the_gat_and_counts_its_flops() -> None:

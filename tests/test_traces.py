@@ -15,8 +15,9 @@ from hypothesis import strategies as st
 from jaxmec.commands import main
 from jaxmec.errors import ConfigError, TraceError
 from jaxmec.traces import ARRAY_SCHEMA, SCHEMA_VERSION, TraceBank, default_trace_path, load, save
+from jaxmec.traces import io as trace_io
 from jaxmec.traces.build import BuildConfig, build, config_from_meta
-from jaxmec.traces.io import shipped_traces_dir
+from jaxmec.traces.io import available_traces, shipped_traces_dir
 from jaxmec.traces.simulate import SlotAllocator
 from jaxmec.traces.summary import summarize
 
@@ -287,9 +288,40 @@ def test_load_rejects_missing_notzip_truncated(tiny_file: Path, tmp_path: Path) 
 def test_default_trace_path(tiny_file: Path) -> None:
     assert default_trace_path(tiny_file) == tiny_file
     assert default_trace_path("grid10") == shipped_traces_dir() / "grid10.npz"
+    assert default_trace_path("grid10.npz") == shipped_traces_dir() / "grid10.npz"
     with pytest.raises(TraceError, match="grid10") as exc:
         default_trace_path("no_such_trace")
     assert "no_such_trace" in str(exc.value)
+    with pytest.raises(TraceError, match="not found"):  # a name with a folder is a path, never a shipped bank
+        default_trace_path(Path("some_folder") / "grid10.npz")
+
+
+def test_shipped_banks_are_package_data(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """The banks live in the package (jaxmec/traces/banks/), found from any working directory."""
+    import jaxmec
+
+    assert shipped_traces_dir() == Path(jaxmec.__file__).resolve().parent / "traces" / "banks"
+    assert available_traces() == ["berlin", "grid10"]
+    monkeypatch.chdir(tmp_path)
+    assert default_trace_path("berlin").is_file()
+    assert main(["traces", "info", "grid10"]) == 0
+    assert "grid10" in capsys.readouterr().out
+
+
+def test_shipped_banks_outside_a_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A package that is not on disk (a zip): names still resolve, to temporary copies of the banks."""
+    archive = tmp_path / "pkg.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.write(shipped_traces_dir() / "grid10.npz", "banks/grid10.npz")
+    with zipfile.ZipFile(archive) as zf:
+        monkeypatch.setattr(trace_io, "files", lambda package: zipfile.Path(zf))
+        assert trace_io.available_traces() == ["grid10"]
+        path = default_trace_path("grid10")
+        assert isinstance(path, Path) and path.is_file() and load(path).meta["scenario"] == "grid10"
+        with pytest.raises(TraceError, match="not a folder on disk"):
+            shipped_traces_dir()
+        with pytest.raises(TraceError, match="shipped traces .*: grid10"):
+            default_trace_path("berlin")
 
 
 def test_config_errors() -> None:

@@ -1,4 +1,4 @@
-"""Traces on road networks the built-in scenarios were not tuned on (issue 15, part 1).
+"""Traces on road networks the built-in scenarios were not tuned on.
 
 Every network here is generated in the test with SUMO's own tools (netgenerate ``--spider`` and
 ``--rand`` of two sizes, ``--grid``) or written as a small OpenStreetMap file; durations are

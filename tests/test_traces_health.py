@@ -1,4 +1,4 @@
-"""The trace health detector (issue 15): stuck vehicles, overflow and full frames on hand-made banks, a
+"""The trace health detector: stuck vehicles, overflow and full frames on hand-made banks, a
 deliberate gridlock flagged, the anti-gridlock measures keeping a jam moving, ``--strict`` refusing a bank
 and keeping the old file, and the shipped banks' health.
 """

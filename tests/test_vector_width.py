@@ -1,8 +1,8 @@
 """The env compiled with XLA:CPU's 512-bit vector width gives the same outputs bit for bit.
 
-docs/performance.md ("Vector width") says ``--xla_cpu_prefer_vector_width=512`` (``XLA_FLAGS``, or
-``Lowered.compile(compiler_options=...)``) speeds the env up at large batches on AVX-512 hosts without changing
-a bit of its outputs; ``benchmarks/env_throughput.py`` measures the speed. This checks the outputs: every
+``--xla_cpu_prefer_vector_width=512`` (``XLA_FLAGS``, or ``Lowered.compile(compiler_options=...)``) lets XLA:CPU
+emit 512-bit vectors on AVX-512 hosts (docs/performance.md); ``benchmarks/env_throughput.py``'s
+``jax-vector-width-512`` rows measure the speed on the host that runs it. This checks the outputs: every
 observation field, the reward, the metrics and the done flags of a batched rollout with automatic resets. Both
 programs are compiled at XLA's default backend optimisation level (2), not at the suite's level 0
 (tests/conftest.py), where the vectoriser does not run.

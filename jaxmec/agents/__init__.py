@@ -10,7 +10,7 @@ imports the simulator (:mod:`jaxmec.sim`) and nothing above it.
   :mod:`~jaxmec.agents.ppo` (``magcdrl``, ``ac``), :mod:`~jaxmec.agents.qlearning`,
   :mod:`~jaxmec.agents.om_qlearning` (with :mod:`~jaxmec.agents.tabular`);
 * references: :mod:`~jaxmec.agents.reference` (``random``, ``static``, ``greedy``),
-  :mod:`~jaxmec.agents.oracle` (the greedy-sequential oracle, BS only) and
+  :mod:`~jaxmec.agents.oracle` (the sequential oracle, BS only) and
   :mod:`~jaxmec.agents.deployment_search` (the Q-learning deployment search).
 
 Every policy is a :data:`jaxmec.sim.rollout.Policy`:

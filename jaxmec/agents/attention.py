@@ -1,5 +1,5 @@
 """Graph attention over the agent axis: the paper's GAT layer, the causal layer of sequential decoding and the
-adjacency they attend over (the layers of :class:`jaxmec.agents.network.ActorCritic`)."""
+adjacency they attend over (the layers of `jaxmec.agents.network.ActorCritic`)."""
 
 from __future__ import annotations
 
@@ -47,13 +47,16 @@ class GATLayer(nn.Module):
     ``h_i = ELU(concat_k sum_j alpha_ij^k W_l^k x_j)``. An agent with no
     neighbour gets ``h_i = 0`` (no NaN). The scores are broadcasts and sums; the
     aggregation stays one batched ``einsum`` (an explicit broadcast-and-sum and an
-    unrolled sum over ``j`` were 4.6x and 1.5x slower forward + backward on XLA:CPU
-    at the training shapes, 2026-12-17).
+    unrolled sum over ``j`` are slower forward + backward on XLA:CPU at the
+    training shapes).
     """
 
     heads: int
+    """``K``, the attention heads."""
     head_dim: int
+    """Width of each head's output; ``h_i`` has ``heads * head_dim`` units."""
     version: Literal["v1", "v2"] = "v1"
+    """``"v1"`` (GAT scores) or ``"v2"`` (GATv2 scores)."""
 
     @nn.compact
     def __call__(self, x: Array, adj: Array) -> Array:
@@ -97,8 +100,11 @@ class IntentionLayer(nn.Module):
     """
 
     heads: int
+    """``K``, the attention heads."""
     head_dim: int
+    """Width of each head's output; ``m_i`` has ``heads * head_dim`` units."""
     num_actions: int
+    """``A``, the size of the action set (the moves are one-hot encoded)."""
 
     @nn.compact
     def __call__(self, x: Array, adj: Array, actions: Array) -> Array:

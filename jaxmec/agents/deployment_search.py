@@ -1,4 +1,4 @@
-"""Q-learning deployment (the paper's section III-J, MODEL.md 2): find good initial 3-D lattice cells.
+"""Q-learning deployment (the paper's section III-J): find good initial 3-D lattice cells (docs/model.md).
 
 The paper deploys the UAVs "at the farthest points from the BS" and then lets Q-learning
 "explore to the best initial position to get the maximum MOS". Here the slot is *frozen*
@@ -16,8 +16,8 @@ deterministic MDP over the UAVs' lattice cells.
 * B searches run in parallel (vmapped), with the TD errors averaged per
   (agent, state, action) as in :mod:`jaxmec.agents.qlearning`.
 * Result: the best joint configuration found, i.e. the highest total MOS among every
-  configuration visited during training and the final greedy rollout of the learned
-  tables from the initial deployment.
+  configuration visited during training and the final deterministic rollout of the learned
+  tables (the argmax move every slot) from the initial deployment.
 
 Use it as an initial deployment through ``reset_to``::
 
@@ -93,8 +93,9 @@ class DeploymentResult:
     Attributes:
       cells: ``[N, 3]`` int32 the best configuration found (what :func:`qlearning_deployment` returns).
       total_mos: float32 its total MOS in the frozen frame.
-      greedy_cells: ``[N, 3]`` int32 where the learned greedy policy ends from the initial deployment.
-      greedy_total_mos: float32 the total MOS there.
+      deterministic_cells: ``[N, 3]`` int32 where the learned deterministic policy (the argmax of the tables)
+        ends from the initial deployment.
+      deterministic_total_mos: float32 the total MOS there.
       initial_cells: ``[N, 3]`` int32 the initial deployment the search started from.
       initial_total_mos: float32 its total MOS.
       curve: ``[num_iterations]`` float32 mean final total MOS of the search episodes.
@@ -103,8 +104,8 @@ class DeploymentResult:
 
     cells: Array
     total_mos: Array
-    greedy_cells: Array
-    greedy_total_mos: Array
+    deterministic_cells: Array
+    deterministic_total_mos: Array
     initial_cells: Array
     initial_total_mos: Array
     curve: Array
@@ -248,18 +249,18 @@ def _make_search(env: Any, cfg: DeploymentConfig) -> Any:
             iteration, (q0, tot0, cells0), jax.random.split(k_loop, cfg.num_iterations)
         )
 
-        def greedy(c: Array, _: None) -> tuple[Array, None]:
+        def deterministic_move(c: Array, _: None) -> tuple[Array, None]:
             a = lattice.first_max_index(q[agent, lattice.cell_to_state(c, lat)], mask_fn(c))
             return jnp.clip(c + deltas[a], 0, lmax), None
 
-        g_cells, _ = jax.lax.scan(greedy, cells0, None, length=cfg.episode_slots)
+        g_cells, _ = jax.lax.scan(deterministic_move, cells0, None, length=cfg.episode_slots)
         g_tot = total(g_cells[None])[0]
         use_g = g_tot >= best_tot
         return DeploymentResult(
             cells=jnp.where(use_g, g_cells, best_cells),
             total_mos=jnp.maximum(g_tot, best_tot),
-            greedy_cells=g_cells,
-            greedy_total_mos=g_tot,
+            deterministic_cells=g_cells,
+            deterministic_total_mos=g_tot,
             initial_cells=cells0,
             initial_total_mos=tot0,
             curve=curve,

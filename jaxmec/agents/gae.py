@@ -25,8 +25,14 @@ def compute_gae(
     ``V(obs_{t+1})`` elsewhere (``V(last_obs)`` for the last slot).
 
     Args:
-      rewards, terminated, dones: ``[T, ...]`` (broadcastable to ``values``).
-      values, next_values: ``[T, ...]``.
+      rewards: ``[T, ...]``, broadcastable to ``values``.
+      values: ``[T, ...]``, ``V(obs_t)``.
+      next_values: ``[T, ...]``, the value of the next state (above).
+      terminated: ``[T, ...]`` bool, broadcastable to ``values``: no bootstrap from slot ``t``.
+      dones: ``[T, ...]`` bool, broadcastable to ``values``: the episode ended at slot ``t`` (terminated or
+        truncated), so the advantage does not run on into the next episode.
+      gamma: the discount factor.
+      lam: GAE's ``lambda``.
 
     Returns:
       ``(advantages, targets)``, both ``values``-shaped; ``targets = A + V``.

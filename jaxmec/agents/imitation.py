@@ -45,9 +45,8 @@ def make_expert(env_cfg: Any, name: str) -> Policy:
 
 #: ``imitation_label_every = 0`` ("auto"): the expert labels every ``AUTO_STRIDE_MAX``-th env up to
 #: ``AUTO_LABELS_PER_ENV_SLOT / AUTO_STRIDE_MAX`` UAVs, and beyond that a share ``N / AUTO_LABELS_PER_ENV_SLOT``
-#: of the envs (every 4th at N = 10). Measured (docs/training.md, "More labels at the paper's budget"): every 4th
-#: env instead of every 8th is level at N = 5 (+0.001 at 800k slots, +0.008 +- 0.013 at the paper's 500k) and
-#: helps at N = 10 (+0.014 +- 0.011 M-AGCDRL, +0.009 +- 0.018 AC), where the fleet's coordination is harder.
+#: of the envs (every 4th at N = 10). More labels than every 8th env make no difference at N = 5 and help at
+#: N = 10, where the fleet's coordination is harder (docs/training.md, "Imitation").
 AUTO_STRIDE_MAX: int = 8
 AUTO_LABELS_PER_ENV_SLOT: int = 40
 

@@ -1,6 +1,6 @@
 """The M-AGCDRL actor-critic: CNN encoders + masked graph attention over agents.
 
-Per agent ``i`` (MODEL.md section 7, the paper's Fig. 4):
+Per agent ``i`` (docs/model.md, Learners; the paper's Fig. 4):
 
 1. a small CNN encodes the local window ``local [L, L, 4]`` and another the
    low-resolution global map ``global_map [G, G, 4]``; the flattened features
@@ -47,55 +47,54 @@ Array = jax.Array
 
 @dataclasses.dataclass(frozen=True)
 class NetworkConfig(Validated):
-    """Sizes of the actor-critic (static, hashable).
+    """Sizes and options of the actor-critic (static, hashable, validated).
 
-    Defaults are sized for 2 CPU cores (see docs/training.md for the parameter
-    count, FLOPs per agent forward and the ablation against a larger CNN).
+    The defaults are sized for training on a few CPU cores; docs/training.md describes the network
+    (`param_count` and `forward_flops_per_agent` measure a configuration).
     """
 
-    #: ``"dense"``: each map is encoded by one linear layer over the whole window
-    #: (a convolution whose kernel covers the map, i.e. a patch embedding; ~8x
-    #: cheaper to train on XLA:CPU, see docs/training.md); ``"conv"``: stacks of
-    #: 3x3 convolutions (the paper's CNN) followed by the same projection.
     encoder: Literal["dense", "conv"] = "dense"
-    #: Units of the local-window encoder output (``encoder="dense"``).
+    """``"dense"`` (the default): each map is encoded by one linear layer over the whole window (a convolution
+    whose kernel covers the map, i.e. a patch embedding; much cheaper to train on XLA:CPU); ``"conv"``: stacks of
+    3x3 convolutions (the paper's CNN) followed by the same projection."""
     local_features: int = setting(32, lo=1, hi=4096)
-    #: Units of the global-map encoder output (``encoder="dense"``).
+    """Units of the local-window encoder output (``encoder="dense"``)."""
     global_features: int = setting(16, lo=1, hi=4096)
-    #: Output channels of the local-window CNN layers (``encoder="conv"``, 3x3 kernels).
+    """Units of the global-map encoder output (``encoder="dense"``)."""
     local_channels: tuple[int, ...] = setting((8,), lo=1, hi=4096)
-    #: Stride of every local-window conv layer (VALID padding).
+    """Output channels of the local-window CNN layers (``encoder="conv"``, 3x3 kernels)."""
     local_stride: int = setting(2, lo=1, hi=11)
-    #: Output channels of the global-map CNN layers (``encoder="conv"``, 3x3, stride 1).
+    """Stride of every local-window conv layer (VALID padding)."""
     global_channels: tuple[int, ...] = setting((4,), lo=1, hi=4096)
-    #: Width of ``hc_i`` (CNN features + vector, projected).
+    """Output channels of the global-map CNN layers (``encoder="conv"``, 3x3, stride 1)."""
     embed_dim: int = setting(32, lo=1, hi=4096)
-    #: ``"v1"`` (GAT) or ``"v2"`` (GATv2) attention scores.
+    """Width of ``hc_i``, each agent's embedding (the encoded maps and the vector features, projected)."""
     gat_version: Literal["v1", "v2"] = "v1"
-    #: Attention heads of the GAT layer.
+    """``"v1"`` (GAT) or ``"v2"`` (GATv2) attention scores."""
     gat_heads: int = setting(2, lo=1, hi=64)
-    #: Width of each head's output; ``h_i`` has ``gat_heads * gat_head_dim`` units.
+    """Attention heads of the GAT layer."""
     gat_head_dim: int = setting(16, lo=1, hi=4096)
-    #: Include the graph-attention layer (``False``: the ``ac`` baseline).
+    """Width of each head's output; ``h_i`` has ``gat_heads * gat_head_dim`` units."""
     use_gat: bool = True
-    #: ``"full"`` (every other agent, the paper) or ``"range"`` (within ``comm_range_m``).
+    """Include the graph-attention layer (``False``: the ``ac`` baseline)."""
     adjacency: Literal["full", "range"] = "full"
-    #: Communication range for ``adjacency="range"`` (m, 3-D distance).
+    """``"full"`` (every other agent, the paper) or ``"range"`` (within ``comm_range_m``)."""
     comm_range_m: float = setting(1000.0, lo=0.0)
-    #: Hidden units of the actor and critic heads (one hidden layer each).
+    """Communication range for ``adjacency="range"`` (m, 3-D distance)."""
     head_hidden: tuple[int, ...] = setting((32,), lo=1, hi=4096)
-    #: ``"local"`` (V_i from ``[hc_i, h_i]``) or ``"central"`` (adds ``mean_j hc_j``).
+    """Hidden units of the actor and critic heads (one hidden layer each)."""
     critic: Literal["local", "central"] = "local"
-    #: Append the agent index in binary (this many bits, 0 = off; 6 bits cover N <= 64) to
-    #: the vector features. Weights stay shared and any N runs the same network, but agents
-    #: can break symmetry: a deterministic (greedy) shared policy otherwise sends co-located
-    #: UAVs, whose observations are identical, the same way forever.
+    """``"local"`` (``V_i`` from ``[hc_i, h_i]``) or ``"central"`` (adds ``mean_j hc_j``)."""
     agent_id_bits: int = setting(6, lo=0, hi=16)
-    #: ``"parallel"``: every agent picks its move from the observations alone (the paper). ``"sequential"``
-    #: (autoregressive, as in the Multi-Agent Transformer): agent ``i`` picks after agents ``0..i-1`` and reads
-    #: their chosen moves through a causal attention layer (:class:`IntentionLayer`), so the graph carries
-    #: what no map can: the neighbours' intentions. Needs the GAT (``use_gat``); the critic stays ``V(s)``.
+    """Append the agent index in binary (this many bits, 0 = off; 6 bits cover N <= 64) to the vector features.
+    Weights stay shared and any N runs the same network, but agents can break symmetry: a deterministic shared
+    policy otherwise sends co-located UAVs, whose observations are identical, the same way forever."""
     decoding: Literal["parallel", "sequential"] = "parallel"
+    """``"parallel"`` (the default): every agent picks its move from the observations alone (the paper).
+    ``"sequential"`` (autoregressive, as in the Multi-Agent Transformer): agent ``i`` picks after agents
+    ``0..i-1`` and reads their chosen moves through a causal attention layer (`IntentionLayer`), so the
+    graph carries what no map can: the neighbours' intentions. Needs the GAT (``use_gat``); the critic stays
+    ``V(s)``."""
 
 
 def _conv_stack(x: Array, channels: Sequence[int], stride: int, prefix: str) -> Array:
@@ -117,7 +116,9 @@ class ActorCritic(nn.Module):
     """
 
     num_actions: int
+    """``A``, the size of the action set (the actor's logits)."""
     config: NetworkConfig = NetworkConfig()
+    """The sizes and options."""
 
     @nn.compact
     def __call__(
@@ -137,7 +138,7 @@ class ActorCritic(nn.Module):
         ``j < i``: on ``actions`` when given (teacher forcing: the PPO loss re-evaluating a rollout), else on
         the moves ``decode`` picks agent after agent (``"argmax"`` or ``"sample"`` with ``key``). With
         ``decoding="parallel"`` ``actions`` is ignored and ``decode`` picks from the logits at once
-        (``jax.random.categorical(key, logits)``, as :func:`jaxmec.agents.ppo.make_policy` does).
+        (``jax.random.categorical(key, logits)``, as `jaxmec.agents.ppo.make_policy` does).
 
         Args:
           local: ``[..., N, L, L, C]`` local window.

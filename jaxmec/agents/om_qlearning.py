@@ -186,7 +186,8 @@ def make_iteration(env: Any, cfg: OMQLearningConfig) -> Any:
 
 
 def make_policy(env: Any, cfg: OMQLearningConfig, deterministic: bool = True) -> Policy:
-    """The learned policy: (epsilon-)greedy on ``EV_i``; the cell is decoded from ``obs.uav_positions_m``."""
+    """The learned policy: deterministic, the argmax of ``EV_i`` (ties to ``stay``), or epsilon-greedy exploration
+    with ``cfg.epsilon`` (``deterministic=False``); the cell is decoded from ``obs.uav_positions_m``."""
     lat = env.config.lattice
     agent = jnp.arange(env.num_agents, dtype=jnp.int32)
 

@@ -1,4 +1,4 @@
-"""The greedy-sequential oracle, the BS-only floor, and the "share of oracle gain" headline metric.
+"""The sequential oracle, the BS-only floor, and the "share of oracle gain" headline metric.
 
 **Oracle** (beyond the paper; an upper reference, not a policy a UAV could fly): every
 slot, the UAVs are placed one after another, each at the lattice point that maximises the
@@ -23,7 +23,7 @@ within it: coverage compares squared distances with the *signed* square,
 
     share = (m - m_bs_only) / (m_oracle - m_bs_only)
 
-0 = no better than the BS alone, 1 = as good as the greedy oracle (it can exceed 1 slightly:
+0 = no better than the BS alone, 1 = as good as the oracle (it can exceed 1 slightly:
 the sequential oracle is not the joint optimum). All are computed over the *same* evaluation
 episodes (trace seed, start frame and initial deployment drawn from the same keys).
 """
@@ -61,7 +61,7 @@ def candidate_cells(cfg: EnvConfig, params: Any, all_altitudes: bool | None = No
 def oracle_cells(
     cfg: EnvConfig, key: Array, seed: Array, frame: Array, params: Any, all_altitudes: bool | None = None
 ) -> Array:
-    """Greedy-sequential oracle placement ``[N, 3]`` int32 for trace ``seed`` and ``frame``.
+    """The sequential oracle's placement ``[N, 3]`` int32 for trace ``seed`` and ``frame``.
 
     Cost: the ``P`` candidates' links to the ``M`` vehicles once (``P x M``), then ``N * P`` association, rate
     and MOS passes. Placing UAV ``k``, the not-yet-placed UAVs sit on the candidate and never win a vehicle

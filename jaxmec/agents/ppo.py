@@ -1,7 +1,7 @@
 """End-to-end jitted, parameter-shared multi-agent PPO (PureJaxRL shape).
 
 One *update* = a rollout of ``num_steps`` slots in ``num_envs`` parallel envs (the one slot
-loop, :func:`jaxmec.sim.rollout.play`, with auto-reset), GAE, then ``update_epochs`` epochs of
+loop, `jaxmec.sim.rollout.play`, with auto-reset), GAE, then ``update_epochs`` epochs of
 ``num_minibatches`` minibatches (nested ``lax.scan``), all inside one jit. The N agents share
 the network weights and the team reward; every agent is a PPO sample (its own ratio,
 advantage and value target), but a minibatch keeps all agents of an env-slot together
@@ -11,11 +11,11 @@ Truncation: the env auto-resets inside ``step``; on a truncated slot the value o
 *next* state is ``V(info["final_obs"])`` (the last observation of the finished episode),
 not 0 and not the value of the reset observation.
 
-Public API: :class:`PPOConfig` (static, hashable hyper-parameters); :func:`make_init`,
-:func:`make_update_chunk` (``K`` updates per jitted call, what the experiment's training
-loop calls), :func:`make_train` (``train(key, env_params)``: everything in one call,
-PureJaxRL style; ``jax.vmap`` it over seeds); :func:`make_policy`; :func:`build` (the
-``magcdrl`` / ``ac`` :class:`~jaxmec.agents.base.Algorithm`). GAE is :mod:`jaxmec.agents.gae`. All
+Public API: `PPOConfig` (static, hashable hyper-parameters); `make_init`,
+`make_update_chunk` (``K`` updates per jitted call, what the experiment's training
+loop calls), `make_train` (``train(key, env_params)``: everything in one call,
+PureJaxRL style; ``jax.vmap`` it over seeds); `make_policy`; `build` (the
+``magcdrl`` / ``ac`` `Algorithm`). GAE is `jaxmec.agents.gae`. All
 functions here are written for *one* seed; the experiment vmaps them.
 """
 
@@ -41,7 +41,7 @@ from jaxmec.validation import Validated, setting
 
 Array = jax.Array
 
-#: PPO's own metrics per update, after :data:`~jaxmec.agents.base.TRAINING_METRICS`.
+#: PPO's own metrics per update, after `TRAINING_METRICS`.
 LOSS_METRICS: tuple[str, ...] = ("policy_loss", "value_loss", "entropy", "approx_kl")
 #: Metrics every update reports.
 METRIC_NAMES: tuple[str, ...] = (*TRAINING_METRICS, *LOSS_METRICS)
@@ -53,48 +53,52 @@ IMITATION_METRICS: tuple[str, ...] = ("imitation_loss", "imitation_weight")
 class PPOConfig(Validated):
     """PPO hyper-parameters (static, hashable, validated)."""
 
-    #: Parallel environments per seed.
     num_envs: int = setting(64, lo=1, hi=1 << 20)
-    #: Rollout length per update (slots).
+    """Parallel environments per seed (``B``)."""
     num_steps: int = setting(25, lo=1, hi=1 << 20)
-    #: Adam learning rate.
+    """Rollout length per update (slots); an update learns from ``num_envs * num_steps`` env-slots."""
     lr: float = setting(5e-3, lo=0.0, hi=1.0)
-    #: Linearly anneal the learning rate to 0 over the run.
+    """Adam learning rate (the start value when ``anneal_lr``)."""
     anneal_lr: bool = True
-    #: Epochs over each rollout (0: acting only, no learning; a benchmark mode).
+    """Anneal the learning rate linearly to 0 over the run."""
     update_epochs: int = setting(1, lo=0, hi=1000)
-    #: Minibatches per epoch (the ``num_envs * num_steps`` env-slots are split).
+    """Epochs over each rollout (0: acting only, no learning; a benchmark mode)."""
     num_minibatches: int = setting(8, lo=1, hi=1 << 20)
-    #: Discount (the paper: 0.9).
+    """Minibatches per epoch: the rollout's envs are split into this many blocks of whole envs (it must divide
+    ``num_envs``)."""
     gamma: float = setting(0.9, lo=0.0, hi=1.0)
-    #: GAE lambda.
+    """Discount factor (the paper's 0.9)."""
     gae_lambda: float = setting(0.9, lo=0.0, hi=1.0)
-    #: PPO ratio clip.
+    """GAE's ``lambda``."""
     clip_eps: float = setting(0.2, lo=0.0, hi=10.0)
-    #: Entropy bonus coefficient.
+    """PPO's ratio clip ``epsilon``: the surrogate uses ``clip(ratio, 1 - epsilon, 1 + epsilon)``."""
     ent_coef: float = setting(0.01, lo=0.0)
-    #: Value-loss coefficient.
+    """Coefficient of the entropy bonus in the loss."""
     vf_coef: float = setting(0.5, lo=0.0)
-    #: Global gradient-norm clip.
+    """Coefficient of the value loss in the loss."""
     max_grad_norm: float = setting(0.5, lo=0.0)
-    #: Normalise advantages per minibatch.
+    """Global gradient-norm clip."""
     norm_adv: bool = True
-    #: PPO2-style value clipping (``clip_eps`` around the old value). Off by default: with
-    #: returns of tens (reward ``mos``) it caps the critic's progress at ``clip_eps`` per update.
+    """Normalise the advantages per minibatch (zero mean, unit standard deviation)."""
     clip_value: bool = False
-    #: Rewards are multiplied by this before GAE (metrics are unscaled).
+    """PPO2-style value clipping (``clip_eps`` around the old value). Off by default: with returns of tens
+    (reward ``mos``) it caps the critic's progress at ``clip_eps`` per update."""
     reward_scale: float = 0.1
-    #: Imitation (DAgger): weight of ``-log pi(a_expert | obs)`` in the loss at the first update, the expert
-    #: (``expert``) labelling the states the learner's own rollout visits; 0 turns it off.
+    """Rewards are multiplied by this before GAE (the reported metrics are unscaled)."""
     imitation_coef: float = setting(1.0, lo=0.0)
-    #: Share of the run over which the imitation weight falls linearly to 0 (RL alone afterwards).
+    """Imitation (DAgger): the weight of ``-log pi(a_expert | obs)`` in the loss at the first update, the
+    ``expert`` labelling the states the learner's own rollouts visit; 0 turns imitation off."""
     imitation_share: float = setting(1.0, lo=0.0, hi=1.0)
-    #: The expert labelling the states (:mod:`jaxmec.agents.imitation`): greedy heuristic, lookahead planner
-    #: (reading the next frame), or the lookahead planner reading the current frame.
+    """Share of the run over which the imitation weight falls linearly to 0 (1: over the whole run; RL alone
+    after it)."""
     expert: Literal["greedy", "lookahead", "lookahead_current"] = "lookahead"
-    #: The expert labels envs ``0, k, 2k, ...`` of each rollout (1: all; 0: by fleet size, 8 up to N = 5 and 4 at
-    #: N = 10, :func:`~jaxmec.agents.imitation.label_stride`); the imitation loss averages over the labelled ones.
+    """The expert that labels the states (`jaxmec.agents.imitation`): ``lookahead`` (the lookahead planner
+    reading the next frame, the default), ``lookahead_current`` (the planner reading the current frame) or
+    ``greedy`` (the greedy heuristic)."""
     imitation_label_every: int = setting(0, lo=0, hi=1 << 20)
+    """The expert labels envs ``0, k, 2k, ...`` of each rollout, ``k`` this value (1: every env; 0, the default:
+    by fleet size, ``k = clip(round(40 / N), 1, 8)``, `label_stride`: every 8th
+    env up to N = 5, every 4th at N = 10); the imitation loss averages over the labelled envs."""
 
     def check_minibatches(self) -> None:
         """ConfigError unless ``num_minibatches`` divides ``num_envs`` (a minibatch is a block of whole envs)."""
@@ -109,34 +113,46 @@ class PPOConfig(Validated):
 
 @struct.dataclass
 class RunnerState:
-    """Everything one seed's training carries between updates (checkpointed whole).
-
-    Shapes (``B`` envs): ``env_state``/``obs`` leaves ``[B, ...]``,
-    ``ep_return [B]``, ``rng`` a raw ``uint32[2]`` key, ``update`` int32 scalar.
-    """
+    """Everything one seed's training carries between updates (checkpointed whole); ``B`` envs."""
 
     params: Any
+    """The network parameters."""
     opt_state: Any
+    """The optimiser's state (Adam moments, the schedule's step)."""
     env_state: Any
+    """The envs' `EnvState`, leaves ``[B, ...]``."""
     obs: Any
+    """The envs' current `Observation`, leaves ``[B, N, ...]``."""
     ep_return: Array
+    """``[B]`` the return of each env's running episode so far."""
     rng: Array
+    """A raw ``uint32[2]`` PRNG key."""
     update: Array
+    """int32 scalar, the updates done."""
 
 
 @struct.dataclass
 class Transition:
     """One rollout slot for ``B`` envs and ``N`` agents."""
 
-    obs: Any  # Observation, leaves [B, N, ...]
-    action: Array  # [B, N] int32
-    log_prob: Array  # [B, N]
-    value: Array  # [B, N]
-    reward: Array  # [B] team reward, or [B, N] difference rewards (EnvConfig.credit)
-    terminated: Array  # [B] bool
-    done: Array  # [B] bool (terminated | truncated)
-    next_value_final: Array  # [B, N] V(final_obs) where truncated, else 0
-    expert_action: Array | None = None  # [B, N] the greedy heuristic's actions (imitation), else None
+    obs: Any
+    """The `Observation` the actions were picked from, leaves ``[B, N, ...]``."""
+    action: Array
+    """``[B, N]`` int32 actions."""
+    log_prob: Array
+    """``[B, N]`` log-probability of each action under the rollout's policy."""
+    value: Array
+    """``[B, N]`` the critic's value of the observation."""
+    reward: Array
+    """``[B]`` the team reward, or ``[B, N]`` difference rewards (``EnvConfig.credit``)."""
+    terminated: Array
+    """``[B]`` bool, the episode terminated."""
+    done: Array
+    """``[B]`` bool, terminated or truncated (the env reset after this slot)."""
+    next_value_final: Array
+    """``[B, N]`` ``V(info["final_obs"])`` where the episode was truncated, else 0."""
+    expert_action: Array | None = None
+    """``[B, N]`` int32 the expert's actions (imitation; ``-1`` on the envs it does not label), else ``None``."""
 
 
 def num_updates_for(total_steps: int, cfg: PPOConfig) -> int:
@@ -399,7 +415,7 @@ def make_train(
 
 
 def make_policy(net: ActorCritic, deterministic: bool = True) -> rollout.Policy:
-    """The learned policy as a :data:`~jaxmec.sim.rollout.Policy`: argmax (``deterministic``) or sampled."""
+    """The learned policy as a `Policy`: argmax (``deterministic``) or sampled."""
 
     def policy(params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
         return net.decode_obs(params, obs, key, deterministic)[2]
@@ -421,7 +437,7 @@ def build_network(num_actions: int, net_cfg: NetworkConfig, use_gat: bool) -> Ac
 def build(
     env: Any, env_params: Any, total_steps: int, ppo: PPOConfig, network: NetworkConfig, use_gat: bool, name: str
 ) -> Algorithm:
-    """The PPO :class:`~jaxmec.agents.base.Algorithm` (``magcdrl`` with the GAT, ``ac`` without)."""
+    """The PPO `Algorithm` (``magcdrl`` with the GAT, ``ac`` without)."""
     net = build_network(env.num_actions, network, use_gat)
     n_up = num_updates_for(total_steps, ppo)
     obs0, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), env_params)

@@ -177,10 +177,10 @@ def policy_area(state_area: Array, env_state: Any, env_params: Any) -> Array:
 
 
 def make_policy(env: Any, cfg: QLearningConfig, deterministic: bool = True) -> Policy:
-    """The learned policy (a :data:`~jaxmec.sim.rollout.Policy`): greedy on the tables (ties to ``stay``),
-    or epsilon-greedy with ``cfg.epsilon`` (``deterministic=False``). Reads only the observation: the cell
-    is decoded from ``obs.uav_positions_m`` (with the map's area, :func:`policy_area`), the legal moves
-    from ``obs.action_mask``."""
+    """The learned policy (a :data:`~jaxmec.sim.rollout.Policy`): deterministic, the argmax of the tables (ties
+    to ``stay``), or epsilon-greedy exploration with ``cfg.epsilon`` (``deterministic=False``). Reads only the
+    observation: the cell is decoded from ``obs.uav_positions_m`` (with the map's area, :func:`policy_area`), the
+    legal moves from ``obs.action_mask``."""
     lat = env.config.lattice
     rows = _agent_rows(env.num_agents, cfg)
 
@@ -212,8 +212,9 @@ def build(env: Any, env_params: Any, total_steps: int, cfg: QLearningConfig) -> 
     )
 
 
-def greedy_path(env: Any, q: Array, cell: Array, steps: int, shared_table: bool = False) -> Array:
-    """Cells ``[steps + 1, N, 3]`` visited by the greedy policy of ``q`` from ``cell [N, 3]`` (no env needed)."""
+def deterministic_path(env: Any, q: Array, cell: Array, steps: int, shared_table: bool = False) -> Array:
+    """Cells ``[steps + 1, N, 3]`` visited by the deterministic policy of ``q`` (the argmax move, ties to
+    ``stay``) from ``cell [N, 3]`` (no env needed)."""
     ecfg = env.config
     rows = jnp.zeros((env.num_agents,), jnp.int32) if shared_table else jnp.arange(env.num_agents, dtype=jnp.int32)
 

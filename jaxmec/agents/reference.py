@@ -58,8 +58,7 @@ def within_coverage(positions: Array, centre: Array, r2: Array) -> Array:
     """``[M]`` bool: the vehicles at ``positions [M, 2]`` (m) within ``sqrt(r2)`` of ``centre [2]`` (m).
 
     ``dx^2 + dy^2 <= r2`` written out, equal bit for bit to ``((positions - centre) ** 2).sum(-1)``, which
-    XLA:CPU runs as a reduction over a size-2 axis at ~5 ns per element (it was ~65% of the heuristic's time;
-    ``benchmarks/greedy_cost.py``).
+    XLA:CPU runs as a slow reduction over a size-2 axis (the larger part of the heuristic's time).
     """
     return (positions[:, 0] - centre[0]) ** 2 + (positions[:, 1] - centre[1]) ** 2 <= r2
 

@@ -25,17 +25,18 @@ BATCH_RULES: tuple[str, ...] = ("mean", "visits")
 def epsilon_greedy(
     key: Array, values: Array, mask: Array, epsilon: Array | float, deterministic: bool = False
 ) -> Array:
-    """Epsilon-greedy over legal actions.
+    """Epsilon-greedy exploration over legal actions: a uniform legal action with probability ``epsilon``, else
+    an action of the highest value.
 
     Args:
       key: PRNG key.
       values: ``[..., A]`` action values.
       mask: ``[..., A]`` bool legal actions.
       epsilon: exploration probability (uniform over legal actions).
-      deterministic: greedy, ties to the lowest action index (``stay`` first), no exploration.
+      deterministic: the argmax, ties to the lowest action index (``stay`` first), no exploration.
 
     Returns:
-      ``[...]`` int32 actions. In training (``deterministic=False``) greedy ties are broken
+      ``[...]`` int32 actions. In training (``deterministic=False``) ties for the highest value are broken
       uniformly at random, so that an all-zero fresh table explores instead of staying.
     """
     if deterministic:
@@ -46,10 +47,10 @@ def epsilon_greedy(
     u = jax.random.uniform(k_u, values.shape)
     vm = jnp.where(mask, values, -jnp.inf)
     is_best = mask & (vm == vm.max(-1, keepdims=True))
-    greedy = first_max_index(u, is_best)
+    best = first_max_index(u, is_best)
     rand = first_max_index(u, mask)
     explore = jax.random.uniform(k_eps, values.shape[:-1]) < epsilon
-    return jnp.where(explore, rand, greedy)
+    return jnp.where(explore, rand, best)
 
 
 def linear_epsilon(it: Array, eps0: float, eps1: float, decay_iters: int) -> Array:

@@ -98,9 +98,9 @@ def configure_cpu_devices(argv: list[str] | None = None) -> int | None:
     """Ask XLA for one host device per core (at most 8) before JAX starts; returns the count set.
 
     XLA:CPU runs one device's many small kernels mostly one after another (a training chunk
-    keeps ~1.3 of 2 cores busy), so seeds sharded over 2 host devices train ~1.4-1.5x faster
-    on 2 cores (docs/scaling.md). Only the CPU platform is affected (accelerators are used as
-    before); nothing is changed when ``XLA_FLAGS`` already sets the device count, when JAX is
+    keeps fewer than 2 cores busy), so seeds sharded over 2 host devices train faster on 2 cores
+    (docs/scaling.md). Only the CPU platform is affected (accelerators are left as they are);
+    nothing is changed when ``XLA_FLAGS`` already sets the device count, when JAX is
     already running in this process, for a multi-host run, or with ``JAXMEC_CPU_DEVICES=1``.
     """
     if "jax" in sys.modules or _DEVICE_FLAG in os.environ.get("XLA_FLAGS", ""):
@@ -128,8 +128,8 @@ COMPILATION_CACHE_ENV = "JAXMEC_COMPILATION_CACHE"
 def configure_compilation_cache() -> str | None:
     """Point JAX's persistent compilation cache at a folder before JAX starts; returns the folder set.
 
-    A ``jaxmec train`` of the default config spends ~20 s compiling (its init and training chunk; 111 s ->
-    28 s for a one-chunk run the second time, docs/performance.md); the cache makes every later run of
+    A ``jaxmec train`` of the default config spends tens of seconds compiling its init and training chunk
+    (docs/performance.md); the cache makes every later run of
     the same program (eval after train, a resumed or extended run, the reproduce workers, re-runs) skip
     it. Entries are keyed by JAX on the program, the compile options, the XLA flags and the versions, so
     a stale entry is never used. Nothing is changed when JAX is already running in this process, when

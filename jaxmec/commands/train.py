@@ -300,11 +300,13 @@ def register(subparsers: Any) -> None:
         "eval",
         help="evaluate a run (or an exported policy) against the reference policies and the oracle (95%% CIs)",
         description=(
-            "Deterministic evaluation on held-out trace seeds / start frames; one replicate per "
-            "training seed; prints mean MOS, offloading rate, UAVs offloading and the share of the "
-            "oracle's gain with 95% CIs across replicates, and writes JSON. --scenario MAP evaluates on "
-            "another map's held-out trace seeds (under the run's own split), --policy FILE a policy "
-            'written by jaxmec export (docs/training.md, "Evaluate elsewhere, export a policy").'
+            "Evaluation on held-out trace seeds / start frames, the same episodes for every row: the trained "
+            "policy (deterministic and sampled), the random / static / greedy references and the oracle, "
+            "lookahead-planner and BS-only rows; one replicate per training seed; prints mean MOS, "
+            "offloading rate, UAVs offloading and the share of the oracle's gain with 95% CIs across "
+            "replicates, and writes JSON. --scenario MAP evaluates on another map's held-out trace seeds "
+            "(under the run's own split), --policy FILE a policy written by jaxmec export "
+            '(docs/training.md, "Export").'
         ),
         formatter_class=HelpFormatter,
     )
@@ -340,7 +342,9 @@ def register(subparsers: Any) -> None:
     )
     e.add_argument("--no-references", action="store_true", help="skip the random/static/greedy references")
     e.add_argument(
-        "--no-oracle", action="store_true", help="skip the oracle and BS-only rows (and the share of oracle gain)"
+        "--no-oracle",
+        action="store_true",
+        help="skip the oracle, lookahead and BS-only rows (and the share of oracle gain)",
     )
     e.add_argument(
         "-o",

@@ -9,8 +9,8 @@ obs, state, rewards, dones, infos = env.step(key, state, {a: 0 for a in env.agen
 avail = env.get_avail_actions(state)                        # {"uav_0": [A] bool, ...}
 ```
 
-The adapter runs the same jitted :class:`~jaxmec.sim.env.UAVMecEnv` (one env, its
-:class:`~jaxmec.sim.params.EnvParams` held by the adapter, since JaxMARL's API has no params
+The adapter runs the same jitted `UAVMecEnv` (one env, its
+`EnvParams` held by the adapter, since JaxMARL's API has no params
 argument), so everything JaxMARL's IPPO / MAPPO scripts do with an env (``jax.vmap`` of
 ``reset``/``step``, ``LogWrapper``, ``batchify``) works on a jaxmec map unchanged: replace
 ``jaxmarl.make(NAME, **kwargs)`` by ``jaxmec.compat.jaxmarl.make(SCENARIO, **kwargs)``
@@ -20,13 +20,13 @@ Conventions (JaxMARL's, where jaxmec's differ):
 
 * agents ``uav_0 .. uav_{N-1}``, one ``agent_classes`` group ``"uav"``;
 * observations are flat per agent, ``[D] = [L*L*4 + G*G*4 + 6]`` float32: the local window,
-  the global map and the vector features of :class:`~jaxmec.sim.types.Observation`, each
-  flattened row-major and concatenated (:meth:`JaxmecMARLEnv.split_obs` undoes it for a CNN);
+  the global map and the vector features of `Observation`, each
+  flattened row-major and concatenated (`JaxmecMARLEnv.split_obs` undoes it for a CNN);
 * rewards per agent: the team reward for every agent (``credit="team"``, the env's default), or
   each UAV's difference reward (``credit="difference"``, what jaxmec's trainers use);
 * ``dones[agent] = dones["__all__"]`` = the episode's truncation after ``episode_slots``;
   ``step`` auto-resets as JaxMARL's base class does (the same key split as
-  :meth:`UAVMecEnv.step`, so the adapter and the native env agree on the same keys);
+  `UAVMecEnv.step`, so the adapter and the native env agree on the same keys);
 * ``infos``: jaxmec's slot metrics and ``team_reward``, each broadcast to ``[N]`` (JaxMARL's
   baselines reshape every info leaf to ``[num_envs * N]``); no ``final_obs``.
 """
@@ -62,10 +62,10 @@ except ImportError as exc:  # the optional extra is missing: say how to install 
 
 Array = jax.Array
 
-#: ``trace_seeds`` choices of :func:`make`: the trainer's training seeds, its held-out seeds, or every seed.
 TRACE_SPLITS: tuple[str, ...] = ("train", "held-out", "all")
-#: EnvConfig field names (keyword arguments of :func:`make` that set the static configuration).
+"""``trace_seeds`` choices of `make`: the trainer's training seeds, its held-out seeds, or every seed."""
 CONFIG_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EnvConfig))
+"""EnvConfig field names (keyword arguments of `make` that set the static configuration)."""
 
 
 @struct.dataclass
@@ -73,8 +73,8 @@ class JaxmecMARLState:
     """The adapter's state: the native env state plus the observation it last returned.
 
     Attributes:
-      env_state: the :class:`~jaxmec.sim.types.EnvState`.
-      obs: ``[N, D]`` float32 flat observations of the current slot (:meth:`JaxmecMARLEnv.get_obs`).
+      env_state: the `EnvState`.
+      obs: ``[N, D]`` float32 flat observations of the current slot (`JaxmecMARLEnv.get_obs`).
       done: bool, the episode that led here has just ended (always False after a reset).
       step: int32 slot within the episode (``env_state.t``).
     """
@@ -97,24 +97,34 @@ def flat_observation(obs: Observation) -> Array:
 
 
 class JaxmecMARLEnv(MultiAgentEnv):
-    """A JaxMARL ``MultiAgentEnv`` over one :class:`~jaxmec.sim.env.UAVMecEnv` and its params.
+    """A JaxMARL ``MultiAgentEnv`` over one `UAVMecEnv` and its params.
 
-    Build it with :func:`make`; see the module docstring for the conventions.
+    Build it with `make`; see the module docstring for the conventions.
     """
 
     def __init__(self, env: UAVMecEnv, params: EnvParams, scenario: str = "custom") -> None:
         super().__init__(num_agents=env.num_agents)
         self.env = env
+        """The native env."""
         self.params = params
+        """The env params every ``reset`` / ``step`` uses."""
         self.scenario = scenario
+        """The scenario's name (or ``"custom"`` for a trace bank passed in)."""
         self.agents = [f"uav_{i}" for i in range(env.num_agents)]
+        """The agent names ``uav_0 .. uav_{N-1}``."""
         cfg = env.config
         self.local_shape = (cfg.window_size, cfg.window_size, 4)
+        """``(L, L, 4)``, the local window's shape inside a flat observation."""
         self.global_shape = (cfg.global_size, cfg.global_size, 4)
+        """``(G, G, 4)``, the global map's shape inside a flat observation."""
         self.vector_size = 6
+        """The vector features at the end of a flat observation."""
         self.obs_size = int(np.prod(self.local_shape) + np.prod(self.global_shape) + self.vector_size)
+        """``D``, the length of a flat observation."""
         self.observation_spaces = {a: Box(0.0, np.inf, (self.obs_size,), jnp.float32) for a in self.agents}
+        """Agent -> ``Box(0, inf, (D,))``."""
         self.action_spaces = {a: Discrete(env.num_actions) for a in self.agents}
+        """Agent -> ``Discrete(A)``."""
 
     # ------------------------------------------------------------------ JaxMARL API
     @partial(jax.jit, static_argnums=(0,))
@@ -186,12 +196,12 @@ def make(
 
     Args:
       scenario: a shipped trace name (``grid10``, ``berlin``), a bank ``.npz`` path, ``synthetic[:SEED]``,
-        or a :class:`~jaxmec.traces.TraceBank`.
+        or a `TraceBank`.
       trace_seeds: ``train`` (the bank without its last ``held_out`` trace seeds: the seeds jaxmec's
         trainer learns on), ``held-out`` (those last seeds: jaxmec's evaluation seeds) or ``all``.
       held_out: how many trace seeds the split holds out (jaxmec's default, ``eval_trace_seeds``).
-      env_kwargs: :class:`~jaxmec.sim.config.EnvConfig` fields (``num_uavs``, ``credit``,
-        ``episode_slots``, ``observe_others``, ...) and :class:`~jaxmec.sim.params.PhysicalParams`
+      env_kwargs: `EnvConfig` fields (``num_uavs``, ``credit``,
+        ``episode_slots``, ``observe_others``, ...) and `PhysicalParams`
         fields (``uav_power_w``, ``los_preset``, ...), validated with jaxmec's errors.
 
     Raises:

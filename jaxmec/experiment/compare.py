@@ -4,11 +4,11 @@
 
 Trains ``qlearning`` and ``om-qlearning`` for ``--episodes`` episodes of experience
 (``ceil(episodes / num_envs)`` iterations of ``num_envs`` synchronised episodes, paper
-hyper-parameters), then evaluates ``random``, ``static``, ``greedy``, both learners (greedy on
-their tables), the greedy-sequential ``oracle`` and BS only on the same ``--eval-envs`` episodes
+hyper-parameters), then evaluates ``random``, ``static``, ``greedy``, both learners (deterministic: the
+argmax of their tables), the sequential ``oracle`` and BS only on the same ``--eval-envs`` episodes
 (:func:`jaxmec.experiment.evaluate.evaluate_policies`, one replicate), and prints mean MOS,
-offloading, UAVs offloading, outage and the share of the oracle's MOS gain over BS only. This is
-what docs/baselines.md's numbers come from.
+offloading, UAVs offloading, outage and the share of the oracle's MOS gain over BS only: a quick
+side-by-side of the baselines described in docs/baselines.md.
 """
 
 from __future__ import annotations

@@ -282,7 +282,7 @@ def seed_local(fn: Any, layout: Layout, shardings: Any, params_axes: Any = None)
     done?" and PPO's "any truncation?" ``pmax``, which only decide whether a ``lax.cond`` branch runs) stay on the
     device instead of being an all-reduce across the devices every slot. The results are the same bit for bit
     (a branch skipped on a device is one none of its envs needs; ``tests/test_seed_local.py``), and on a busy host
-    the devices no longer wait for each other every slot (docs/performance.md, nineteenth round). ``params_axes``:
+    the devices do not wait for each other every slot (docs/performance.md). ``params_axes``:
     the ``vmap`` axes of ``params`` (``0``: one entry per replica, sharded like the seeds; ``None``: shared).
     """
     if layout.mesh is None or layout.env_shards != 1:

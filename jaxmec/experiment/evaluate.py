@@ -1,4 +1,4 @@
-"""Deterministic evaluation of a trained run against the reference policies and the oracle.
+"""Evaluation of a trained run against the reference policies and the oracle, on episodes every policy shares.
 
 :func:`evaluate_run` restores the run's newest good checkpoint and plays ``episodes`` full
 episodes per *replicate* on the held-out trace seeds (the last ``eval_trace_seeds`` seeds of the
@@ -12,7 +12,7 @@ so policies are compared on the same episodes:
 - ``greedy``: each UAV moves toward the densest lattice cell not yet covered
   (:mod:`jaxmec.agents.reference`; it reads the true vehicle positions, the learners only
   their observation);
-- ``oracle`` / ``bs_only``: the greedy-sequential oracle placement of every slot (ignores the
+- ``oracle`` / ``bs_only``: the sequential oracle's placement of every slot (ignores the
   movement limit) and no UAV serving, on the same episodes; every row then carries
   ``share_of_oracle_gain`` = (MOS - BS only) / (oracle - BS only);
 - ``lookahead`` (with the oracle rows): the movement-limited one-step planner on the true MOS of the slot

@@ -1,21 +1,21 @@
-"""The exported policy file (``jaxmec export``) and its reader, :func:`load_policy` (``jaxmec.load_policy``).
+"""The exported policy file (``jaxmec export``) and its reader, `load_policy` (``jaxmec.load_policy``).
 
 A policy file is a zip (no pickle anywhere) of two members:
 
-- ``manifest.json``: ``format`` (:data:`FORMAT`), ``format_version`` (:data:`FORMAT_VERSION`), the
+- ``manifest.json``: ``format`` (`FORMAT`), ``format_version`` (`FORMAT_VERSION`), the
   ``jaxmec_version`` that wrote it, ``algo``, ``network`` (the
-  :class:`~jaxmec.agents.network.NetworkConfig`, ``use_gat`` included), ``num_agents``, ``num_actions``,
+  `NetworkConfig`, ``use_gat`` included), ``num_agents``, ``num_actions``,
   ``action_set`` (its name and the ``(dx, dy, dh)`` lattice steps of every action, row 0 "stay"),
-  ``observation`` (the observation spec: per :class:`~jaxmec.sim.types.Observation` field its shape for the
-  ``N`` agents and dtype, the raster channels and vector features, and the :data:`SPEC_ENV_FIELDS` of the
-  :class:`~jaxmec.sim.config.EnvConfig` that determine them), ``env`` (the whole EnvConfig), ``env_params``
-  (the :class:`~jaxmec.sim.params.PhysicalParams`, SI units), ``training`` (run, scenario, the held-out
+  ``observation`` (the observation spec: per `Observation` field its shape for the
+  ``N`` agents and dtype, the raster channels and vector features, and the `SPEC_ENV_FIELDS` of the
+  `EnvConfig` that determine them), ``env`` (the whole EnvConfig), ``env_params``
+  (the `PhysicalParams`, SI units), ``training`` (run, scenario, the held-out
   split ``eval_trace_seeds``, training seed, checkpoint update) and ``parameters`` (file, SHA-256, leaves);
 - ``params.npz``: one seed's network parameters, one float32 array per leaf, keys ``params/<module>/<name>``.
 
-No optimizer state and no traces. :func:`load_policy` checks everything it reads (a missing or corrupt file,
+No optimizer state and no traces. `load_policy` checks everything it reads (a missing or corrupt file,
 the format and its version, the env config against the spec, the parameters against the network) and
-raises :class:`~jaxmec.errors.ConfigError` naming the file and what was expected.
+raises `ConfigError` naming the file and what was expected.
 """
 
 from __future__ import annotations
@@ -199,7 +199,7 @@ def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.nda
 
 
 def check_format(manifest: Any, where: Path) -> None:
-    """ConfigError unless ``manifest`` is a jaxmec policy manifest of :data:`FORMAT_VERSION`."""
+    """ConfigError unless ``manifest`` is a jaxmec policy manifest of `FORMAT_VERSION`."""
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         got = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise ConfigError(f"{where}: {MANIFEST_NAME}: expected format {FORMAT!r}, got {got!r}")
@@ -221,18 +221,25 @@ def jaxmec_version() -> str:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ExportedPolicy:
-    """A policy read by :func:`load_policy`.
+    """A policy read by `load_policy`.
 
     ``act(obs, key=None) -> actions [N] int32`` is jitted; ``policy`` / ``sampled_policy`` are the same
-    network as :data:`~jaxmec.sim.rollout.Policy` functions (fed with ``params``) for the one rollout.
+    network as `Policy` functions (fed with ``params``) for the one rollout.
     """
 
     path: str
+    """The policy file it was read from."""
     manifest: dict[str, Any]
+    """The file's ``manifest.json`` (see the module docstring: algorithm, network, action set, observation spec,
+    env config and params, training provenance)."""
     env_config: EnvConfig
+    """The env configuration the policy was trained with."""
     physical: PhysicalParams
+    """The physical parameters the policy was trained with."""
     network: ActorCritic
+    """The network (its sizes from the manifest)."""
     params: Any
+    """The trained network parameters."""
 
     @property
     def spec(self) -> dict[str, Any]:
@@ -261,12 +268,12 @@ class ExportedPolicy:
 
     @functools.cached_property
     def policy(self) -> rollout.Policy:
-        """The deterministic (argmax) policy as a rollout :data:`~jaxmec.sim.rollout.Policy`."""
+        """The deterministic (argmax) policy as a rollout `Policy`."""
         return make_policy(self.network, True)
 
     @functools.cached_property
     def sampled_policy(self) -> rollout.Policy:
-        """The sampled policy (as trained) as a rollout :data:`~jaxmec.sim.rollout.Policy`."""
+        """The sampled policy (as trained) as a rollout `Policy`."""
         return make_policy(self.network, False)
 
     @functools.cached_property

@@ -1,4 +1,5 @@
-"""The max-SNR association with one access point's row replaced, in ``O(M)`` per row (MODEL.md 4).
+"""The max-SNR association with one access point's row replaced, in ``O(M)`` per row
+(docs/model.md, Association and rates).
 
 The lookahead planner and the oracle (:mod:`jaxmec.agents.oracle`) score many candidate positions of one UAV
 ``k`` while every other access point stays put. Only row ``k`` changes between candidates, so the other rows

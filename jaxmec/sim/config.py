@@ -1,11 +1,11 @@
 """Static configuration of the environment: shapes, branches and the action sets.
 
-:class:`EnvConfig` holds everything that fixes a shape or a branch of the compiled step
+`EnvConfig` holds everything that fixes a shape or a branch of the compiled step
 (agent count, lattice, raster and window sizes, action set, reward and activation modes,
-model choices). It is a frozen, hashable :class:`~jaxmec.validation.Validated` dataclass:
-a bad value raises :class:`~jaxmec.errors.ConfigError` naming the field at construction.
+model choices). It is a frozen, hashable `Validated` dataclass:
+a bad value raises `ConfigError` naming the field at construction.
 The dynamic, vmappable parameters (powers, thresholds, the trace) are
-:class:`jaxmec.sim.params.EnvParams`.
+`jaxmec.sim.params.EnvParams`.
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ ACTION_SETS: dict[str, np.ndarray] = {
     # Stay + all 26 neighbours.
     "full27": np.array([(0, 0, 0)] + _NEIGHBOURS, np.int32),
 }
+"""The action sets of ``EnvConfig.action_set``: name -> ``[A, 3]`` int32 rows of ``(dx, dy, dh)`` lattice steps;
+row 0 is always ``stay``. A move that would leave the lattice is masked (``Observation.action_mask``)."""
 
 #: ``fixed``: the cells in ``EnvParams.deployment_cells``; ``qlearning``: the same field, filled by the
 #: Q-learning deployment search (``jaxmec.agents.deployment_search``) when the experiment builds the env.
@@ -56,58 +58,69 @@ ASSOCIATIONS = ("max-snr",)
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig(Validated):
-    """Static environment configuration (shapes and branches). Hashable.
+    """Static environment configuration: everything that fixes a shape or a branch of the compiled step.
 
-    Attributes:
-      num_uavs: N, number of UAV agents (1..64).
-      lattice_xy: (G_x, G_y) horizontal lattice cells over the area.
-      num_altitudes: G_h, altitude levels (their heights are ``EnvParams.altitudes_m``).
-      initial_altitude_m: deployments start at the level nearest this height (m).
-      action_set: one of ``planar9`` (default), ``cube9``, ``axis7``, ``full27``.
-      deployment: initial UAV placement, ``margin`` | ``random`` | ``kmeans`` | ``fixed`` |
-        ``qlearning`` (the last two start from ``EnvParams.deployment_cells``).
-      raster_size: R, the fine observation raster is R x R cells over the area.
-      window_size: L (odd), the local observation window is L x L raster cells.
-      global_size: G, the low-resolution global map is G x G (R % G == 0).
-      episode_slots: T, slots per episode (truncation).
-      reward: ``mos`` (mean MOS over present vehicles, dense; the default everywhere),
-        ``paper`` (the paper's Eq. 10, sign of the change of total MOS) or ``monitoring``.
-      credit: ``team`` (the reward is shared, a scalar) or ``difference`` (per-agent difference rewards:
-        the team reward minus the team reward with UAV ``i`` removed; ``[N]``, MODEL.md 6).
-      activation: ``always`` (all UAVs serve) or ``shortage`` (the first
-        ``min(N, short blocks)`` serve).
-      los_model: the UAV -> vehicle channel: ``liu`` (the paper's Eq. 4 with Liu et al.'s linear mean
-        gain), ``al-hourani`` (Al-Hourani et al. 2014: S-curve LoS probability, mean path loss averaged
-        in dB) or ``3gpp-uma`` / ``3gpp-umi`` / ``3gpp-rma`` (3GPP TR 36.777 Annex B, the UAV as the
-        aerial UE; heights clamped to the TR's range). See docs/model.md.
-      bs_model: ``psd`` (constant PSD) or ``paper`` (Eq. 2).
-      association: ``max-snr``.
-      observe_others: the other UAVs appear in the observation (True, MODEL.md 6); False is the
-        partial-observation mode: no other-UAV channels, and the global map only within
-        ``EnvParams.sensing_range_m`` of the agent (the GAT's messages are then the only news of the others).
-      shadowing: draw log-normal shadowing on the BS link every slot.
-      monitoring_density_weight: weight the monitoring penalty by vehicle density.
+    Frozen and hashable (a static argument of ``jax.jit``); a bad value raises
+    `ConfigError` naming the field. The model behind each field is stated in
+    docs/model.md.
     """
 
     num_uavs: int = setting(5, lo=1, hi=64)
+    """``N``, the number of UAV agents (1..64)."""
     lattice_xy: tuple[int, int] = setting((10, 10), lo=1, hi=1024)
+    """``(G_x, G_y)``, the horizontal lattice cells the UAVs move on, spread evenly over the trace's area."""
     num_altitudes: int = setting(4, lo=1, hi=64)
+    """``G_h``, the altitude levels of the lattice (their heights are ``EnvParams.altitudes_m``)."""
     initial_altitude_m: float = setting(100.0, lo=0.0, lo_open=True)
+    """Height (m) whose nearest altitude level every deployment starts the UAVs at."""
     action_set: str = setting("planar9", choices=tuple(ACTION_SETS))
+    """The moves of one slot (`ACTION_SETS`; action 0 is always ``stay``): ``planar9`` (stay and the 8
+    compass moves at a fixed altitude, the paper's trajectory problem), ``cube9`` (stay and the 8 cube corners),
+    ``axis7`` (stay, +-x, +-y, +-h; Liu et al.) or ``full27`` (stay and all 26 neighbours)."""
     deployment: str = setting("margin", choices=DEPLOYMENTS)
+    """Initial UAV placement at reset: ``margin`` (the paper's: spread over the lattice's boundary cells,
+    farthest from the BS first), ``random`` (uniform horizontal cells), ``kmeans`` (k-means centres of the start
+    frame's vehicles, snapped to the lattice), ``fixed`` or ``qlearning`` (both start from
+    ``EnvParams.deployment_cells``; ``qlearning`` has them filled by the Q-learning deployment search)."""
     raster_size: int = setting(20, lo=1, hi=4096)
+    """``R``: the observation's fine raster is ``R x R`` cells over the area."""
     window_size: int = setting(11, lo=1, hi=4096, odd=True)
+    """``L`` (odd): each UAV's local observation is the ``L x L`` raster window centred on it (at most
+    ``2 R - 1``)."""
     global_size: int = setting(5, lo=1, hi=4096)
+    """``G``: the low-resolution global map is ``G x G`` cells, the raster average-pooled (``R`` a multiple of
+    ``G``)."""
     episode_slots: int = setting(100, lo=1, hi=1_000_000)
+    """``T``, the slots of one episode (then it is truncated and reset)."""
     reward: str = setting("mos", choices=REWARDS)
+    """The reward: ``mos`` (the mean MOS over the present vehicles, dense), ``paper`` (the paper's Eq. 12:
+    ``EnvParams.reward_up`` / ``reward_flat`` / ``reward_down`` by the sign of the change of the total MOS) or
+    ``monitoring`` (persistent monitoring: minus the mean penalty of the raster cells no UAV covers)."""
     credit: str = setting("team", choices=CREDITS)
+    """``team`` (every agent gets the team reward, a scalar) or ``difference`` (agent ``i`` gets the team reward
+    minus the team reward with UAV ``i`` removed, its marginal contribution; the reward is then ``[N]``)."""
     activation: str = setting("always", choices=ACTIVATIONS)
+    """``always`` (every UAV serves) or ``shortage`` (only the first ``min(N, short blocks)`` UAVs serve, a block
+    being short when its vehicle density exceeds ``EnvParams.shortage_density``)."""
     los_model: str = setting("liu", choices=LOS_MODELS)
+    """The UAV -> vehicle channel: ``liu`` (the paper's Eq. 4 with Liu et al.'s linear mean gain),
+    ``al-hourani`` (Al-Hourani et al. 2014: S-curve LoS probability, mean path loss averaged in dB) or
+    ``3gpp-uma`` / ``3gpp-umi`` / ``3gpp-rma`` (3GPP TR 36.777 Annex B with the UAV as the aerial UE; heights
+    clamped to the TR's range)."""
     bs_model: str = setting("psd", choices=BS_MODELS)
+    """The BS -> vehicle rate: ``psd`` (constant power spectral density, the bandwidth shared equally among the
+    BS's users) or ``paper`` (the paper's Eq. 2 with ``EnvParams.bs_subchannels`` sub-channels)."""
     association: str = setting("max-snr", choices=ASSOCIATIONS)
+    """How a vehicle picks its access point: ``max-snr`` (the BS or an eligible UAV, whichever has the highest
+    SNR at or above ``EnvParams.snr_threshold``)."""
     observe_others: bool = True
+    """Whether the other UAVs appear in each agent's observation (the default). ``False`` is the
+    partial-observation mode: no other-UAV channels, and the global map only within
+    ``EnvParams.sensing_range_m`` of the agent (the GAT's messages are then the only news of the others)."""
     shadowing: bool = False
+    """Draw log-normal shadowing (``EnvParams.shadowing_sigma_db``) on the BS link every slot."""
     monitoring_density_weight: bool = False
+    """``reward="monitoring"``: weight each raster cell's penalty by its vehicle count over the mean count."""
 
     def check(self) -> None:
         if self.window_size > 2 * self.raster_size - 1:

@@ -1,4 +1,4 @@
-"""Initial UAV deployments (MODEL.md 2): ``margin``, ``random``, ``kmeans``, ``fixed`` / ``qlearning``.
+"""Initial UAV deployments (docs/model.md): ``margin``, ``random``, ``kmeans``, ``fixed`` / ``qlearning``.
 
 * ``margin`` (the paper): farthest-point sampling over the lattice's boundary cells,
   starting farthest from the BS;

@@ -1,4 +1,4 @@
-"""The functional multi-UAV MEC environment (MODEL.md sections 1-6), gymnax style.
+"""The functional multi-UAV MEC environment (docs/model.md), gymnax style.
 
 ```python
 env = UAVMecEnv(EnvConfig(num_uavs=5), trace_bank)
@@ -10,9 +10,9 @@ obs, state, reward, terminated, truncated, info = env.step(key, state, actions, 
 Every method is a pure function of its arguments (the env object holds only static
 configuration), so ``jax.vmap(env.step, in_axes=(0, 0, 0, None))`` runs thousands of envs in
 one compiled program and ``in_axes`` over params sweeps physical parameters without
-recompiling. The pieces live in their own modules: :mod:`~jaxmec.sim.lattice` (moves),
-:mod:`~jaxmec.sim.deployment` (initial cells), :mod:`~jaxmec.sim.physics` (the slot),
-:mod:`~jaxmec.sim.observation` and :mod:`~jaxmec.sim.reward`.
+recompiling. The pieces live in their own modules: `lattice` (moves),
+`deployment` (initial cells), `physics` (the slot),
+`observation` and `reward`.
 
 Slot semantics: ``step`` moves every UAV one lattice step (moves off the lattice are
 clipped: the UAV stays on the boundary), advances the trace one frame, associates vehicles
@@ -20,9 +20,9 @@ clipped: the UAV stays on the boundary), advances the trace one frame, associate
 ``T`` slots the episode is truncated and ``step`` resets automatically;
 ``info["final_obs"]`` then holds the last observation of the finished episode.
 
-Several maps: over a :class:`~jaxmec.traces.multimap.MapSet` (``UAVMecEnv(config, maps)``) the env
+Several maps: over a `MapSet` (``UAVMecEnv(config, maps)``) the env
 replays the combined bank; ``reset`` draws a map uniformly, then one of its trace seeds, and every
-slot sees its seed's map (:func:`~jaxmec.sim.params.map_view`: area, BS, blocks). The observation
+slot sees its seed's map (`map_view`: area, BS, blocks). The observation
 shapes do not depend on the map (the raster and the lattice cover each map's own area).
 """
 
@@ -51,8 +51,8 @@ class UAVMecEnv:
 
     Args:
       config: static configuration (validated).
-      trace: the traffic, a :class:`~jaxmec.traces.TraceBank` (numpy or jax arrays), or a
-        :class:`~jaxmec.traces.multimap.MapSet` of several maps (``self.maps``; ``self.trace`` is then
+      trace: the traffic, a `TraceBank` (numpy or jax arrays), or a
+        `MapSet` of several maps (``self.maps``; ``self.trace`` is then
         the combined bank).
     """
 
@@ -60,6 +60,7 @@ class UAVMecEnv:
         if not isinstance(config, EnvConfig):
             raise ConfigError(f"config: expected an EnvConfig, got {type(config).__name__}")
         self.maps = trace if isinstance(trace, MapSet) else None
+        """The `MapSet` of a multi-map env; ``None`` for one map."""
         if self.maps is not None:
             trace = self.maps.bank
             if config.deployment in CELL_DEPLOYMENTS:
@@ -70,9 +71,13 @@ class UAVMecEnv:
         if not isinstance(trace, TraceBank):
             raise ConfigError(f"trace: expected a TraceBank (jaxmec.traces.load), got {type(trace).__name__}")
         self.config = config
+        """The static configuration."""
         self.num_slots_m = trace.num_slots
+        """``M``, the trace's vehicle slots per frame."""
         self.num_frames = trace.num_frames
+        """The trace's frames per seed (one per slot; an episode needs ``episode_slots + 1``)."""
         self.num_trace_seeds = trace.num_seeds
+        """``S``, the trace's seeds (independent SUMO runs)."""
         if self.num_frames < config.episode_slots + 1:
             raise ConfigError(
                 f"episode_slots: an episode of {config.episode_slots} slots needs "
@@ -80,13 +85,16 @@ class UAVMecEnv:
             )
         self._trace_shape = (trace.num_seeds, trace.num_frames, trace.num_slots, trace.num_blocks)
         self.num_agents = config.num_uavs
+        """``N``, the UAV agents."""
         self.num_actions = config.num_actions
+        """``A``, the size of the action set."""
         self.trace = trace
+        """The trace bank (several maps: the combined bank)."""
 
     # ------------------------------------------------------------------ params
     def default_params(self, physical: PhysicalParams | None = None, **overrides: Any) -> EnvParams:
-        """Params of this env's trace: MODEL.md defaults, ``physical``, and keyword overrides
-        (:class:`~jaxmec.sim.params.PhysicalParams` fields, SI units)."""
+        """Params of this env's trace: the model's defaults, ``physical``, and keyword overrides
+        (`PhysicalParams` fields, SI units)."""
         source = self.trace if self.maps is None else self.maps
         return make_params(source, physical, num_altitudes=self.config.num_altitudes, **overrides)
 
@@ -156,7 +164,7 @@ class UAVMecEnv:
     def step_cells(self, key: Array, state: EnvState, uav_cell: Array, params: EnvParams) -> StepResult:
         """One slot with the UAVs *placed* at ``uav_cell [N, 3]`` (no movement limit), no automatic reset.
 
-        :meth:`step_env` is this after a lattice move; the oracle places UAVs directly.
+        `step_env` is this after a lattice move; the oracle places UAVs directly.
         """
         cfg = self.config
         t = state.t + 1
@@ -182,14 +190,14 @@ class UAVMecEnv:
 
         Args:
           key: PRNG key.
-          state: current :class:`EnvState`.
+          state: current `EnvState`.
           actions: ``[N]`` int32 action indices.
-          params: :class:`EnvParams`.
+          params: `EnvParams`.
 
         Returns:
           ``(obs, state, reward, terminated, truncated, info)``: ``reward`` is the float32 team
           reward (``credit="team"``) or the ``[N]`` difference rewards (``credit="difference"``);
-          ``info`` holds the metrics of :data:`~jaxmec.sim.types.METRIC_NAMES` (of the slot just
+          ``info`` holds the metrics of `METRIC_NAMES` (of the slot just
           played), ``team_reward`` (always the team's) and ``final_obs``.
         """
         k_step, k_reset = jax.random.split(key)
@@ -204,7 +212,7 @@ class UAVMecEnv:
     def step_batch(
         self, keys: Array, state: EnvState, actions: Array, params: EnvParams, axis_name: str | None = None
     ) -> StepResult:
-        """:meth:`step` for a batch of ``B`` envs, computing resets only in slots where one ends.
+        """`step` for a batch of ``B`` envs, computing resets only in slots where one ends.
 
         Same results as ``jax.vmap(env.step, in_axes=(0, 0, 0, None))`` with the same keys, but
         the reset branch sits behind a ``lax.cond`` on "any env done", so synchronised episodes

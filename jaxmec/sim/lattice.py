@@ -1,4 +1,4 @@
-"""The UAVs' 3-D lattice (MODEL.md 2): cell positions, legal moves, flat state indices.
+"""The UAVs' 3-D lattice (docs/model.md, System and geometry): cell positions, legal moves, flat state indices.
 
 A UAV sits at lattice cell ``(ix, iy, ih)``: the centre of horizontal cell ``(ix, iy)`` of a
 ``G_x x G_y`` grid over the area, at altitude level ``ih`` (height ``EnvParams.altitudes_m[ih]``).

@@ -1,4 +1,4 @@
-"""The per-agent observation (MODEL.md 6): local window, low-resolution global map, vector features.
+"""The per-agent observation (docs/model.md, MDP): local window, low-resolution global map, vector features.
 
 :func:`observe` builds an :class:`~jaxmec.sim.types.Observation` from a slot's
 :class:`~jaxmec.sim.types.SlotResult`: a fine ``R x R`` raster of the area (vehicle count,
@@ -7,7 +7,7 @@ centred on itself (zero padded) and the raster average-pooled to ``G x G``; plus
 normalised position, the slot fraction, the share of present vehicles it serves and a
 shortage flag.
 
-Partial observation (``EnvConfig.observe_others = False``, beyond the paper, MODEL.md 6): the other
+Partial observation (``EnvConfig.observe_others = False``, beyond the paper, docs/model.md): the other
 UAVs appear in neither map, and an agent's global map shows only the pooled cells whose centre lies
 within ``EnvParams.sensing_range_m`` of it. What an agent knows of the others then comes only through
 the graph-attention messages: the setting in which the paper's claim that the GAT helps can be tested.

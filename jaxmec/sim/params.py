@@ -1,18 +1,18 @@
 """Dynamic parameters of the environment: the physical constants and the trace.
 
-* :class:`PhysicalParams` is what a user sets: MODEL.md's constants in the units of their
+* `PhysicalParams` is what a user sets: the model's constants (docs/model.md) in the units of their
   names (SI; dB/dBm where the name says so), a frozen, validated dataclass (the ``env_params``
   table of a training config).
-* :class:`EnvParams` is what the jitted step reads: a ``flax.struct`` pytree of float32 arrays
+* `EnvParams` is what the jitted step reads: a ``flax.struct`` pytree of float32 arrays
   in SI units and linear ratios, plus the trace bank. One compiled step serves a whole sweep of
   these: vmap over a batch of ``EnvParams``.
 
-:func:`make_params` turns the first into the second for a trace; dB/dBm values are
+`make_params` turns the first into the second for a trace; dB/dBm values are
 converted once, here.
 
-Several maps (a :class:`~jaxmec.traces.multimap.MapSet`, ``--scenario grid10,berlin``): the params
-hold the combined trace bank and the per-map geometry (:class:`MapParams`, ``EnvParams.maps``;
-``None`` for one map). :func:`map_view` gives the params of one trace seed's map; the env, the
+Several maps (a `MapSet`, ``--scenario grid10,berlin``): the params
+hold the combined trace bank and the per-map geometry (`MapParams`, ``EnvParams.maps``;
+``None`` for one map). `map_view` gives the params of one trace seed's map; the env, the
 slot physics and the policies that read the geometry call it where they know the trace seed.
 """
 
@@ -38,61 +38,107 @@ _NONNEG = {"lo": 0.0}
 
 @dataclasses.dataclass(frozen=True)
 class PhysicalParams(Validated):
-    """The physical constants of MODEL.md (defaults), in the units of their names.
+    """The physical constants of the model (docs/model.md; defaults), in the units of their names.
 
     ``ah_a``, ``ah_b``, ``mu_los_db`` and ``mu_nlos_db`` default to ``None``: the
-    ``los_preset`` (Al-Hourani et al.'s environment) sets them when given, else MODEL.md's
+    ``los_preset`` (Al-Hourani et al.'s environment) sets them when given, else the model's
     values (urban S-curve, 3 / 23 dB excess losses); an explicit value always wins.
     ``los_model="liu"`` uses the excess losses as linear ratios (``EnvParams.mu_los``/``mu_nlos``),
     ``"al-hourani"`` the same dB values averaged in dB (``EnvParams.eta_los_db``/``eta_nlos_db``);
     the ``3gpp-*`` models use neither (only ``carrier_hz``, the altitudes and the distances).
-    ``altitudes_m`` defaults to 50, 100, 150, ... m (one per lattice level),
-    ``bs_position_m`` to the trace's BS position, ``deployment_cells`` (``[N, 3]`` lattice
-    cells of the ``fixed`` / ``qlearning`` deployments) to none.
     """
 
     bs_height_m: float = setting(25.0, **_POS)
+    """Height of the BS antenna above ground (m)."""
     vehicle_height_m: float = setting(1.5, **_NONNEG)
+    """Height of a vehicle's antenna above ground (m); below ``bs_height_m`` and every altitude level."""
     bs_power_w: float = setting(40.0, **_POS)
+    """BS transmit power (W)."""
     bs_bandwidth_hz: float = setting(10e6, **_POS)
+    """BS bandwidth (Hz), shared equally among the vehicles the BS serves."""
     bs_subchannels: float = setting(50.0, **_POS)
+    """``X``, the BS's sub-channels in the paper's Eq. 2 (``EnvConfig.bs_model="paper"`` only)."""
     bs_noise_figure_db: float = 9.0
+    """Noise figure of the vehicle receiver on the BS link (dB), added to ``noise_psd_dbm_hz``."""
     shadowing_sigma_db: float = setting(8.0, **_NONNEG)
+    """Standard deviation of the BS link's log-normal shadowing (dB; drawn only with ``EnvConfig.shadowing``)."""
     uav_power_w: float = setting(1.0, **_POS)
+    """Transmit power of each UAV (W)."""
     uav_bandwidth_hz: float = setting(5e6, **_POS)
+    """Bandwidth of each UAV (Hz), shared equally among the vehicles that UAV serves."""
     uav_noise_figure_db: float = 7.0
+    """Noise figure of the vehicle receiver on a UAV link (dB), added to ``noise_psd_dbm_hz``."""
     noise_psd_dbm_hz: float = channel.THERMAL_NOISE_DBM_HZ
+    """Thermal noise power spectral density (dBm/Hz; -174 dBm/Hz, room temperature)."""
     carrier_hz: float = setting(2e9, **_POS)
+    """Carrier frequency of the UAV links (Hz): the free-space constant ``K0 = (4 pi f_c / c)^2`` and the 3GPP
+    models' path losses."""
     pathloss_exponent: float = setting(2.0, **_POS)
+    """``alpha``, the path-loss exponent of the UAV links (``d^alpha``; 2 is free space)."""
     mu_los_db: float | None = None
+    """Mean excess loss of a LoS UAV link (dB). ``None``: the ``los_preset``'s value, or 3 dB without a preset."""
     mu_nlos_db: float | None = None
+    """Mean excess loss of an NLoS UAV link (dB). ``None``: the ``los_preset``'s value, or 23 dB without a
+    preset."""
     liu_b1: float = setting(0.36, **_NONNEG)
+    """``b1`` of the ``liu`` LoS probability ``P_LoS = clip(b1 (theta - zeta)^b2, 0, 1)`` (the paper's Eq. 4)."""
     liu_b2: float = setting(0.21, **_NONNEG)
+    """``b2``, the exponent of the ``liu`` LoS probability."""
     liu_zeta_deg: float = setting(0.0, lo=0.0, hi=90.0)
+    """``zeta`` (degrees), the elevation below which the ``liu`` LoS probability is 0."""
     ah_a: float | None = setting(None, **_POS)
+    """``a`` of Al-Hourani et al.'s S-curve ``P_LoS = 1 / (1 + a exp(-b (theta - a)))``. ``None``: the
+    ``los_preset``'s value, or the ``urban`` environment's without a preset."""
     ah_b: float | None = setting(None, **_POS)
+    """``b`` of Al-Hourani et al.'s S-curve (1/degree). ``None``: as for ``ah_a``."""
     los_preset: str | None = setting(None, choices=tuple(channel.AL_HOURANI_PRESETS))
+    """One of Al-Hourani et al.'s environments (``suburban``, ``urban``, ``dense-urban``, ``high-rise``): sets
+    ``ah_a``, ``ah_b``, ``mu_los_db`` and ``mu_nlos_db`` where they are ``None``."""
     snr_threshold_db: float = 0.0
+    """``gamma_th`` (dB): a link whose SNR is below it carries nothing, and a vehicle associates only with an
+    access point at or above it."""
     coverage_radius_m: float = setting(300.0, **_POS)
-    #: Partial observation (``EnvConfig.observe_others=False``): an agent's global map shows only the
-    #: pooled cells whose centre lies within this horizontal distance (m).
+    """Horizontal radius (m) around a UAV within which it may serve a vehicle; also the reach of the
+    monitoring reward's coverage and of the observation's shortage flag."""
     sensing_range_m: float = setting(500.0, **_POS)
+    """Partial observation (``EnvConfig.observe_others=False``): an agent's global map shows only the pooled
+    cells whose centre lies within this horizontal distance (m)."""
     mos_rtt_s: float = setting(0.1, **_POS)
+    """Round-trip time of the web-browsing MOS model (s)."""
     mos_file_size_bit: float = setting(8e6, **_POS)
+    """Size of the web page the MOS model downloads (bit; 8e6 bit = 1 MB)."""
     mos_mss_bit: float = setting(11680.0, **_POS)
+    """TCP maximum segment size of the MOS model (bit; 11680 bit = 1460 bytes)."""
     mos_c1: float = 1.120
+    """``C1`` of ``MOS = clip(-C1 ln d + C2, 1, 4.5)``, ``d`` the page-load delay (s)."""
     mos_c2: float = 4.6746
+    """``C2`` of the MOS formula."""
     poor_mos: float = 2.0
+    """A vehicle whose MOS is below this counts as poor QoE (the observation's ``poor_qoe`` channel)."""
     shortage_density: float = 0.02
+    """``lambda`` (vehicles per metre of lane): a block whose vehicle density exceeds it is short of resources
+    (``EnvConfig.activation="shortage"``, the observation's shortage flag)."""
     reward_tolerance: float = setting(1e-3, **_NONNEG)
+    """``reward="paper"``: the total MOS counts as unchanged within ``reward_tolerance * max(|previous|, 1)``."""
     reward_up: float = 0.8
+    """``reward="paper"``: the reward when the total MOS rose."""
     reward_flat: float = -0.1
+    """``reward="paper"``: the reward when the total MOS stayed equal within the tolerance."""
     reward_down: float = -0.8
+    """``reward="paper"``: the reward when the total MOS fell."""
     monitoring_beta: float = setting(1.0, **_NONNEG)
+    """``reward="monitoring"``: ``beta``, the growth of a raster cell's penalty per slot no active UAV covers it."""
     monitoring_r_max: float = setting(10.0, **_POS)
+    """``reward="monitoring"``: ``R_max``, the cap of a cell's penalty."""
     altitudes_m: tuple[float, ...] | None = setting(None, lo=0.0, lo_open=True)
+    """The heights (m) of the lattice's altitude levels, increasing, one per ``EnvConfig.num_altitudes``.
+    ``None``: 50, 100, 150, ... m."""
     bs_position_m: tuple[float, float] | None = None
+    """``(x, y)`` of the BS in area coordinates (m). ``None``: the trace's BS position (each map's own for several
+    maps)."""
     deployment_cells: tuple[tuple[int, int, int], ...] | None = setting(None, lo=0)
+    """``N`` lattice cells ``(x, y, altitude level)`` of the ``fixed`` / ``qlearning`` deployments; ``None`` for
+    the other deployments."""
 
     def check(self) -> None:
         if self.vehicle_height_m >= self.bs_height_m:
@@ -101,7 +147,7 @@ class PhysicalParams(Validated):
             raise ConfigError(f"altitudes_m: expected increasing levels, got {list(self.altitudes_m)}")
 
     def resolved_los(self) -> dict[str, float]:
-        """``ah_a``, ``ah_b``, ``mu_los_db``, ``mu_nlos_db``: explicit value > ``los_preset`` > MODEL.md default."""
+        """``ah_a``, ``ah_b``, ``mu_los_db``, ``mu_nlos_db``: explicit value > ``los_preset`` > the model's default."""
         if self.los_preset is not None:
             pre = channel.AL_HOURANI_PRESETS[self.los_preset]
             base = {"ah_a": pre.a, "ah_b": pre.b, "mu_los_db": pre.eta_los_db, "mu_nlos_db": pre.eta_nlos_db}
@@ -111,74 +157,116 @@ class PhysicalParams(Validated):
         return {k: (v if getattr(self, k) is None else float(getattr(self, k))) for k, v in base.items()}
 
 
-#: Names accepted as ``env_params`` keys (the :class:`PhysicalParams` fields).
+#: Names accepted as ``env_params`` keys (the `PhysicalParams` fields).
 PHYSICAL_NAMES: tuple[str, ...] = field_names(PhysicalParams)
 
 
 @struct.dataclass
 class EnvParams:
-    """Dynamic environment parameters: a pytree of float32 arrays (SI units, linear ratios).
+    """Dynamic environment parameters: a pytree of float32 arrays (SI units, linear ratios) and the trace.
 
-    Everything here may be vmapped (e.g. a sweep of powers or LoS presets)
-    without recompiling. ``trace`` holds the traffic (a :class:`TraceBank`).
+    Everything here may be vmapped (e.g. a sweep of powers or LoS presets) without recompiling. Build it with
+    `make_params` (or ``UAVMecEnv.default_params``) from `PhysicalParams`, which holds the
+    defaults and the user-facing units (dB values are converted to linear ratios there).
     """
 
     trace: TraceBank
-    bs_position_m: Any  # [2] m, area coordinates
-    bs_height_m: Any  # m
-    vehicle_height_m: Any  # m (antenna height)
-    bs_power_w: Any  # W
-    bs_bandwidth_hz: Any  # Hz
-    bs_subchannels: Any  # X, sub-channels of the BS (bs_model="paper")
-    bs_noise_psd_w_hz: Any  # W/Hz, thermal + noise figure
-    shadowing_sigma_db: Any  # dB, BS-link log-normal shadowing (config.shadowing)
-    uav_power_w: Any  # W per UAV
-    uav_bandwidth_hz: Any  # Hz per UAV
-    uav_noise_psd_w_hz: Any  # W/Hz
-    carrier_hz: Any  # Hz
-    pathloss_exponent: Any  # alpha
-    mu_los: Any  # excess loss LoS, linear power ratio
-    mu_nlos: Any  # excess loss NLoS, linear power ratio
-    eta_los_db: Any  # the same LoS excess loss in dB (los_model="al-hourani" averages in dB)
-    eta_nlos_db: Any  # the same NLoS excess loss in dB
+    """The traffic the env replays (a `TraceBank` on device; several maps: the combined
+    bank)."""
+    bs_position_m: Any
+    """``[2]`` BS position in area coordinates (m)."""
+    bs_height_m: Any
+    """BS antenna height (m)."""
+    vehicle_height_m: Any
+    """Vehicle antenna height (m)."""
+    bs_power_w: Any
+    """BS transmit power (W)."""
+    bs_bandwidth_hz: Any
+    """BS bandwidth (Hz)."""
+    bs_subchannels: Any
+    """``X``, the BS's sub-channels (``bs_model="paper"``)."""
+    bs_noise_psd_w_hz: Any
+    """Noise PSD of the BS link (W/Hz): thermal noise plus the noise figure."""
+    shadowing_sigma_db: Any
+    """Standard deviation of the BS link's log-normal shadowing (dB; ``EnvConfig.shadowing``)."""
+    uav_power_w: Any
+    """Transmit power per UAV (W)."""
+    uav_bandwidth_hz: Any
+    """Bandwidth per UAV (Hz)."""
+    uav_noise_psd_w_hz: Any
+    """Noise PSD of a UAV link (W/Hz): thermal noise plus the noise figure."""
+    carrier_hz: Any
+    """Carrier frequency of the UAV links (Hz)."""
+    pathloss_exponent: Any
+    """``alpha``, the path-loss exponent of the UAV links."""
+    mu_los: Any
+    """Mean excess loss of a LoS UAV link, a linear power ratio (``los_model="liu"``)."""
+    mu_nlos: Any
+    """Mean excess loss of an NLoS UAV link, a linear power ratio (``los_model="liu"``)."""
+    eta_los_db: Any
+    """The same LoS excess loss in dB (``los_model="al-hourani"`` averages the path loss in dB)."""
+    eta_nlos_db: Any
+    """The same NLoS excess loss in dB."""
     liu_b1: Any
+    """``b1`` of the ``liu`` LoS probability."""
     liu_b2: Any
-    liu_zeta_deg: Any  # deg
-    ah_a: Any  # Al-Hourani S-curve a
-    ah_b: Any  # Al-Hourani S-curve b
-    snr_threshold: Any  # gamma_th, linear
-    coverage_radius_m: Any  # horizontal coverage radius of a UAV (m)
-    sensing_range_m: Any  # partial observation: global-map range of an agent (m)
-    altitudes_m: Any  # [G_h] lattice altitude levels (m)
+    """``b2`` of the ``liu`` LoS probability."""
+    liu_zeta_deg: Any
+    """``zeta`` of the ``liu`` LoS probability (degrees)."""
+    ah_a: Any
+    """``a`` of Al-Hourani et al.'s S-curve."""
+    ah_b: Any
+    """``b`` of Al-Hourani et al.'s S-curve (1/degree)."""
+    snr_threshold: Any
+    """``gamma_th``, the SNR threshold (linear)."""
+    coverage_radius_m: Any
+    """Horizontal coverage radius of a UAV (m)."""
+    sensing_range_m: Any
+    """Partial observation: the global-map range of an agent (m)."""
+    altitudes_m: Any
+    """``[G_h]`` heights of the lattice's altitude levels (m)."""
     mos_rtt_s: Any
+    """Round-trip time of the MOS model (s)."""
     mos_file_size_bit: Any
+    """Web page size of the MOS model (bit)."""
     mos_mss_bit: Any
+    """TCP maximum segment size of the MOS model (bit)."""
     mos_c1: Any
+    """``C1`` of ``MOS = clip(-C1 ln d + C2, 1, 4.5)``."""
     mos_c2: Any
-    poor_mos: Any  # MOS below this counts as poor QoE in the observation
-    shortage_density: Any  # lambda, veh/m
-    reward_tolerance: Any  # relative tolerance of "equal" in the paper reward
-    reward_up: Any  # paper reward when total MOS rose
-    reward_flat: Any  # ... stayed equal within tolerance
-    reward_down: Any  # ... fell
-    monitoring_beta: Any  # penalty growth per uncovered slot
-    monitoring_r_max: Any  # penalty cap
-    #: ``[N, 3]`` int32 lattice cells (x, y, altitude level) of the ``fixed`` / ``qlearning``
-    #: deployments; ``[0, 3]`` when not given (the other deployments ignore it).
+    """``C2`` of the MOS formula."""
+    poor_mos: Any
+    """MOS below this counts as poor QoE in the observation."""
+    shortage_density: Any
+    """``lambda``, the block density above which a block is short of resources (vehicles per metre of lane)."""
+    reward_tolerance: Any
+    """Relative tolerance of "unchanged" in the ``paper`` reward."""
+    reward_up: Any
+    """``paper`` reward when the total MOS rose."""
+    reward_flat: Any
+    """``paper`` reward when the total MOS stayed equal within the tolerance."""
+    reward_down: Any
+    """``paper`` reward when the total MOS fell."""
+    monitoring_beta: Any
+    """``monitoring`` reward: penalty growth per uncovered slot."""
+    monitoring_r_max: Any
+    """``monitoring`` reward: the penalty's cap."""
     deployment_cells: Any = None
-    #: The per-map geometry of a multi-map trace (:class:`MapParams`); ``None`` for one map.
+    """``[N, 3]`` int32 lattice cells (x, y, altitude level) of the ``fixed`` / ``qlearning`` deployments;
+    ``[0, 3]`` when not given (the other deployments ignore it)."""
     maps: Any = None
+    """The per-map geometry of a multi-map trace (`MapParams`); ``None`` for one map."""
 
 
 @struct.dataclass
 class MapParams:
-    """The per-map geometry of ``P`` combined maps (:class:`~jaxmec.traces.multimap.MapSet`), on device.
+    """The per-map geometry of ``P`` combined maps (`MapSet`), on device.
 
     ``seed_map [S]`` int32 (each trace seed's map), ``seed_start [P]`` / ``seed_count [P]`` int32,
     ``area [P, 2]`` (m), ``bs_position_m [P, 2]`` (m), ``block_centres [P, K, 2]`` (m),
     ``block_lane_length [P, K]`` (m), ``block_mask [P, K]`` bool (False: a padded block),
     ``num_slots [P]`` float32 (each map's own vehicle slots ``M_p``). ``index`` is the int32 map of a
-    :func:`map_view` and ``None`` in the params themselves.
+    `map_view` and ``None`` in the params themselves.
     """
 
     seed_map: Any
@@ -243,7 +331,7 @@ def vehicle_slots(params: EnvParams, num_slots: int) -> Any:
 
 def coverage_radius_sq_m2(params: EnvParams) -> Any:
     """The coverage radius squared, signed: ``r |r|`` (m^2). Coverage tests compare squared distances with it, so a
-    negative radius (:func:`jaxmec.agents.oracle.bs_only_params`: no UAV serves) covers nothing, as ``distance <= r``
+    negative radius (`jaxmec.agents.oracle.bs_only_params`: no UAV serves) covers nothing, as ``distance <= r``
     does; ``r ** 2`` would cover every vehicle within ``|r|`` of a UAV. Equal to ``r * r`` bit for bit for
     ``r >= 0``."""
     r = params.coverage_radius_m
@@ -269,11 +357,11 @@ def draw_trace_seed(key: Any, params: EnvParams, num_seeds: int) -> Any:
 def make_params(
     trace: TraceBank | MapSet, physical: PhysicalParams | None = None, num_altitudes: int = 4, **overrides: Any
 ) -> EnvParams:
-    """Validated :class:`EnvParams` for ``trace`` from ``physical`` (default MODEL.md) plus ``overrides``.
+    """Validated `EnvParams` for ``trace`` from ``physical`` (default: the model's defaults) plus ``overrides``.
 
-    ``overrides`` take :class:`PhysicalParams` field names (e.g. ``uav_power_w=2.0``,
+    ``overrides`` take `PhysicalParams` field names (e.g. ``uav_power_w=2.0``,
     ``los_preset="high-rise"``); ``num_altitudes`` is the lattice's level count (checked
-    against ``altitudes_m``). ``trace`` may be a :class:`~jaxmec.traces.multimap.MapSet` (several
+    against ``altitudes_m``). ``trace`` may be a `MapSet` (several
     maps: ``EnvParams.maps`` is set; ``bs_position_m`` must then be left to each map's default).
     """
     maps = trace if isinstance(trace, MapSet) else None

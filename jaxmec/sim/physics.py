@@ -1,4 +1,4 @@
-"""The slot physics (MODEL.md 3-5): association, rates, MOS and the slot's metrics.
+"""The slot physics (docs/model.md: Association and rates, QoE (MOS)): association, rates, MOS and the slot's metrics.
 
 :func:`simulate_slot` places the UAVs at lattice cells over one trace frame and computes
 everything the observation, the reward and the metrics need (a
@@ -387,8 +387,8 @@ def total_mos_without_each_uav(cfg: EnvConfig, res: SlotResult, params: EnvParam
 
 def total_mos_without_each_uav_by_reassociation(cfg: EnvConfig, res: SlotResult, params: EnvParams) -> Array:
     """:func:`total_mos_without_each_uav` by its definition: ``N`` more max-SNR associations (:func:`serve_rows`),
-    each with UAV ``i``'s links made ineligible. The slow form (the env's until 2026-12-16), kept as the reference
-    the tests hold the closed form to (bit for bit) and the baseline ``benchmarks/difference_rewards_cost.py`` times."""
+    each with UAV ``i``'s links made ineligible. The slow form, kept as the reference the tests hold the closed form
+    to (bit for bit)."""
     n = cfg.num_uavs
     present_f = res.present.astype(jnp.float32)
     totals = []

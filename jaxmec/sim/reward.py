@@ -1,6 +1,6 @@
-"""Rewards (MODEL.md 6): the paper's sign-of-change reward, mean MOS, persistent monitoring.
+"""Rewards (docs/model.md, MDP): the paper's sign-of-change reward, mean MOS, persistent monitoring.
 
-* ``paper`` (Eq. 10): ``reward_up`` if the total MOS rose from the last slot by more than a
+* ``paper`` (Eq. 12): ``reward_up`` if the total MOS rose from the last slot by more than a
   relative tolerance, ``reward_down`` if it fell, ``reward_flat`` otherwise;
 * ``mos``: the mean MOS over present vehicles (dense);
 * ``monitoring`` (section IV-D): every raster cell's penalty grows by ``beta`` per slot while
@@ -29,7 +29,7 @@ Array = jax.Array
 
 
 def paper_reward(total_mos: Array, prev_total_mos: Array, params: EnvParams) -> Array:
-    """The paper's Eq. (10) from this slot's and the previous slot's total MOS."""
+    """The paper's Eq. (12) from this slot's and the previous slot's total MOS."""
     tol = params.reward_tolerance * jnp.maximum(jnp.abs(prev_total_mos), 1.0)
     diff = total_mos - prev_total_mos
     return jnp.where(diff > tol, params.reward_up, jnp.where(diff < -tol, params.reward_down, params.reward_flat))
@@ -89,8 +89,8 @@ def difference_rewards(
     """``[N]`` difference rewards: ``team`` minus the team reward of the slot with UAV ``i`` removed.
 
     ``penalty`` is the monitoring penalty *before* this slot (``monitoring``); ``team`` the slot's
-    team reward. ``mos``: ``(total_MOS - total_MOS_without_i) / present``; ``paper``: Eq. (10) of the
-    slot minus Eq. (10) of the counterfactual total MOS (both against the previous slot's total);
+    team reward. ``mos``: ``(total_MOS - total_MOS_without_i) / present``; ``paper``: Eq. (12) of the
+    slot minus Eq. (12) of the counterfactual total MOS (both against the previous slot's total);
     ``monitoring``: the penalty step recomputed without UAV ``i``'s coverage.
     """
     if cfg.reward == "monitoring":

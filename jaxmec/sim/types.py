@@ -1,12 +1,12 @@
 """The environment's data types and the metric names (defined here, once).
 
-* :class:`Observation`: what each agent sees (agents on the leading axis).
-* :class:`EnvState`: the state of one env.
-* :class:`SlotResult`: everything the slot physics computes (shared by the observation,
+* `Observation`: what each agent sees (agents on the leading axis).
+* `EnvState`: the state of one env.
+* `SlotResult`: everything the slot physics computes (shared by the observation,
   the reward and the metrics).
-* :data:`METRIC_NAMES`: the scalar metrics of every slot, the keys of ``info``: the QoE
-  metrics of :class:`jaxmec.sim.channel.SlotMetrics` plus ``short_blocks``.
-* :data:`EPISODE_METRICS`: the slot metrics that trainers and evaluations average over a
+* `METRIC_NAMES`: the scalar metrics of every slot, the keys of ``info``: the QoE
+  metrics of `jaxmec.sim.channel.SlotMetrics` plus ``short_blocks``.
+* `EPISODE_METRICS`: the slot metrics that trainers and evaluations average over a
   rollout (training curves, evaluation tables).
 """
 
@@ -18,15 +18,15 @@ from flax import struct
 
 from jaxmec.sim.channel import SlotMetrics
 
-#: Observation raster channels (local window and global map).
 OBS_CHANNELS: tuple[str, ...] = ("vehicles", "poor_qoe", "other_uavs", "own_uav")
-#: Vector features per agent.
+"""Observation raster channels (local window and global map)."""
 VECTOR_FEATURES: tuple[str, ...] = ("x", "y", "h", "slot_fraction", "served_share", "shortage")
+"""Vector features per agent."""
 
-#: Scalar metrics reported in ``info`` every slot.
 METRIC_NAMES: tuple[str, ...] = (*SlotMetrics._fields, "short_blocks")
-#: Slot metrics averaged over a rollout's slots and envs by every trainer and evaluation.
+"""Scalar metrics reported in ``info`` every slot."""
 EPISODE_METRICS: tuple[str, ...] = ("mean_mos", "offloading_rate", "uavs_offloading", "outage_share")
+"""Slot metrics averaged over a rollout's slots and envs by every trainer and evaluation."""
 
 
 @struct.dataclass
@@ -35,10 +35,10 @@ class Observation:
 
     Attributes:
       local: ``[N, L, L, 4]`` float32 local window of the raster centred on the
-        agent (zero padded); channels :data:`OBS_CHANNELS`. Vehicle counts are
+        agent (zero padded); channels `OBS_CHANNELS`. Vehicle counts are
         scaled by ``R^2 / M`` (an evenly spread full load reads about 1).
       global_map: ``[N, G, G, 4]`` float32 the raster average-pooled to G x G.
-      vector: ``[N, 6]`` float32 :data:`VECTOR_FEATURES`: own (x, y, h)
+      vector: ``[N, 6]`` float32 `VECTOR_FEATURES`: own (x, y, h)
         normalised to [0, 1], slot fraction t / T, share of present vehicles
         the UAV serves, 1 if a block within its coverage is short of resources.
       action_mask: ``[N, A]`` bool, False for moves that would leave the lattice.
@@ -90,7 +90,7 @@ class SlotResult(struct.PyTreeNode):
       association: ``[N + 1, M]`` one-hot association, AP 0 = the BS.
       load: ``[N + 1]`` vehicles served per AP.
       short: ``[K]`` bool, blocks short of resources.
-      metrics: dict of scalars, keys :data:`METRIC_NAMES`.
+      metrics: dict of scalars, keys `METRIC_NAMES`.
       snr: ``[N + 1, M]`` linear SNR of every access point to every vehicle slot (UAV rows ``-1`` where not eligible).
       eligible: ``[N + 1, M]`` bool, the AP may serve the vehicle (present, in coverage, active).
       bs_gain: ``[M]`` linear gain of the BS link.

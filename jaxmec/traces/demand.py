@@ -1,6 +1,6 @@
 """Uneven traffic demand: randomTrips with hotspot edge weights that change over time.
 
-MODEL.md 1 asks for traffic that is uneven in space and time. The recorded hour
+The model (docs/model.md, System and geometry) needs traffic that is uneven in space and time. The recorded hour
 is split into ``periods`` equal parts (the warm-up belongs to the first); in each
 part, origins and destinations are drawn by ``randomTrips.py --weights-prefix``
 with edge weights

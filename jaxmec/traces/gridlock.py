@@ -2,9 +2,8 @@
 
 On networks the built-in scenarios were not tuned on, hotspot demand easily tips a network
 into gridlock: queues spill back round a loop of junctions, nothing moves, SUMO teleports a
-vehicle every 300 s and keeps inserting new ones, until every slot is full (docs/traces.md
-"Any road network" has the measurements, and the options tried and not used). With the
-measures on, the build adds
+vehicle every 300 s and keeps inserting new ones, until every slot is full (docs/traces.md,
+"Gridlock measures"). With the measures on, the build adds
 
 * SUMO ``--device.rerouting.probability 1 --device.rerouting.period 120`` with
   ``--device.rerouting.adaptation-interval 10 --device.rerouting.adaptation-steps 18``:

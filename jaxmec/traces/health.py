@@ -20,7 +20,7 @@ module existed as well as for new ones (whose metadata also stores the report, `
 * **vehicles in the area**: ``(present.sum() + overflow.sum()) / (S * T)`` per frame — the
   quantity ``--vehicles`` calibrates — and the stored mean ``present.sum() / (S * T)``.
 * **short-block share**: the share of frames with at least one block above the shortage
-  density ``lam`` (0.02 veh/m, MODEL.md 5).
+  density ``lam`` (0.02 veh/m, docs/model.md, System and geometry).
 
 :func:`problems` turns a report into warnings against the limits below (a gridlocked or
 overfull bank is not a usable trace); ``jaxmec traces build --strict`` refuses such a bank.
@@ -39,7 +39,7 @@ from jaxmec.traces.schema import TraceBank
 STUCK_SPEED_MPS: float = 0.1
 #: Standing still at least this long (s) is being stuck (SUMO's default time-to-teleport).
 STUCK_TIME_S: float = 300.0
-#: Default shortage threshold lambda (veh/m), MODEL.md 5.
+#: Default shortage threshold lambda (veh/m), docs/model.md, System and geometry.
 DEFAULT_LAMBDA: float = 0.02
 #: Warn above this share of stuck vehicles.
 MAX_STUCK_SHARE: float = 0.10

@@ -5,15 +5,22 @@ A bank file is a zip of ``.npy`` arrays (one per :data:`ARRAY_SCHEMA` field) plu
 written with fixed zip timestamps, so equal banks give byte-identical files, to a
 temporary file in the target directory that is then renamed over the target, so a
 failed write never leaves a half-written bank.
+
+The shipped banks (``grid10``, ``berlin``) are package data, ``jaxmec/traces/banks/<name>.npz``,
+found through :mod:`importlib.resources`, so a name resolves in any install (editable or a wheel).
 """
 
 from __future__ import annotations
 
+import atexit
 import io
 import json
 import os
 import tempfile
 import zipfile
+from contextlib import ExitStack
+from importlib.resources import as_file, files
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -26,39 +33,62 @@ from jaxmec.traces.schema import ARRAY_SCHEMA, SCHEMA_VERSION, TraceBank
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 #: Tolerance (m) for present vehicles' positions outside ``[0, area]``.
 AREA_TOLERANCE_M: float = 1e-3
+#: Folder of the shipped banks inside the ``jaxmec.traces`` package (package data: ``<name>.npz``).
+SHIPPED_DIR: str = "banks"
+#: Temporary copies of shipped banks made when the package is not on disk (removed at exit).
+_RESOURCE_COPIES = ExitStack()
+atexit.register(_RESOURCE_COPIES.close)
 
 
-def repo_root() -> Path:
-    """The checkout / install root that holds the shipped ``traces/`` directory."""
-    return Path(__file__).resolve().parents[2]
+def _shipped() -> Traversable:
+    """The shipped banks' folder as a package resource (``jaxmec/traces/banks/``)."""
+    return files("jaxmec.traces") / SHIPPED_DIR
 
 
 def shipped_traces_dir() -> Path:
-    """``<repo root>/traces``, where the default trace banks live."""
-    return repo_root() / "traces"
+    """The folder of the shipped trace banks: ``jaxmec/traces/banks/`` of the installed package.
+
+    Raises TraceError when jaxmec is installed somewhere that is not a folder on disk (e.g. a zip);
+    :func:`default_trace_path` still finds the banks there (as temporary copies).
+    """
+    d = _shipped()
+    if not isinstance(d, Path):
+        raise TraceError(
+            f"the shipped trace banks ({d}) are not a folder on disk: jaxmec is installed as a zip or other "
+            "archive; load a bank by name (jaxmec.traces.load('grid10')) or install jaxmec unpacked"
+        )
+    return d
 
 
 def available_traces() -> list[str]:
-    """Names of the shipped trace banks (``traces/<name>.npz``)."""
-    d = shipped_traces_dir()
-    return sorted(p.stem for p in d.glob("*.npz")) if d.is_dir() else []
+    """Names of the shipped trace banks (the ``<name>.npz`` files of ``jaxmec/traces/banks/``)."""
+    d = _shipped()
+    if not d.is_dir():
+        return []
+    return sorted(p.name.removesuffix(".npz") for p in d.iterdir() if p.name.endswith(".npz") and p.is_file())
 
 
 def default_trace_path(name: str | os.PathLike[str]) -> Path:
-    """Resolve a shipped trace name (``'grid10'``) or an existing file path.
+    """Resolve an existing file path, or a shipped trace name (``'grid10'``) to its bank in the package.
 
-    Raises TraceError listing the available names when neither exists.
+    A bare name (no folder) that is not an existing file names a shipped bank (``grid10`` or
+    ``grid10.npz`` -> ``jaxmec/traces/banks/grid10.npz`` of the installed package). Raises TraceError
+    listing the shipped names when neither exists.
     """
     p = Path(name)
     if p.is_file():
         return p
-    shipped = shipped_traces_dir() / f"{p.name.removesuffix('.npz')}.npz"
-    if shipped.is_file() and p.parent == Path("."):
-        return shipped
+    if p.parent == Path("."):
+        bank = _shipped() / f"{p.name.removesuffix('.npz')}.npz"
+        if bank.is_file():
+            if isinstance(bank, Path):
+                return bank
+            # Not on disk (a zip install): a temporary copy that lives as long as the process.
+            return _RESOURCE_COPIES.enter_context(as_file(bank))
     names = ", ".join(available_traces()) or "(none)"
     raise TraceError(
-        f"trace '{name}' not found: not an existing file and not a shipped trace "
-        f"name; shipped traces in {shipped_traces_dir()}: {names}"
+        f"trace '{name}' not found: not an existing file and not a shipped trace name; shipped traces "
+        f"(jaxmec/traces/{SHIPPED_DIR}/ of the installed package): {names}"
     )
 
 

@@ -1,6 +1,6 @@
 """Road networks: generate/crop/import them with SUMO tools and read what a trace needs.
 
-Blocks (MODEL.md 5): a block is one non-internal junction together with every
+Blocks (docs/model.md, System and geometry): a block is one non-internal junction together with every
 passenger lane of the edges incident to it (incoming and outgoing) and the
 junction's internal lanes. A normal lane touches two junctions and therefore
 counts in both blocks. ``block_lane_length`` is the summed length (m) of the

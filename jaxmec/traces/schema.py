@@ -2,7 +2,7 @@
 
 A trace bank is ``S`` independent SUMO runs (seeds) of one scenario, sampled
 every ``dt`` seconds into ``T`` frames after the warm-up, with ``M`` vehicle
-slots and ``K`` blocks (an intersection with its incident lanes, MODEL.md 5).
+slots and ``K`` blocks (an intersection with its incident lanes, docs/model.md, System and geometry).
 Coordinates are metres in *area coordinates*: the area is
 ``[0, area[0]] x [0, area[1]]`` (the network's bounding box plus a margin,
 shifted so that its lower-left corner is the origin).

@@ -1,4 +1,4 @@
-"""``jaxmec reproduce``: the paper's Fig. 6-10 (MODEL.md 8) with one command.
+"""``jaxmec reproduce``: the paper's Fig. 6-10 (docs/reproduce.md) with one command.
 
 Pipeline (one module per step):
 

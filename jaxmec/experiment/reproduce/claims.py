@@ -10,11 +10,11 @@ significantly in the other direction; for saturation: a significant rise with no
 ``not significant`` (neither: some step within noise, whichever way its mean points), ``not
 assessable`` (the profile lacks the cells, e.g. fewer than 3 UAV counts for saturation).
 
-Claims (MODEL.md 8, per map):
+Claims (the paper's Fig. 6-10, docs/reproduce.md; per map):
 
 * ``order-reward``: M-AGCDRL > AC > Q-learning in total training reward per episode at
   ``N = curve_uavs`` (the mean return of each seed's last ``tail`` share of episodes);
-* ``order-mos``: the same order in evaluated mean MOS (greedy policies, held-out trace);
+* ``order-mos``: the same order in evaluated mean MOS (deterministic policies, held-out trace);
 * ``offloading-saturates``: M-AGCDRL's offloading rate rises with N (largest vs smallest N,
   significant) and saturates (the gain per added UAV over the last interval is smaller
   than over the first);

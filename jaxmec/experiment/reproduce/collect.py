@@ -7,7 +7,7 @@
 ``episode`` is the bin's last training episode per seed (``env_steps / T``), and
 ``episode_return`` the mean total reward of the episodes that ended in the bin (the
 training reward of the job: ``mos`` = the sum over the episode's slots of the mean MOS,
-``paper`` = Eq. 10).
+``paper`` = Eq. 12).
 
 ``evals`` (Fig. 8-10, the claims): one row per job, policy and replicate::
 

@@ -145,8 +145,7 @@ def run_job(
 def job_cost(job: Job) -> float:
     """Relative training cost of a job (for scheduling only): per env slot, PPO learners cost ~ N + 2.5
     (the per-agent network plus the env), Q-learning about a fifth of that; times the job's slots. The
-    earlier paper run's timings (5000 episodes for every learner) roughly follow it: AC 68-93 s at N = 1,
-    323-363 s at N = 10; Q-learning 69-71 s at N = 10."""
+    ``paper`` profile's job wall times roughly follow it (docs/results.md)."""
     per_slot = (0.2 if job.algo == "qlearning" else 1.0) * (job.num_uavs + 2.5)
     return per_slot * job.config["total_steps"] / 500_000
 

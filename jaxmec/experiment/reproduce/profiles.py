@@ -1,6 +1,6 @@
 """Reproduction profiles and the job list they expand into.
 
-A :class:`Profile` says which experiments of MODEL.md section 8 to run and with which
+A :class:`Profile` says which of the paper's experiments (Fig. 6-10) to run and with which
 budget; :func:`make_jobs` turns it into independent :class:`Job` s (one training run
 each, its seeds vmapped inside the run):
 
@@ -9,7 +9,7 @@ each, its seeds vmapped inside the run):
   ``mos`` (jaxmec's default; ``paper`` below);
 * ``sweep`` jobs (Fig. 9 / 10): every learner on every map for each ``N`` in
   ``uav_counts`` (the ``N = curve_uavs`` cell reuses the curve job);
-* ``reward`` jobs: M-AGCDRL with the paper's reward (Eq. 10) on ``reward_maps`` at
+* ``reward`` jobs: M-AGCDRL with the paper's reward (Eq. 12) on ``reward_maps`` at
   ``N = curve_uavs``, against the ``mos`` curve job.
 
 The reference policies (``random``, ``static``, ``greedy``, ``lookahead``, ``oracle``, BS only) need no

@@ -105,8 +105,8 @@ def render_report(
         + (f" ({profile.qlearning_episodes} for Q-learning, its tuned budget)" if profile.qlearning_episodes else "")
         + f", {profile.num_seeds} seeds per job (vmapped), "
         f"N = {profile.curve_uavs} for the curves, N in {counts} for Fig. 9 / 10, maps {', '.join(maps)}; "
-        f"evaluation: greedy policies on the held-out trace seed, {profile.eval_episodes} episodes per replicate "
-        f"(a learner's replicate = one training seed).",
+        f"evaluation: deterministic policies on the held-out trace seed, {profile.eval_episodes} episodes per "
+        f"replicate (a learner's replicate = one training seed).",
         "* Hyper-parameters: the trainer's defaults (`TrainConfig()`), the same for every job"
         + (f", with {', '.join(f'`{k}={v}`' for k, v in profile.overrides)}" if profile.overrides else "")
         + ".",

@@ -42,7 +42,7 @@ static: each distinct static config is its own group, and groups run one after a
                             metrics.jsonl/.csv, checkpoints/, eval.json): ``jaxmec eval --run``
                             and ``jaxmec render --run`` work on it
     OUT/results.csv, OUT/results.md   one row per cell: swept values, status, final training
-                            MOS (mean over seeds of the last update), eval (greedy trained policy,
+                            MOS (mean over seeds of the last update), eval (deterministic trained policy,
                             held-out trace seeds) mean MOS / offloading rate / UAVs offloading
                             with 95% CI across seeds, the group's training wall time, eval time
 

@@ -142,7 +142,7 @@ def write_results(out: Path, jobs: JobFile) -> tuple[Path, Path]:
         *keys,
         "status",
         "final train MOS",
-        "eval MOS (greedy)",
+        "eval MOS (deterministic)",
         "offloading rate",
         "UAVs offloading",
         "seeds",
@@ -152,7 +152,7 @@ def write_results(out: Path, jobs: JobFile) -> tuple[Path, Path]:
     lines = [
         f"# Sweep results: {jobs.data['config_file']}",
         "",
-        "Eval: the trained policy, greedy, on the held-out trace seeds; mean ± 95% CI (Student t) "
+        "Eval: the trained policy, deterministic, on the held-out trace seeds; mean ± 95% CI (Student t) "
         "across training seeds. Wall times are those of the cell's group (one compiled training "
         "program and one evaluation program for all its cells).",
         "",

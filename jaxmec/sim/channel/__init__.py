@@ -1,4 +1,6 @@
-"""Channel and QoE functions of the jaxmec system model (MODEL.md sections 3-4), one module per link or model.
+"""Channel and QoE functions of the jaxmec system model, one module per link or model.
+
+The model: docs/model.md, sections Channels, Association and rates, QoE (MOS).
 
 Everything here is a pure function of arrays: jit-, vmap- and grad-compatible,
 broadcasting over leading axes, float32-safe. Units are SI (metres, seconds,

@@ -42,13 +42,14 @@ class AlHouraniPreset(NamedTuple):
     eta_nlos_db: float
 
 
-#: The four environments of Al-Hourani et al. 2014.
 AL_HOURANI_PRESETS: dict[str, AlHouraniPreset] = {
     "suburban": AlHouraniPreset(4.88, 0.43, 0.1, 21.0),
     "urban": AlHouraniPreset(9.61, 0.16, 1.0, 20.0),
     "dense-urban": AlHouraniPreset(12.08, 0.11, 1.6, 23.0),
     "high-rise": AlHouraniPreset(27.23, 0.08, 2.3, 34.0),
 }
+"""The four environments of Al-Hourani et al. 2014: name -> S-curve ``(a, b)`` and the LoS / NLoS excess losses
+(dB); ``PhysicalParams.los_preset`` picks one."""
 
 
 def los_probability_al_hourani(elevation_deg_: ArrayLike, a: ArrayLike, b: ArrayLike) -> Array:
@@ -79,7 +80,7 @@ def air_to_ground_gain(
 
     This linear mean (the inverse of the probability-weighted linear loss) is Liu et al.'s
     (IEEE TVT 2019) form, used by ``los_model="liu"``. Al-Hourani et al. average the excess
-    losses in dB instead: :func:`jaxmec.sim.channel.al_hourani.al_hourani_gain`.
+    losses in dB instead: `jaxmec.sim.channel.al_hourani.al_hourani_gain`.
     """
     d = jnp.maximum(jnp.asarray(distance_m, jnp.float32), 1.0)
     p = jnp.asarray(p_los, jnp.float32)

@@ -2,7 +2,7 @@
 
 Source: A. Al-Hourani, S. Kandeepan, S. Lardner, "Optimal LAP Altitude for Maximum Coverage",
 IEEE Wireless Communications Letters 3(6), 2014 (Eq. 1-5 and the optimal-angle condition of
-Sec. III). The S-curve LoS probability and the presets are in :mod:`.air_to_ground`
+Sec. III). The S-curve LoS probability and the presets are in `.air_to_ground`
 (``los_probability_al_hourani``, ``AL_HOURANI_PRESETS``); this module adds the mean path loss
 the paper defines (LoS and NLoS excess losses weighted **in dB**), the gain it implies and the
 elevation angle that maximises the coverage radius.
@@ -88,7 +88,7 @@ def al_hourani_gain(
     eta_nlos_db: ArrayLike,
     carrier_hz: ArrayLike = 2e9,
 ) -> Array:
-    """Linear power gain ``g = 10^(-PL_dB / 10)`` of :func:`al_hourani_path_loss_db`.
+    """Linear power gain ``g = 10^(-PL_dB / 10)`` of `al_hourani_path_loss_db`.
 
     Computed as ``(c / (4 pi f_c d))^2 exp(-ln(10)/10 (P_LoS eta_LoS + P_NLoS eta_NLoS))`` so
     that float32 never goes through a large dB value; ``d`` clamped to >= 1 m.
@@ -162,7 +162,7 @@ def al_hourani_optimal_elevation_deg(
     """Elevation angle (degrees) that maximises the coverage radius for any maximum path loss.
 
     Maximises ``F(theta) = 20 log10(cos theta) + (eta_NLoS - eta_LoS) P_LoS(theta)`` over
-    (0, 90) degrees (see the module docstring: the optimum depends only on ``a``, ``b`` and
+    (0, 90) degrees (the optimum depends only on ``a``, ``b`` and
     ``eta_NLoS - eta_LoS``, not on ``PL_max`` or the carrier): the global maximum is bracketed on
     a 0.25-degree grid, then ``F'(theta) = 0`` is solved by 40 bisection steps (float32 accuracy,
     about 1e-5 degrees). With the four ``AL_HOURANI_PRESETS`` this gives Al-Hourani et al.'s

@@ -39,7 +39,7 @@ def associate_max_snr(snr: ArrayLike, eligible: ArrayLike, snr_threshold: ArrayL
 
 
 class SlotMetrics(NamedTuple):
-    """Per-slot QoE metrics (MODEL.md 6), float32 scalars per leading batch index."""
+    """Per-slot QoE metrics (docs/model.md, Association and rates), float32 scalars per leading batch index."""
 
     mean_mos: Array  # mean MOS over present vehicles (1 if none present)
     total_mos: Array  # sum of MOS over present vehicles

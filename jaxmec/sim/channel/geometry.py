@@ -13,8 +13,8 @@ Array = jax.Array
 ArrayLike = jax.typing.ArrayLike
 
 
-#: Smoothing length (m^2) of the norms; keeps d|x|/dx finite at x = 0.
 NORM_EPS_M2: float = 1e-6
+"""Smoothing length (m^2) of the norms; keeps d|x|/dx finite at x = 0."""
 
 
 def horizontal_distance(dx_m: ArrayLike, dy_m: ArrayLike) -> Array:
@@ -31,7 +31,7 @@ def horizontal_distance(dx_m: ArrayLike, dy_m: ArrayLike) -> Array:
 def distance_3d(horizontal_m: ArrayLike, height_m: ArrayLike) -> Array:
     """3-D distance (m) from horizontal distance and height difference.
 
-    Smoothed like :func:`horizontal_distance` (``+1e-6 m^2``) so that the
+    Smoothed like `horizontal_distance` (``+1e-6 m^2``) so that the
     gradient is finite at zero distance.
     """
     r = jnp.asarray(horizontal_m, jnp.float32)

@@ -13,8 +13,8 @@ Array = jax.Array
 ArrayLike = jax.typing.ArrayLike
 
 
-#: Rates below this (bit/s) are treated as this in the MOS formula (finite log).
 MOS_FLOOR_RATE_BPS: float = 1.0
+"""Rates below this (bit/s) are treated as this in the MOS formula (finite log)."""
 
 
 def page_load_delay_s(
@@ -60,7 +60,7 @@ def mos_from_rate(
 ) -> Array:
     """MOS in [1, 4.5] from rate (bit/s); outage (rate <= 0) gives exactly 1.
 
-    Check values (MODEL.md 4): MOS(1 Mb/s) = 2.28, MOS(5 Mb/s) = 3.76,
+    Check values (docs/model.md, QoE (MOS)): MOS(1 Mb/s) = 2.28, MOS(5 Mb/s) = 3.76,
     MOS(10 Mb/s) = 4.18.
     """
     rate = jnp.asarray(rate_bps, jnp.float32)

@@ -25,9 +25,9 @@ def shared_rate(bandwidth_hz: ArrayLike, snr: ArrayLike, num_users: ArrayLike) -
 
 
 def shared_rate_from_log1p_snr(bandwidth_hz: ArrayLike, log1p_snr: ArrayLike, num_users: ArrayLike) -> Array:
-    """:func:`shared_rate` from ``ln(1 + SNR)`` (nat/s/Hz) already computed: ``r = (W / K) ln(1 + SNR) / ln 2``.
+    """`shared_rate` from ``ln(1 + SNR)`` (nat/s/Hz) already computed: ``r = (W / K) ln(1 + SNR) / ln 2``.
 
-    The same operations in the same order, so equal to :func:`shared_rate` bit for bit; for callers that
+    The same operations in the same order, so equal to `shared_rate` bit for bit; for callers that
     evaluate several loads of one link (the difference rewards' counterfactuals).
     """
     k = jnp.maximum(jnp.asarray(num_users, jnp.float32), 1.0)

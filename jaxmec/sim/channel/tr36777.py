@@ -55,19 +55,19 @@ from jaxmec.sim.channel.units import LN10_OVER_10
 Array = jax.Array
 ArrayLike = jax.typing.ArrayLike
 
-#: The TR's three aerial scenarios (``los_model = "3gpp-<scenario>"``).
 TR36777_SCENARIOS: tuple[str, ...] = ("uma", "umi", "rma")
-#: ``scenario -> (h_min, h_max)`` (m): the aerial UE heights of Tables B-1 / B-2; heights are clamped to it.
+"""The TR's three aerial scenarios (``los_model = "3gpp-<scenario>"``)."""
 TR36777_HEIGHT_RANGE_M: dict[str, tuple[float, float]] = {
     "uma": (22.5, 300.0),
     "umi": (22.5, 300.0),
     "rma": (10.0, 300.0),
 }
-#: ``scenario -> d_2D`` limit (m) of Table B-2 (larger distances are extrapolated).
+"""``scenario -> (h_min, h_max)`` (m): the aerial UE heights of Tables B-1 / B-2; heights are clamped to it."""
 TR36777_MAX_HORIZONTAL_M: dict[str, float] = {"uma": 4000.0, "umi": 4000.0, "rma": 10000.0}
+"""``scenario -> d_2D`` limit (m) of Table B-2 (larger distances are extrapolated)."""
 
-#: ``20 log10(40 pi / 3)``: free-space loss at 1 m and 1 GHz with c = 3e8 m/s (dB).
 _FS_1M_1GHZ_DB = 20.0 * math.log10(40.0 * math.pi / 3.0)
+"""``20 log10(40 pi / 3)``: free-space loss at 1 m and 1 GHz with c = 3e8 m/s (dB)."""
 
 
 def _check_scenario(scenario: str) -> None:
@@ -90,7 +90,7 @@ def tr36777_los_probability(horizontal_m: ArrayLike, uav_height_m: ArrayLike, sc
     """LoS probability of TR 36.777 Table B-1 (aerial UE at ``uav_height_m``, 2-D distance ``horizontal_m``).
 
     See the module docstring for the three scenarios' ``p1`` and ``d1``; the height is clamped
-    to the scenario's aerial range (:data:`TR36777_HEIGHT_RANGE_M`). ``scenario`` is static.
+    to the scenario's aerial range (`TR36777_HEIGHT_RANGE_M`). ``scenario`` is static.
     """
     _check_scenario(scenario)
     h = _height(uav_height_m, scenario)
@@ -114,9 +114,12 @@ def _log_terms(distance_m: ArrayLike, carrier_hz: ArrayLike) -> tuple[Array, Arr
 def tr36777_los_path_loss_db(
     distance_m: ArrayLike, uav_height_m: ArrayLike, carrier_hz: ArrayLike = 2e9, scenario: str = "uma"
 ) -> Array:
-    """LoS path loss (dB) of TR 36.777 Table B-2 at 3-D distance ``distance_m`` (m); see the module docstring.
+    """LoS path loss (dB) of TR 36.777 Table B-2 at 3-D distance ``distance_m`` (m).
 
-    Heights clamped to :data:`TR36777_HEIGHT_RANGE_M`, ``d_3D`` to >= 1 m; ``scenario`` is static.
+    UMa-AV: ``28.0 + 22 log10 d_3D + 20 log10 f_c``; UMi-AV: ``max(PL_FS, 30.9 + (22.25 - 0.5 log10 h) log10 d_3D
+    + 20 log10 f_c)``; RMa-AV: ``max(23.9 - 1.8 log10 h, 20) log10 d_3D + 20 log10(40 pi f_c / 3)`` (``f_c`` in
+    GHz, ``h`` the UAV height in m, ``PL_FS`` the free-space loss). Heights clamped to `TR36777_HEIGHT_RANGE_M`,
+    ``d_3D`` to >= 1 m; ``scenario`` is static.
     """
     _check_scenario(scenario)
     h = _height(uav_height_m, scenario)
@@ -132,9 +135,11 @@ def tr36777_los_path_loss_db(
 def tr36777_nlos_path_loss_db(
     distance_m: ArrayLike, uav_height_m: ArrayLike, carrier_hz: ArrayLike = 2e9, scenario: str = "uma"
 ) -> Array:
-    """NLoS path loss (dB) of TR 36.777 Table B-2 at 3-D distance ``distance_m`` (m); see the module docstring.
+    """NLoS path loss (dB) of TR 36.777 Table B-2 at 3-D distance ``distance_m`` (m).
 
-    UMa-AV's NLoS formula holds for 10 m < h <= 100 m: the height is clamped to that range
+    UMa-AV: ``-17.5 + (46 - 7 log10 h) log10 d_3D + 20 log10(40 pi f_c / 3)``; UMi-AV: ``max(PL_LoS, 32.4 +
+    (43.2 - 7.6 log10 h) log10 d_3D + 20 log10 f_c)``; RMa-AV: ``max(PL_LoS, -12 + (35 - 5.3 log10 h) log10 d_3D
+    + 20 log10(40 pi f_c / 3))``. UMa-AV's NLoS formula holds for 10 m < h <= 100 m: the height is clamped to that range
     (above 100 m UMa-AV is always LoS, so the NLoS value carries no weight in the mean gain).
     """
     _check_scenario(scenario)

@@ -11,16 +11,16 @@ Array = jax.Array
 ArrayLike = jax.typing.ArrayLike
 
 
-#: Speed of light (m/s).
 SPEED_OF_LIGHT_M_S: float = 299_792_458.0
-#: Thermal noise power spectral density at 290 K (dBm/Hz).
+"""Speed of light (m/s)."""
 THERMAL_NOISE_DBM_HZ: float = -174.0
-#: ``ln(10) / 10``: ``10^(x/10) = exp(LN10_OVER_10 x)``.
+"""Thermal noise power spectral density at 290 K (dBm/Hz)."""
 LN10_OVER_10: float = math.log(10.0) / 10.0
-#: ``1 / ln 2``: ``log2(x) = ln(x) INV_LN2``.
+"""``ln(10) / 10``: ``10^(x/10) = exp(LN10_OVER_10 x)``."""
 INV_LN2: float = 1.0 / math.log(2.0)
-#: Degrees per radian.
+"""``1 / ln 2``: ``log2(x) = ln(x) INV_LN2``."""
 RAD_TO_DEG: float = 180.0 / math.pi
+"""Degrees per radian."""
 
 
 def db_to_linear(x_db: ArrayLike) -> Array:

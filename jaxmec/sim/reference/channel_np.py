@@ -1,10 +1,10 @@
-"""NumPy reference of the channel and QoE model (MODEL.md sections 3 and 4).
+"""NumPy reference of the channel and QoE model (docs/model.md: Channels, Association and rates, QoE (MOS)).
 
 An independent, deliberately plain transcription of the specification, used to
 check :mod:`jaxmec.channel` and as the building block of the NumPy reference
 environment. Function names, argument names, argument order and defaults are
 the same as in :mod:`jaxmec.channel`, so the two can be compared one to one;
-the code is written from MODEL.md in the textbook form (``arcsin`` for the
+the code is written from docs/model.md in the textbook form (``arcsin`` for the
 elevation, ``10**(x/10)`` for dB, ``np.log2`` for rates, ``np.argmax`` for the
 association) and computes in float64. Everything broadcasts like NumPy.
 
@@ -341,7 +341,7 @@ def associate_max_snr(snr, eligible, snr_threshold) -> np.ndarray:
 
 
 def slot_metrics(mos, present, association) -> dict[str, np.ndarray]:
-    """Per-slot QoE metrics (MODEL.md 6) as a dict with the fields of ``channel.SlotMetrics``.
+    """Per-slot QoE metrics (docs/model.md, Association and rates) as a dict with the fields of ``channel.SlotMetrics``.
 
     Args:
       mos: ``[..., M]`` MOS per vehicle slot.

@@ -1,6 +1,6 @@
 """A plain NumPy reference of the environment step (readable, not fast).
 
-It re-implements MODEL.md sections 2-6 on top of the independent NumPy channel
+It re-implements the model of docs/model.md on top of the independent NumPy channel
 transcription (:mod:`jaxmec.sim.reference.channel_np`), batched over a leading env
 axis with ordinary broadcasting, float64 throughout. It is used
 
