@@ -805,6 +805,17 @@ def readme_rows() -> list[list[str]]:
             link("env-throughput"),
         ]
     )
+    tr = read_json("throughput/training.json")
+    torch = f" ({tr['ratio_jitted_over_torch']:.1f}x PyTorch)" if tr.get("ratio_jitted_over_torch") else ""
+    rows.append(
+        [
+            "training, jitted PPO, grid10, N = 5",
+            f"{per_second(pick(tr, 'jitted', 'sps', where='benchmarks/results/throughput/training.json'))} "
+            f"env-steps/s{torch}",
+            short_machine(tr.get("machine"), "training_throughput"),
+            link("training-throughput"),
+        ]
+    )
     return rows
 
 

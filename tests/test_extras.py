@@ -28,9 +28,20 @@ def test_an_installed_optional_package_is_returned_and_undeclared_ones_are_refus
         extras.require("torch", "x")
 
 
+def _extras_named(optional: dict[str, list[str]], name: str) -> set[str]:
+    """The extras that installing ``jaxmec[name]`` pulls in: ``name`` and those it names (``jaxmec[a,b]``), nested."""
+    out = {name}
+    for dep in optional[name]:
+        if dep.startswith("jaxmec["):
+            for inner in dep[len("jaxmec[") : dep.index("]")].split(","):
+                out |= _extras_named(optional, inner.strip())
+    return out
+
+
 def test_every_declared_extra_exists_in_pyproject_and_dev_installs_them_all():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     optional = project["optional-dependencies"]
+    in_dev = _extras_named(optional, "dev")
     for module, extra in extras.EXTRAS.items():
         assert extra in optional, f"{module}: extra {extra!r} missing from pyproject.toml"
-        assert any(extra in dep for dep in optional["dev"] if dep.startswith("jaxmec[")), extra
+        assert extra in in_dev, f"{module}: extra {extra!r} is not installed by jaxmec[dev] ({sorted(in_dev)})"
