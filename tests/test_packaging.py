@@ -97,7 +97,7 @@ def test_package_data_ships_the_banks_and_py_typed() -> None:
 
 def test_runtime_dependencies_are_what_jaxmec_imports() -> None:
     runtime = {_name(r) for r in PROJECT["dependencies"]}
-    optional = _extra("jaxmarl") | _extra("tensorboard") | _extra("wandb") | _extra("ray")
+    optional = set().union(*(_extra(e) for e in ("jaxmarl", "pettingzoo", "tensorboard", "wandb", "ray", "torchrl")))
     imported = _third_party_imports(sorted((ROOT / "jaxmec").rglob("*.py")), set())
     dists = {DISTRIBUTION_OF.get(m, m).lower(): f for m, f in imported.items()}
     # extras.py names the optional packages it imports on demand (importlib): those are extras.
@@ -116,7 +116,8 @@ def test_the_test_extra_covers_the_suite() -> None:
     assert not missing, f"tests import packages no extra installs: {missing}"
     assert _extra("dev") == _extra("test") | _extra("docs") | _extra("lint")
     assert {"pytest", "pytest-xdist", "pytest-timeout", "hypothesis"} <= _extra("test")
-    assert {"jaxmarl", "tensorboardx", "wandb", "ray"} <= _extra("test")
+    integrations = {"jaxmarl", "pettingzoo", "gymnasium", "tensorboardx", "wandb", "ray", "torchrl", "tensordict"}
+    assert integrations <= _extra("test")
     assert {"ruff", "import-linter", "build"} <= _extra("lint")
     ruff = next(r for r in EXTRAS["lint"] if _name(r) == "ruff")
     assert "<" in ruff, "ruff is held to one minor release (ruff format --check must be stable)"

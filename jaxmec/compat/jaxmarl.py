@@ -33,7 +33,6 @@ Conventions (JaxMARL's, where jaxmec's differ):
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 from typing import Any
 
@@ -42,13 +41,19 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxmec.errors import ConfigError
+from jaxmec.compat.base import (
+    CONFIG_NAMES,
+    TRACE_SPLITS,
+    flat_observation,
+    native_env,
+    observation_size,
+    split_observation,
+)
 from jaxmec.sim import lattice
-from jaxmec.sim.config import EnvConfig
 from jaxmec.sim.env import UAVMecEnv
-from jaxmec.sim.params import PHYSICAL_NAMES, EnvParams
-from jaxmec.sim.types import EnvState, Observation
-from jaxmec.traces.scenarios import DEFAULT_HELD_OUT_SEEDS, load_scenario, split_trace
+from jaxmec.sim.params import EnvParams
+from jaxmec.sim.types import EnvState
+from jaxmec.traces.scenarios import DEFAULT_HELD_OUT_SEEDS
 from jaxmec.traces.schema import TraceBank
 
 try:
@@ -62,10 +67,7 @@ except ImportError as exc:  # the optional extra is missing: say how to install 
 
 Array = jax.Array
 
-TRACE_SPLITS: tuple[str, ...] = ("train", "held-out", "all")
-"""``trace_seeds`` choices of `make`: the trainer's training seeds, its held-out seeds, or every seed."""
-CONFIG_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EnvConfig))
-"""EnvConfig field names (keyword arguments of `make` that set the static configuration)."""
+__all__ = ["CONFIG_NAMES", "TRACE_SPLITS", "JaxmecMARLEnv", "JaxmecMARLState", "flat_observation", "make"]
 
 
 @struct.dataclass
@@ -83,17 +85,6 @@ class JaxmecMARLState:
     obs: Array
     done: Array
     step: Array
-
-
-def flat_observation(obs: Observation) -> Array:
-    """``[N, D]`` float32: each agent's local window, global map and vector features, flattened and concatenated."""
-    n = obs.vector.shape[-2]
-    parts = [
-        obs.local.reshape(obs.local.shape[:-4] + (n, -1)),
-        obs.global_map.reshape(obs.global_map.shape[:-4] + (n, -1)),
-        obs.vector,
-    ]
-    return jnp.concatenate([p.astype(jnp.float32) for p in parts], axis=-1)
 
 
 class JaxmecMARLEnv(MultiAgentEnv):
@@ -119,7 +110,7 @@ class JaxmecMARLEnv(MultiAgentEnv):
         """``(G, G, 4)``, the global map's shape inside a flat observation."""
         self.vector_size = 6
         """The vector features at the end of a flat observation."""
-        self.obs_size = int(np.prod(self.local_shape) + np.prod(self.global_shape) + self.vector_size)
+        self.obs_size = observation_size(cfg)
         """``D``, the length of a flat observation."""
         self.observation_spaces = {a: Box(0.0, np.inf, (self.obs_size,), jnp.float32) for a in self.agents}
         """Agent -> ``Box(0, inf, (D,))``."""
@@ -174,13 +165,7 @@ class JaxmecMARLEnv(MultiAgentEnv):
     # ------------------------------------------------------------------ helpers
     def split_obs(self, flat: Array) -> tuple[Array, Array, Array]:
         """``(local [..., L, L, 4], global_map [..., G, G, 4], vector [..., 6])`` of flat observations ``[..., D]``."""
-        nl, ng = int(np.prod(self.local_shape)), int(np.prod(self.global_shape))
-        lead = flat.shape[:-1]
-        return (
-            flat[..., :nl].reshape(lead + self.local_shape),
-            flat[..., nl : nl + ng].reshape(lead + self.global_shape),
-            flat[..., nl + ng :],
-        )
+        return split_observation(flat, self.env.config)
 
     def _by_agent(self, x: Array) -> dict[str, Array]:
         return {a: x[i] for i, a in enumerate(self.agents)}
@@ -208,24 +193,5 @@ def make(
       ConfigError: an unknown keyword, a bad value (naming the field) or a bad ``trace_seeds``.
       TraceError: a missing or malformed trace bank.
     """
-    if trace_seeds not in TRACE_SPLITS:
-        raise ConfigError(f"trace_seeds: expected one of {', '.join(TRACE_SPLITS)}, got {trace_seeds!r}")
-    if not isinstance(held_out, int) or isinstance(held_out, bool) or held_out < 0:
-        raise ConfigError(f"held_out: expected a non-negative integer, got {held_out!r}")
-    unknown = sorted(set(env_kwargs) - set(CONFIG_NAMES) - set(PHYSICAL_NAMES))
-    if unknown:
-        raise ConfigError(
-            f"jaxmec.compat.jaxmarl.make: unknown keyword(s) {', '.join(unknown)}; expected EnvConfig fields "
-            f"({', '.join(CONFIG_NAMES)}) or PhysicalParams fields ({', '.join(PHYSICAL_NAMES)})"
-        )
-    config = EnvConfig(**{k: v for k, v in env_kwargs.items() if k in CONFIG_NAMES})
-    physical = {k: v for k, v in env_kwargs.items() if k in PHYSICAL_NAMES and k not in CONFIG_NAMES}
-    bank = scenario if isinstance(scenario, TraceBank) else load_scenario(str(scenario))
-    train_bank, eval_bank = split_trace(bank, held_out)
-    bank = {"train": train_bank, "held-out": eval_bank, "all": bank}[trace_seeds]
-    env = UAVMecEnv(config, bank)
-    params = env.default_params(**physical)
-    if config.deployment in ("fixed", "qlearning"):
-        env.check_params(params)
-    name = scenario if isinstance(scenario, str) else "custom"
-    return JaxmecMARLEnv(env, jax.device_put(params), scenario=name)
+    env, params, name = native_env(scenario, trace_seeds, held_out, env_kwargs, "jaxmec.compat.jaxmarl.make")
+    return JaxmecMARLEnv(env, params, scenario=name)

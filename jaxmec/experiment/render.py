@@ -2,9 +2,8 @@
 
 ``render_run(run_dir, "episode.png")`` draws four snapshots of the episode
 (with the UAV trajectories so far); ``"episode.gif"`` animates every slot.
-Vehicles are coloured by MOS (red 1 -> green 4.5); a vehicle served by a UAV
-has the UAV's colour as its edge, the UAVs' coverage circles have radius
-``coverage_radius_m``; the BS is the black triangle.
+Each slot is drawn by `jaxmec.sim.drawing.draw_frame` (what the colours and
+marks mean: that module's docstring).
 """
 
 from __future__ import annotations
@@ -19,16 +18,13 @@ import numpy as np
 from jaxmec.agents.reference import make_policy
 from jaxmec.errors import ConfigError
 from jaxmec.experiment.evaluate import load_run, trained_policy_params
-from jaxmec.sim import physics, rollout
-from jaxmec.sim.params import map_view
+from jaxmec.sim import drawing, rollout
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the non-interactive backend)
 from matplotlib import animation  # noqa: E402
 from matplotlib.cm import ScalarMappable  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import Normalize  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
 
 RENDER_POLICIES: tuple[str, ...] = ("trained", "sampled", "random", "static", "greedy")
 
@@ -59,19 +55,9 @@ def rollout_episode(
         pol = exp.algo.sampled_policy
     else:
         pol, pol_params = make_policy(env.config, policy), None
-    k0 = jax.random.PRNGKey(0)
 
     def frame_of(s: Any) -> dict[str, Any]:
-        res = physics.simulate_slot(env.config, k0, s.uav_cell, s.trace_seed, s.start_frame + s.t, params)
-        return {
-            "uav_xyz": res.uav_xyz,
-            "vehicle_xy": res.vehicle_xy,
-            "present": res.present,
-            "mos": res.mos,
-            "association": res.association,
-            "mean_mos": res.metrics["mean_mos"],
-            "offloading_rate": res.metrics["offloading_rate"],
-        }
+        return drawing.slot_frame(env.config, params, s)
 
     def observe(carry: Any, step: rollout.Step) -> tuple[Any, dict[str, Any]]:
         return carry, jax.vmap(frame_of)(step.next_env_state)
@@ -94,61 +80,15 @@ def rollout_episode(
 
     first, outs, seed = jax.device_get(play(jax.random.PRNGKey(episode_seed)))
     out = {k: np.concatenate([np.asarray(first[k]), np.asarray(outs[k])[:, 0]], axis=0) for k in first}
-    out["serving"] = out.pop("association").argmax(1)
-    view, maps = map_view(params, int(seed)), env.maps
-    roads, where = view.trace.road_segments, cfg.scenario
-    if maps is not None:
-        p = maps.map_of_seed(int(seed))
-        roads, where = maps.banks[p].road_segments, f"{maps.names[p]} (of {cfg.scenario})"
-    out.update(
-        area=np.asarray(view.trace.area),
-        bs=np.asarray(view.bs_position_m),
-        radius=float(params.coverage_radius_m),
-        roads=np.asarray(roads),
-        title=f"{cfg.algo} ({policy}) on {where}, N={cfg.num_uavs}",
-    )
+    out.update(drawing.scene(env, params, int(seed)))
+    name = out.pop("map")
+    where = cfg.scenario if name is None else f"{name} (of {cfg.scenario})"
+    out["title"] = f"{cfg.algo} ({policy}) on {where}, N={cfg.num_uavs}"
     return out
 
 
 def _draw(ax: Any, ep: dict[str, Any], t: int, trail: bool = True) -> None:
-    ax.clear()
-    x_m, y_m = ep["area"]
-    if ep["roads"].size:
-        ax.add_collection(LineCollection(ep["roads"], colors="0.85", linewidths=0.6, zorder=0))
-    n = ep["uav_xyz"].shape[1]
-    colours = plt.get_cmap("tab10")(np.arange(n) % 10)
-    pres = ep["present"][t]
-    vxy = ep["vehicle_xy"][t][pres]
-    serving = ep["serving"][t][pres]
-    edge = np.where(serving[:, None] > 0, colours[np.maximum(serving - 1, 0)], (0.3, 0.3, 0.3, 1))
-    ax.scatter(
-        vxy[:, 0],
-        vxy[:, 1],
-        c=ep["mos"][t][pres],
-        cmap="RdYlGn",
-        vmin=1.0,
-        vmax=4.5,
-        s=18,
-        edgecolors=edge,
-        linewidths=1.0,
-        zorder=2,
-    )
-    ax.scatter(*ep["bs"], marker="^", s=160, c="k", zorder=4, label="BS")
-    for i in range(n):
-        u = ep["uav_xyz"][t, i]
-        ax.add_patch(Circle(u[:2], ep["radius"], fill=False, ec=colours[i], lw=1.2, alpha=0.8))
-        if trail:
-            tr = ep["uav_xyz"][: t + 1, i]
-            ax.plot(tr[:, 0], tr[:, 1], "-", color=colours[i], lw=1.0, alpha=0.6, zorder=3)
-        ax.scatter(u[0], u[1], marker="X", s=90, color=colours[i], edgecolors="k", zorder=5)
-    ax.set_xlim(0, x_m)
-    ax.set_ylim(0, y_m)
-    ax.set_aspect("equal")
-    ax.set_title(
-        f"slot {t}: mean MOS {ep['mean_mos'][t]:.2f}, offloaded {ep['offloading_rate'][t]:.0%}",
-        fontsize=9,
-    )
-    ax.tick_params(labelsize=7)
+    drawing.draw_frame(ax, drawing.frame_at(ep, t), t, ep["uav_xyz"][: t + 1] if trail else None)
 
 
 def render_episode(ep: dict[str, Any], output: str | Path, frames: int | None = None) -> Path:

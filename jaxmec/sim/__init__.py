@@ -9,8 +9,9 @@ Modules (one job each): :mod:`~jaxmec.sim.channel` (pure channel / QoE functions
 (:class:`PhysicalParams` -> dynamic :class:`EnvParams`), :mod:`~jaxmec.sim.types`
 (observation, state, slot result, metric names), :mod:`~jaxmec.sim.lattice`,
 :mod:`~jaxmec.sim.deployment`, :mod:`~jaxmec.sim.physics`, :mod:`~jaxmec.sim.observation`,
-:mod:`~jaxmec.sim.reward`, :mod:`~jaxmec.sim.env` (reset / step / step_batch) and
-:mod:`~jaxmec.sim.rollout` (the one slot loop). :mod:`jaxmec.sim.reference` is an
+:mod:`~jaxmec.sim.reward`, :mod:`~jaxmec.sim.env` (reset / step / step_batch),
+:mod:`~jaxmec.sim.rollout` (the one slot loop) and :mod:`~jaxmec.sim.drawing` (one slot drawn
+with matplotlib). :mod:`jaxmec.sim.reference` is an
 independent NumPy implementation of the same model, the tests' reference.
 """
 
