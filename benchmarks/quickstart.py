@@ -12,14 +12,16 @@ bash, step by step (the parts joined by ``&&``, in one shell so the venv stays a
 * ``eval.json`` and ``config.json``: the run's evaluation and training config (``runs/quickstart/``);
 * ``stdout.txt``: the evaluation table that the command prints at its end.
 
-Run it with nothing else on the cores: the wall time is the figure. The pip cache makes ``pip install`` faster
-than on a machine that has never downloaded the dependencies.
+Run it with nothing else on the cores: the wall time is the figure. The command compiles into an empty
+persistent compilation cache, as on a new machine (``--warm-cache`` uses yours); pip's download cache makes
+``pip install`` faster than on a machine that has never downloaded the dependencies.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -31,6 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import machine_info  # noqa: E402
 
+from jaxmec.commands import COMPILATION_CACHE_ENV  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -41,12 +45,12 @@ def readme_command(readme: Path) -> str:
     return lines[start + 1].strip()
 
 
-def run_steps(command: str, cwd: Path) -> tuple[list[dict[str, object]], str]:
+def run_steps(command: str, cwd: Path, env: dict[str, str]) -> tuple[list[dict[str, object]], str]:
     """Run the ``&&`` steps of ``command`` in one bash, timing each; returns the steps and the whole stdout."""
     steps = [s.strip() for s in command.split("&&")]
     marks = cwd / ".step_times"
     script = "set -e\n" + "".join(f"date +%s.%N >> {marks}\n{s}\n" for s in steps) + f"date +%s.%N >> {marks}\n"
-    proc = subprocess.run(["bash", "-c", script], cwd=cwd, capture_output=True, text=True)
+    proc = subprocess.run(["bash", "-c", script], cwd=cwd, capture_output=True, text=True, env=env)
     if proc.returncode != 0:
         raise SystemExit(f"quickstart: the command failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
     t = [float(x) for x in marks.read_text().split()]
@@ -57,7 +61,9 @@ def eval_table(stdout: str) -> str:
     """The evaluation table ``jaxmec eval`` prints: from its title line to the last policy row."""
     lines = stdout.splitlines()
     start = next(i for i, line in enumerate(lines) if " on grid10 (N=" in line)
-    end = next(i for i in range(start, len(lines)) if lines[i].startswith("wrote "))
+    end = start + 1
+    while end < len(lines) and lines[end].strip() and not lines[end].startswith("wrote "):
+        end += 1
     return "\n".join(lines[start:end]) + "\n"
 
 
@@ -65,6 +71,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--repo", default=str(ROOT), help="the checkout to clone (its committed HEAD)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "quickstart"), help="output folder")
+    p.add_argument(
+        "--warm-cache",
+        action="store_true",
+        help="use the user's persistent compilation cache (default: an empty one, as on a new machine)",
+    )
     args = p.parse_args()
     out = Path(args.out)
     with tempfile.TemporaryDirectory(prefix="jaxmec-quickstart-") as tmp:
@@ -74,9 +85,12 @@ def main() -> None:
             ["git", "rev-parse", "--short", "HEAD"], cwd=clone, capture_output=True, text=True, check=True
         ).stdout.strip()
         command = readme_command(clone / "README.md")
+        env = dict(os.environ)
+        if not args.warm_cache:
+            env[COMPILATION_CACHE_ENV] = str(Path(tmp) / "xla-cache")
         load_before = machine_info()
         t0 = time.monotonic()
-        steps, stdout = run_steps(command, clone)
+        steps, stdout = run_steps(command, clone, env)
         wall = time.monotonic() - t0
         out.mkdir(parents=True, exist_ok=True)
         for name in ("eval.json", "config.json"):
@@ -85,6 +99,7 @@ def main() -> None:
         "command": command,
         "commit": commit,
         "wall_s": round(wall, 1),
+        "compilation_cache": "the user's" if args.warm_cache else "empty",
         "install_s": next(s["wall_s"] for s in steps if str(s["step"]).startswith("pip install")),
         "train_wall_s": next(s["wall_s"] for s in steps if str(s["step"]).startswith("jaxmec train")),
         "steps": steps,
