@@ -665,7 +665,7 @@ def loop_overhead() -> Section:
     d = read_json(rel)
     rows = [
         [
-            r["case"],
+            {"now": "the defaults"}.get(r["case"], r["case"]),
             f"{r['between_chunks_ms_median']:.1f} ms",
             f"{100 * r['loop_share_of_wall']:.1f}%",
             f"{r['start_s_median']:.1f} s",
@@ -823,10 +823,11 @@ def render_readme_table() -> str:
     """The README's results block (between its markers)."""
     cmd = read_json("quickstart/command.json")
     printed = (RESULTS / "quickstart" / "stdout.txt").read_text().rstrip("\n")
+    machine, date = short_machine(cmd.get("machine"), "quickstart").rsplit(", ", 1)
     took = (
-        f"Command 1 took {minutes(cmd['wall_s'])} (training {cmd['train_wall_s']:.0f} s, `pip install` "
-        f"{cmd['install_s']:.0f} s) on a {short_machine(cmd.get('machine'), 'quickstart')} with 2 cores, "
-        "and ended with this table:"
+        f"Command 1 took **{minutes(cmd['wall_s'])}** on a 2-core {machine} ({date}; training "
+        f"{cmd['train_wall_s']:.0f} s, `pip install` {cmd['install_s']:.0f} s with pip's download cache warm, "
+        f"compiling into an {cmd.get('compilation_cache', 'empty')} compilation cache) and ended with this table:"
     )
     t = table(("what", "result", "machine, date", ""), readme_rows())
     return f"{TABLE_START}\n{took}\n\n```text\n{printed}\n```\n\n{t}\n{TABLE_END}"
