@@ -431,6 +431,11 @@ def budget() -> Section:
         "env slots per seed, N = 5; each point is a whole training run with its learning-rate schedule. "
         "Tabular Q-learning's best budget, the one its comparisons use, is its highest point."
     )
+    tables.append(
+        "![Mean MOS against the training budget, both maps](results/budget/quality_vs_budget.png)\n\n"
+        "The plot of these files: `python benchmarks/quality_vs_budget.py plot benchmarks/results/budget/*_n5_*.json "
+        "--out docs/results/budget/quality_vs_budget.png`."
+    )
     return Section(
         "budget",
         "Quality against the training budget",
