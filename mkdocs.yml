@@ -34,6 +34,8 @@ nav:
       - jaxmec.ppo: api/ppo.md
       - jaxmec.load_policy: api/policy.md
       - jaxmec.compat.jaxmarl: api/jaxmarl.md
+      - jaxmec.compat.pettingzoo: api/pettingzoo.md
+      - jaxmec.compat.torchrl: api/torchrl.md
   - Paper profile report: results/paper/report.md
   - Changelog: changelog.md
 

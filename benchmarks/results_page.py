@@ -684,6 +684,26 @@ def loop_overhead() -> Section:
     )
 
 
+def torch_reach() -> Section:
+    """Env-steps/s seen from torch through the batched TorchRL env, against the native env and PettingZoo."""
+    rel = "throughput/torch_reach.json"
+    d = read_json(rel)
+    rows = [
+        [r["pipeline"], f"{r['B']:,}", per_second(r["env_steps_per_s"]), f"{r['x_vs_jax_step_batch']:.2f}x"]
+        for r in pick(d, "rows", where=f"benchmarks/results/{rel}")
+    ]
+    lead = (
+        "One process, the cases interleaved round by round, random legal moves, full observations: `torchrl`, the "
+        "batched TorchRL env driven as TorchRL's collectors drive it (every output a torch tensor); "
+        "`jax-step_batch`, the native env stepped by one jitted call per slot from Python (the adapter's "
+        "overhead is the gap to the row above); `jax-scan`, the same slots in one jitted scan; `pettingzoo`, the "
+        "PettingZoo env (one env) stepped in a Python loop. The last column is the ratio to `jax-step_batch` at "
+        "the same B."
+    )
+    t = table(("pipeline", "B envs", "env-steps/s", "vs jax-step_batch"), rows)
+    return Section("torch-reach", "Seen from PyTorch", lead, [t], [provenance("torch_reach", d.get("machine"), [rel])])
+
+
 # ---------------------------------------------------------------- the page and the README's table
 
 REQUIRED: tuple[Callable[[], Section], ...] = (
@@ -695,6 +715,7 @@ REQUIRED: tuple[Callable[[], Section], ...] = (
     generalisation,
     planner_information,
     env_throughput,
+    torch_reach,
     training_throughput,
     baselines_throughput,
     scaling,

@@ -30,6 +30,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -146,6 +147,44 @@ def pettingzoo_case(steps: int, seed: int):
     return run, None
 
 
+def build_cases(batches: list[int], pz_steps: int) -> tuple[dict[tuple[str, int], tuple], str | None]:
+    """Every case, compiled and warmed up: ``(pipeline, B) -> (run, env-steps per run)``; a note if one is skipped."""
+    cases: dict[tuple[str, int], tuple] = {}
+    for b in batches:
+        t0 = time.perf_counter()
+        run, env = torchrl_case(b, 0)
+        cases["torchrl", b] = (run, b * SLOTS)
+        cases["jax-step_batch", b] = (jax_step_batch_case(env, 0), b * SLOTS)
+        cases["jax-scan", b] = (jax_scan_case(env, 0), b * SLOTS)
+        print(f"  B={b}: compiled and warmed up in {time.perf_counter() - t0:.1f} s", flush=True)
+    pz_run, note = pettingzoo_case(pz_steps, 0)
+    if pz_run is None:
+        print(f"  note: {note}", flush=True)
+    else:
+        cases["pettingzoo", 1] = (pz_run, pz_steps)
+    return cases, note
+
+
+def timed_rows(cases: dict[tuple[str, int], tuple], rounds: int) -> list[dict[str, Any]]:
+    """Time the cases interleaved over ``rounds`` rounds; a row per case (median round) with its ratio."""
+    times: dict[tuple[str, int], list[float]] = {k: [] for k in cases}
+    for r in range(rounds):
+        for k, (run, _) in cases.items():
+            t0 = time.perf_counter()
+            run()
+            times[k].append(time.perf_counter() - t0)
+        print(f"  round {r + 1}/{rounds} done", flush=True)
+    rows = []
+    for (pipeline, b), (_, steps) in cases.items():
+        med = statistics.median(times[pipeline, b])
+        rows.append({"pipeline": pipeline, "B": b, "env_steps_per_s": round(steps / med), "seconds_per_round": med})
+    for row in rows:
+        ref = next(r for r in rows if r["B"] == row["B"] and r["pipeline"] in ("jax-step_batch", "pettingzoo"))
+        row["x_vs_jax_step_batch"] = round(row["env_steps_per_s"] / ref["env_steps_per_s"], 3)
+        row["seconds_per_round"] = round(row["seconds_per_round"], 4)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", type=int, nargs="+", default=[256, 4096], help="envs B of the batched rows")
@@ -164,34 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.torch_threads)
     t_start = time.perf_counter()
     load_before = machine_info()["load_average_1_5_15min"]
-    cases: dict[tuple[str, int], tuple] = {}
-    for b in args.batches:
-        t0 = time.perf_counter()
-        run, env = torchrl_case(b, 0)
-        cases["torchrl", b] = (run, b * SLOTS)
-        cases["jax-step_batch", b] = (jax_step_batch_case(env, 0), b * SLOTS)
-        cases["jax-scan", b] = (jax_scan_case(env, 0), b * SLOTS)
-        print(f"  B={b}: compiled and warmed up in {time.perf_counter() - t0:.1f} s", flush=True)
-    pz_run, note = pettingzoo_case(args.pz_steps, 0)
-    if pz_run is None:
-        print(f"  note: {note}", flush=True)
-    else:
-        cases["pettingzoo", 1] = (pz_run, args.pz_steps)
-    times: dict[tuple[str, int], list[float]] = {k: [] for k in cases}
-    for r in range(args.rounds):
-        for k, (run, _) in cases.items():
-            t0 = time.perf_counter()
-            run()
-            times[k].append(time.perf_counter() - t0)
-        print(f"  round {r + 1}/{args.rounds} done", flush=True)
-    rows = []
-    for (pipeline, b), (_, steps) in cases.items():
-        med = statistics.median(times[pipeline, b])
-        rows.append({"pipeline": pipeline, "B": b, "env_steps_per_s": round(steps / med), "seconds_per_round": med})
-    for row in rows:
-        ref = next(r for r in rows if r["B"] == row["B"] and r["pipeline"] in ("jax-step_batch", "pettingzoo"))
-        row["x_vs_jax_step_batch"] = round(row["env_steps_per_s"] / ref["env_steps_per_s"], 3)
-        row["seconds_per_round"] = round(row["seconds_per_round"], 4)
+    cases, note = build_cases(args.batches, args.pz_steps)
+    rows = timed_rows(cases, args.rounds)
     print()
     print_table(rows, ["pipeline", "B", "env_steps_per_s", "x_vs_jax_step_batch", "seconds_per_round"])
     payload = {
