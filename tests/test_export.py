@@ -123,14 +123,19 @@ def test_obs_shapes_are_checked(run: dict[str, Path]) -> None:
     pol = load_policy(run["p0"])
     o = {k: np.zeros(v["shape"], v["dtype"]) for k, v in pol.spec["fields"].items()}
     assert pol.act(o).shape == (3,)
-    with pytest.raises(ConfigError, match=r"obs\.local: expected shape \[3, 11, 11, 4\].*got \[2, 11, 11, 4\]"):
+    # Any number of agents: the weights are shared (here 2 and 7 agents for a policy trained with 3).
+    for n in (2, 7):
+        assert pol.act({k: np.resize(v, (n, *v.shape[1:])) for k, v in o.items()}).shape == (n,)
+    with pytest.raises(ConfigError, match=r"obs\.global_map: .*leading axes and N: \[2\]\), got \[3, 5, 5, 4\]"):
         pol.act({**o, "local": o["local"][:2]})
-    with pytest.raises(ConfigError, match=r"obs\.action_mask: expected shape \[3, 9\].*got \[3, 7\]"):
+    with pytest.raises(ConfigError, match=r"obs\.action_mask: expected shape \[\.\.\., N, 9\].*got \[3, 7\]"):
         pol.act({**o, "action_mask": o["action_mask"][:, :7]})
     with pytest.raises(ConfigError, match="missing field 'vector'"):
         pol.act({k: v for k, v in o.items() if k != "vector"})
-    with pytest.raises(ConfigError, match=r"obs\.vector: expected shape \[3, 6\].*leading axes \[2\]"):
+    with pytest.raises(ConfigError, match=r"obs\.vector: expected shape \[\.\.\., N, 6\].*N: \[2, 3\]"):
         pol.act({**{k: np.stack([v, v]) for k, v in o.items()}, "vector": o["vector"]})
+    with pytest.raises(ConfigError, match=r"N = 65 agents; this policy tells at most 64"):
+        pol.act({k: np.resize(v, (65, *v.shape[1:])) for k, v in o.items()})
 
 
 # ----------------------------------------------------------------------------- broken files

@@ -18,7 +18,9 @@ Per agent ``i`` (docs/model.md, Learners; the paper's Fig. 4):
 
 All weights are shared across agents (the agent axis is just a batch axis for
 the CNN and heads, and the GAT is permutation-equivariant), so one set of
-parameters runs any number of agents ``N``. ``use_gat=False`` removes the
+parameters runs any number of agents ``N`` (up to ``2 ** agent_id_bits``). An agent whose
+``action_mask`` row is all False is absent (a padded or failed UAV): it sends no message and the
+central critic's pooling leaves it out. ``use_gat=False`` removes the
 attention layer (``h_i = 0`` is not fed; the heads see ``hc_i`` only): the
 paper's "ordinary actor-critic" baseline ``ac``.
 
@@ -108,6 +110,13 @@ def _conv_stack(x: Array, channels: Sequence[int], stride: int, prefix: str) -> 
     return x.reshape(x.shape[:-3] + (-1,))
 
 
+def _pooled(hc: Array, present: Array) -> Array:
+    """``mean_j hc_j`` over the present agents (``present [..., N]``), broadcast to every agent ``[..., N, E]``."""
+    w = present.astype(hc.dtype)[..., None]
+    mean = jnp.sum(hc * w, axis=-2, keepdims=True) / jnp.maximum(jnp.sum(w, axis=-2, keepdims=True), 1.0)
+    return jnp.broadcast_to(mean, hc.shape)
+
+
 class ActorCritic(nn.Module):
     """The M-AGCDRL actor-critic (or the ``ac`` baseline with ``use_gat=False``).
 
@@ -164,8 +173,9 @@ class ActorCritic(nn.Module):
         hc = nn.relu(nn.Dense(cfg.embed_dim, name="embed")(jnp.concatenate([fl, fg, vector], -1)))
         if cfg.decoding == "sequential" and not cfg.use_gat:
             raise ValueError("decoding='sequential' reads the earlier agents' moves through the GAT: needs use_gat")
+        present = action_mask.any(-1)  # [..., N]: an all-False row marks an absent UAV (EnvState.alive)
         if cfg.use_gat:
-            adj = adjacency_matrix(uav_positions_m, cfg.adjacency, cfg.comm_range_m)
+            adj = adjacency_matrix(uav_positions_m, cfg.adjacency, cfg.comm_range_m) & present[..., None, :]
             h = GATLayer(cfg.gat_heads, cfg.gat_head_dim, cfg.gat_version, name="gat")(hc, adj)
             z = jnp.concatenate([hc, h], -1)
         else:
@@ -174,8 +184,7 @@ class ActorCritic(nn.Module):
             return self._sequential(cfg, hc, z, action_mask, adj, actions, decode, key)
         v = z
         if cfg.critic == "central":
-            pooled = jnp.broadcast_to(jnp.mean(hc, axis=-2, keepdims=True), hc.shape)
-            v = jnp.concatenate([z, pooled], -1)
+            v = jnp.concatenate([z, _pooled(hc, present)], -1)
         a, hidden = z, list(cfg.head_hidden)
         if hidden and cfg.critic == "local":
             # Actor and critic read the same z: their first hidden layers run as one
@@ -213,7 +222,7 @@ class ActorCritic(nn.Module):
         """The heads of ``decoding="sequential"`` (called from ``__call__``, whose submodules these are)."""
         v = z
         if cfg.critic == "central":
-            v = jnp.concatenate([z, jnp.broadcast_to(jnp.mean(hc, axis=-2, keepdims=True), hc.shape)], -1)
+            v = jnp.concatenate([z, _pooled(hc, action_mask.any(-1))], -1)
         for k, u in enumerate(cfg.head_hidden):
             v = nn.tanh(nn.Dense(u, name=f"critic{k}")(v))
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_out")(v)[..., 0]

@@ -59,9 +59,16 @@ def candidate_cells(cfg: EnvConfig, params: Any, all_altitudes: bool | None = No
 
 
 def oracle_cells(
-    cfg: EnvConfig, key: Array, seed: Array, frame: Array, params: Any, all_altitudes: bool | None = None
+    cfg: EnvConfig,
+    key: Array,
+    seed: Array,
+    frame: Array,
+    params: Any,
+    all_altitudes: bool | None = None,
+    alive: Array | None = None,
 ) -> Array:
-    """The sequential oracle's placement ``[N, 3]`` int32 for trace ``seed`` and ``frame``.
+    """The sequential oracle's placement ``[N, 3]`` int32 for trace ``seed`` and ``frame``; with ``alive [N]``
+    (`EnvState.alive`) the oracle of the flying UAVs (an absent UAV serves no one wherever it is placed).
 
     Cost: the ``P`` candidates' links to the ``M`` vehicles once (``P x M``), then ``N * P`` association, rate
     and MOS passes. Placing UAV ``k``, the not-yet-placed UAVs sit on the candidate and never win a vehicle
@@ -73,7 +80,7 @@ def oracle_cells(
     cand = candidate_cells(cfg, params, all_altitudes)  # [P, 3]
     view = map_view(params, seed)
     n = cfg.num_uavs
-    res = physics.simulate_slot(cfg, key, jnp.zeros((n, 3), jnp.int32), seed, frame, view)  # the BS row, vehicles
+    res = physics.simulate_slot(cfg, key, jnp.zeros((n, 3), jnp.int32), seed, frame, view, alive)  # BS row, vehicles
     present_f = res.present.astype(jnp.float32)
     every = jnp.ones(cand.shape[:1], bool)
     c_snr, c_ok = physics.eligible_uav_snr(
@@ -113,9 +120,14 @@ def oracle_placement(cfg: EnvConfig, params: Any, all_altitudes: bool | None = N
 
     def act(_: Any, obs: Any, env_state: Any, key: Array) -> tuple[Array, None]:
         frame = env_state.start_frame + env_state.t + 1
-        cells = jax.vmap(lambda s, f: oracle_cells(cfg, k_eval, s, f, params, all_altitudes))(
-            env_state.trace_seed, frame
-        )
+        if cfg.masks_agents:
+            cells = jax.vmap(lambda s, f, a: oracle_cells(cfg, k_eval, s, f, params, all_altitudes, a))(
+                env_state.trace_seed, frame, env_state.alive
+            )
+        else:
+            cells = jax.vmap(lambda s, f: oracle_cells(cfg, k_eval, s, f, params, all_altitudes))(
+                env_state.trace_seed, frame
+            )
         return cells, None
 
     return act
@@ -129,8 +141,10 @@ def lookahead_actions(
     frame: Array,
     params: Any,
     tie_target: Array,
+    alive: Array | None = None,
 ) -> Array:
-    """The lookahead planner's moves ``[N]`` int32 for UAVs at ``uav_cell [N, 3]`` into trace ``frame``.
+    """The lookahead planner's moves ``[N]`` int32 for UAVs at ``uav_cell [N, 3]`` into trace ``frame``
+    (``alive [N]``: the flying UAVs, `EnvState.alive`; ``None``: all; an absent UAV serves no one).
 
     One pass of coordinate ascent on the slot's true total MOS under the movement limit: UAV ``k = 0..N-1``
     takes the legal move that maximises the total MOS of ``frame`` given the moves UAVs ``0..k-1`` chose and
@@ -146,7 +160,7 @@ def lookahead_actions(
     ``O(M)`` (:func:`~jaxmec.sim.association.associate_with_row`) rather than a pass over all ``N + 1`` rows.
     """
     params = map_view(params, seed)
-    res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params)
+    res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params, alive)
     deltas = lattice.action_deltas(cfg)  # [A, 3]
     legal = lattice.action_mask(cfg, uav_cell)  # [N, A]
     present_f = res.present.astype(jnp.float32)
@@ -201,10 +215,11 @@ def make_lookahead_policy(cfg: EnvConfig, reads_next_frame: bool = True) -> Poli
             raise ConfigError("the lookahead planner reads the true vehicle positions: pass env_state and env_params")
         seed, frame = env_state.trace_seed, env_state.start_frame + env_state.t
         view = map_view(env_params, seed)
+        alive = env_state.alive if cfg.masks_agents else None
         tie_target = greedy_targets(
-            cfg, env_state.uav_cell, view.trace.positions[seed, frame], view.trace.present[seed, frame], view
+            cfg, env_state.uav_cell, view.trace.positions[seed, frame], view.trace.present[seed, frame], view, alive
         )
-        return lookahead_actions(cfg, k_eval, env_state.uav_cell, seed, frame + ahead, env_params, tie_target)
+        return lookahead_actions(cfg, k_eval, env_state.uav_cell, seed, frame + ahead, env_params, tie_target, alive)
 
     return lookahead
 

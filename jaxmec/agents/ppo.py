@@ -181,6 +181,23 @@ def entropy(logits: Array) -> Array:
     return -jnp.sum(jnp.exp(logp) * logp, axis=-1)
 
 
+def agent_mean_fn(present: Array) -> Callable[[Array], Array]:
+    """The mean over the present agents: ``x -> sum(x * w) / max(sum(w), 1)`` with ``w = present`` (a bool
+    array of ``x``'s shape), for losses over padded or failed agents (`EnvConfig.masks_agents`)."""
+    w = present.astype(jnp.float32)
+    total = jnp.maximum(jnp.sum(w), 1.0)
+    return lambda x: jnp.sum(x * w) / total
+
+
+def normalise_advantages(a: Array, mean: Callable[[Array], Array] = jnp.mean) -> Array:
+    """``(a - mu) / (sigma + 1e-8)`` with ``mu`` and ``sigma`` taken by ``mean`` (`jnp.mean`, the minibatch
+    statistics; or `agent_mean_fn`'s mean over the present agents)."""
+    if mean is jnp.mean:
+        return (a - a.mean()) / (a.std() + 1e-8)
+    mu = mean(a)
+    return (a - mu) / (jnp.sqrt(mean((a - mu) ** 2)) + 1e-8)
+
+
 def make_init(env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int) -> Callable[[Array, Any], RunnerState]:
     """``init(key, env_params) -> RunnerState`` for one seed."""
     tx = make_optimizer(cfg, num_updates)
@@ -231,6 +248,7 @@ def make_update_step(
     imitate = cfg.imitation_coef > 0
     every = label_stride(cfg.imitation_label_every, env.num_agents)
     expert = make_expert(env.config, cfg.expert) if imitate else None
+    masked = env.config.masks_agents
 
     def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
         params = state.params
@@ -309,23 +327,28 @@ def make_update_step(
             logits, v = net.apply_obs(p, obs, action)  # sequential decoding: given the rollout's moves j < i
             logp_all = jax.nn.log_softmax(logits, axis=-1)
             logp = action_log_prob(logp_all, action)
+            mean, label_every = jnp.mean, every
+            if masked:  # absent UAVs (an all-False action-mask row) leave every term; they carry no label
+                mean = agent_mean_fn(jnp.broadcast_to(obs.action_mask.any(-1), logp.shape))
+                if imitate:
+                    expert_action, label_every = jnp.where(obs.action_mask.any(-1), expert_action, -1), 0
             if cfg.norm_adv:
-                a = (a - a.mean()) / (a.std() + 1e-8)
+                a = normalise_advantages(a, mean)
             log_ratio = logp - old_logp
             ratio = jnp.exp(log_ratio)
-            pg = -jnp.mean(jnp.minimum(ratio * a, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * a))
+            pg = -mean(jnp.minimum(ratio * a, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * a))
             if cfg.clip_value:
                 v_clip = old_v + jnp.clip(v - old_v, -cfg.clip_eps, cfg.clip_eps)
-                vl = 0.5 * jnp.mean(jnp.maximum((v - tgt) ** 2, (v_clip - tgt) ** 2))
+                vl = 0.5 * mean(jnp.maximum((v - tgt) ** 2, (v_clip - tgt) ** 2))
             else:
-                vl = 0.5 * jnp.mean((v - tgt) ** 2)
-            ent = jnp.mean(entropy(logits))
-            kl = jnp.mean((ratio - 1.0) - log_ratio)
+                vl = 0.5 * mean((v - tgt) ** 2)
+            ent = mean(entropy(logits))
+            kl = mean((ratio - 1.0) - log_ratio)
             total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
             if not imitate:
                 return total, (pg, vl, ent, kl)
             # Unlabelled states (-1) match no action: their log-probability term is 0.
-            il = imitation_loss(action_log_prob(logp_all, expert_action), expert_action, every)
+            il = imitation_loss(action_log_prob(logp_all, expert_action), expert_action, label_every)
             return total + imitation_weight * il, (pg, vl, ent, kl, il)
 
         # Leaves [T, B, ...]. A minibatch is a block of mb_envs whole env trajectories (envs are

@@ -63,7 +63,9 @@ def within_coverage(positions: Array, centre: Array, r2: Array) -> Array:
     return (positions[:, 0] - centre[0]) ** 2 + (positions[:, 1] - centre[1]) ** 2 <= r2
 
 
-def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: Array, env_params: Any) -> Array:
+def greedy_targets(
+    cfg: EnvConfig, uav_cell: Array, positions: Array, present: Array, env_params: Any, alive: Array | None = None
+) -> Array:
     """Greedy targets ``[N, 2]`` int32 (horizontal lattice cells) for one env.
 
     Args:
@@ -71,6 +73,7 @@ def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: A
       positions: ``[M, 2]`` vehicle positions (m) of the current frame.
       present: ``[M]`` bool.
       env_params: the env params (several maps: the current trace seed's :func:`~jaxmec.sim.params.map_view`).
+      alive: ``[N]`` bool, the flying UAVs (`EnvState.alive`; ``None``: all); absent ones take no target.
     """
     gx, gy = cfg.lattice_xy
     n = cfg.num_uavs
@@ -97,13 +100,16 @@ def greedy_targets(cfg: EnvConfig, uav_cell: Array, positions: Array, present: A
         d2 = ((uav_cell[:, :2] - tgt[None, :]) ** 2).sum(-1)
         u = lattice.first_max_index(-d2.astype(jnp.float32), ~assigned)
         some = counts[g] > 0
+        if alive is not None:  # every flying UAV has its target: the remaining picks change nothing
+            some = some & (~assigned).any()
         target = jnp.where(some, target.at[u].set(tgt), target)
         assigned = assigned.at[u].set(assigned[u] | some)
         near = within_coverage(positions, centres[g], r2)
         covered = covered | (near & some)
         return (covered, assigned, target), None
 
-    init = (jnp.zeros(present.shape, bool), jnp.zeros((n,), bool), uav_cell[:, :2])
+    taken = jnp.zeros((n,), bool) if alive is None else ~alive  # absent UAVs count as assigned
+    init = (jnp.zeros(present.shape, bool), taken, uav_cell[:, :2])
     (_, _, target), _ = jax.lax.scan(pick, init, None, length=n)
     return target
 
@@ -127,8 +133,9 @@ def make_greedy_policy(cfg: EnvConfig) -> Policy:
         env_params = map_view(env_params, env_state.trace_seed)
         pos = env_params.trace.positions[env_state.trace_seed, frame]
         present = env_params.trace.present[env_state.trace_seed, frame]
+        alive = env_state.alive if cfg.masks_agents else None
         return greedy_actions(
-            cfg, env_state.uav_cell, greedy_targets(cfg, env_state.uav_cell, pos, present, env_params)
+            cfg, env_state.uav_cell, greedy_targets(cfg, env_state.uav_cell, pos, present, env_params, alive)
         )
 
     return greedy

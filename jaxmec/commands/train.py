@@ -49,9 +49,32 @@ def train_overrides(args: argparse.Namespace) -> dict[str, Any]:
     over: dict[str, Any] = {}
     for flag, key in TRAIN_FLAGS.items():
         value = getattr(args, flag)
-        if value is not None:
+        if value is not None and flag == "uavs":
+            sizes = parse_uavs(value)
+            nest_dotted(key, max(sizes), over)
+            if len(sizes) > 1:  # one policy across fleet sizes: each episode draws N, padded to the largest
+                nest_dotted("env.fleet_sizes", sizes, over)
+        elif value is not None:
             nest_dotted(key, value, over)
     return merge(over, parse_set(args.set or []))
+
+
+def parse_uavs(text: str, several: bool = True) -> list[int]:
+    """The fleet sizes of ``--uavs`` (``"5"`` or ``"3,5,8"``), sorted; ConfigError naming the flag otherwise."""
+    from jaxmec.errors import ConfigError
+
+    parts = [p.strip() for p in str(text).split(",")]
+    if not all(p.isdigit() for p in parts):
+        lists = " or a list such as 3,5,8" if several else ""
+        raise ConfigError(f"--uavs: expected a positive integer{lists}, got {text!r}")
+    sizes = [int(p) for p in parts]
+    if len(sizes) > 1 and not several:
+        raise ConfigError(f"--uavs: expected one fleet size, got {text!r}")
+    if min(sizes) < 1:
+        raise ConfigError(f"--uavs: a fleet needs at least one UAV, got {text!r}")
+    if len(set(sizes)) != len(sizes):
+        raise ConfigError(f"--uavs: {text!r} lists a fleet size twice")
+    return sorted(sizes)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -97,13 +120,22 @@ def eval_output(args: argparse.Namespace) -> Path:
     <POLICY>_eval_<MAP>.json beside an exported ``--policy`` (MAP: the map's name, or its file's stem)."""
     if args.output:
         return Path(args.output)
+    tail = ""
+    if getattr(args, "uavs", None) is not None:
+        tail += f"_n{args.uavs}"
+    if getattr(args, "failures", None) is not None:
+        tail += "_" + _slug(f"fail-{args.failures}")
     if args.scenario is None:
-        return Path(args.run) / "eval.json"
-    name = Path(args.scenario).name.removesuffix(".npz")
-    slug = "".join(c if c.isalnum() or c in "_.-" else "-" for c in name).strip("-") or "map"
+        return Path(args.run) / f"eval{tail}.json"
+    slug = _slug(Path(args.scenario).name.removesuffix(".npz")) or "map"
     if args.policy is None:
-        return Path(args.run) / f"eval_{slug}.json"
-    return Path(args.policy).with_name(f"{Path(args.policy).stem}_eval_{slug}.json")
+        return Path(args.run) / f"eval_{slug}{tail}.json"
+    return Path(args.policy).with_name(f"{Path(args.policy).stem}_eval_{slug}{tail}.json")
+
+
+def _slug(name: str) -> str:
+    """``name`` as a file-name part: letters, digits and ``_.-``, anything else ``-``."""
+    return "".join(c if c.isalnum() or c in "_.-" else "-" for c in name).strip("-")
 
 
 def check_eval_flags(args: argparse.Namespace) -> None:
@@ -131,6 +163,15 @@ def check_eval_flags(args: argparse.Namespace) -> None:
         raise ConfigError(
             "--step: only with --run (an exported policy holds one checkpoint; choose it with jaxmec export --step)"
         )
+    if args.uavs is not None:
+        args.uavs = parse_uavs(args.uavs, several=False)[0]
+    if args.failures is not None:
+        from jaxmec.sim.config import failure_spec
+
+        try:
+            failure_spec(args.failures, 10**9)
+        except ConfigError as exc:
+            raise ConfigError(f"--failures: {exc}") from None
     out = eval_output(args)
     if out.is_dir():
         raise ConfigError(f"-o/--output: {out} is a directory; expected a JSON file path")
@@ -166,6 +207,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         references=not args.no_references,
         oracle_rows=not args.no_oracle,
+        uavs=args.uavs,
+        failures=args.failures,
     )
     if args.policy is not None:
         result = evaluate_policy_file(args.policy, args.scenario, **common)
@@ -218,7 +261,11 @@ def register(subparsers: Any) -> None:
         help="grid10, berlin, a trace .npz path, or synthetic[:SEED]; several, "
         "comma-separated (grid10,berlin), train one policy across those maps (default grid10)",
     )
-    p.add_argument("--uavs", type=int, help="N, number of UAVs (env.num_uavs; default 5)")
+    p.add_argument(
+        "--uavs",
+        help="N, number of UAVs (env.num_uavs; default 5); a list such as 3,5,8 trains one policy across those fleet "
+        "sizes (env.fleet_sizes: each episode draws one; env.num_uavs is their maximum)",
+    )
     p.add_argument("--envs", type=int, help="parallel envs per seed (ppo.num_envs; default 64)")
     p.add_argument("--seeds", type=int, help="independent training seeds, trained in parallel (default 4)")
     p.add_argument(
@@ -339,6 +386,17 @@ def register(subparsers: Any) -> None:
         default=None,
         metavar="UPDATE",
         help="evaluate the checkpoint of this update (default: the newest that restores)",
+    )
+    e.add_argument(
+        "--uavs",
+        metavar="N",
+        help="evaluate with N UAVs (default: the run's env.num_uavs); the network's weights do not depend on N",
+    )
+    e.add_argument(
+        "--failures",
+        metavar="SPEC",
+        help="evaluate with UAV failures (env.failures: slot:K or rate:P; default: the run's, none); with slot:K "
+        "every row also reports the MOS of the slots after the failure and its share of the oracle gain there",
     )
     e.add_argument("--no-references", action="store_true", help="skip the random/static/greedy references")
     e.add_argument(

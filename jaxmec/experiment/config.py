@@ -116,6 +116,12 @@ class TrainConfig(Validated):
                 self.ppo.check_minibatches()
             except ConfigError as exc:
                 raise ConfigError(f"ppo.{exc}") from exc
+        if self.env.masks_agents and self.algo in TABULAR_ALGOS:
+            what = "env.fleet_sizes" if self.env.fleet_sizes else "env.failures"
+            raise ConfigError(
+                f"{what}: {self.algo} keeps a Q-table per UAV and cannot train with absent UAVs; "
+                "train magcdrl or ac across fleet sizes or with failures"
+            )
         if self.checkpoint_every and self.checkpoint_every % self.updates_per_chunk:
             raise ConfigError(
                 f"checkpoint_every: must be a multiple of updates_per_chunk ({self.updates_per_chunk}), "
@@ -136,6 +142,10 @@ class TrainConfig(Validated):
         if getattr(node, "num_envs", 0) is None:
             node = dataclasses.replace(node, num_envs=self.ppo.num_envs)
         return node
+
+
+#: The tabular learners: one Q-table per UAV, so a fixed fleet (no ``env.fleet_sizes`` / ``env.failures``).
+TABULAR_ALGOS: tuple[str, ...] = ("qlearning", "om-qlearning")
 
 
 def train_config(data: dict[str, Any]) -> TrainConfig:

@@ -33,6 +33,7 @@ exported seed's parameters in each replicate, so the CI is over episode draws on
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,7 @@ from jaxmec.experiment.policyfile import check_fields_match, load_policy, shapes
 from jaxmec.experiment.programs import Program, compile_concurrently
 from jaxmec.experiment.stats import mean_ci
 from jaxmec.sim import rollout
+from jaxmec.sim.config import failure_spec
 from jaxmec.sim.types import EPISODE_METRICS
 from jaxmec.traces.scenarios import held_out_seeds, load_scenario, split_trace
 from jaxmec.traces.schema import TraceBank
@@ -60,6 +62,10 @@ EVAL_METRICS: tuple[str, ...] = (*EPISODE_METRICS, "episode_return")
 REFERENCE_POLICIES: tuple[str, ...] = ("random", "static", "greedy")
 #: Fewest replicates of the reference rows by default (and of an exported policy's rows).
 MIN_REPLICATES: int = 3
+#: The per-replicate metric of the slots after a failure (``env.failures = "slot:K"``).
+AFTER_FAILURE: str = "mean_mos_after_failure"
+#: Learners whose policy weights do not depend on N (shared across agents): they run at any fleet size.
+ANY_FLEET_ALGOS: tuple[str, ...] = ("magcdrl", "ac")
 
 
 def make_episode_runner(env: Any, policy: rollout.Policy, episodes: int) -> Callable[[Any, Any, Any], Any]:
@@ -72,11 +78,50 @@ def make_episode_runner(env: Any, policy: rollout.Policy, episodes: int) -> Call
     return run
 
 
-def summarise(per_slot: dict[str, Any]) -> dict[str, float]:
-    """One replicate's metrics: slot metrics averaged over slots and episodes, the mean episode return."""
+def summarise(per_slot: dict[str, Any], failure_slot: int | None = None) -> dict[str, float]:
+    """One replicate's metrics: slot metrics averaged over slots and episodes, the mean episode return; with
+    ``failure_slot = K`` (``env.failures = "slot:K"``) also ``mean_mos_after_failure``, the mean MOS of slots
+    ``K..T`` (the slots played without the failed UAV; ``per_slot``'s row ``t - 1`` is slot ``t``)."""
     out = {m: float(np.mean(per_slot[m])) for m in EPISODE_METRICS}
     out["episode_return"] = float(np.mean(np.sum(per_slot["reward"], axis=0)))
+    if failure_slot is not None:
+        out[AFTER_FAILURE] = float(np.mean(per_slot["mean_mos"][failure_slot - 1 :]))
     return out
+
+
+def failure_slot_of(env: Any) -> int | None:
+    """``K`` of ``env.failures = "slot:K"``, else ``None``."""
+    kind, value = failure_spec(env.config.failures, env.config.episode_slots)
+    return int(value) if kind == "slot" else None
+
+
+def eval_config(cfg: TrainConfig, uavs: int | None = None, failures: str | None = None) -> TrainConfig:
+    """``cfg`` with the evaluation's fleet: ``uavs`` UAVs (default ``env.num_uavs``; a run trained across
+    ``fleet_sizes`` is evaluated at one fixed N, its largest by default) and ``failures`` (default the run's).
+
+    ConfigError naming ``--uavs`` / ``--failures`` when the fleet does not fit (e.g. more UAVs than lattice cells)
+    or the policy's parameters are per UAV (tabular learners).
+    """
+    env = cfg.env
+    changes: dict[str, Any] = {}
+    if uavs is not None and uavs != env.num_uavs:
+        if cfg.algo not in ANY_FLEET_ALGOS:
+            raise ConfigError(
+                f"--uavs: {cfg.algo}'s policy holds parameters per UAV (trained with N = {env.num_uavs}); "
+                f"only {', '.join(ANY_FLEET_ALGOS)} policies run at any N"
+            )
+        changes["num_uavs"] = uavs
+    if env.fleet_sizes:
+        changes["fleet_sizes"] = ()
+    if failures is not None:
+        changes["failures"] = failures
+    if not changes:
+        return cfg
+    try:
+        return dataclasses.replace(cfg, env=dataclasses.replace(env, **changes))
+    except ConfigError as exc:
+        flag = "--failures" if "failures" in str(exc).split(":")[0] else "--uavs"
+        raise ConfigError(f"{flag}: {exc}") from None
 
 
 def replicate_table(reps: list[dict[str, float]]) -> dict[str, Any]:
@@ -104,9 +149,10 @@ def evaluate_policies(
             if param_list
         }
     )
+    after = failure_slot_of(env)
     for name, (_, param_list) in policies.items():
         reps = [
-            summarise(jax.device_get(runs[name](p, env_params, jax.random.fold_in(base, r))))
+            summarise(jax.device_get(runs[name](p, env_params, jax.random.fold_in(base, r))), after)
             for r, p in enumerate(param_list)
         ]
         result[name] = replicate_table(reps)
@@ -151,14 +197,19 @@ def add_oracle_references(
             ),
         }
     )
+    after = failure_slot_of(env)
     for name in ("oracle", "lookahead", "bs_only"):
-        reps = [summarise(jax.device_get(play[name](jax.random.fold_in(base, r)))) for r in range(replicates)]
+        reps = [summarise(jax.device_get(play[name](jax.random.fold_in(base, r))), after) for r in range(replicates)]
         res[name] = replicate_table(reps)
-    o = [rep["mean_mos"] for rep in res["oracle"]["replicates"]]
-    b = [rep["mean_mos"] for rep in res["bs_only"]["replicates"]]
-    for row in res.values():
-        shares = [oracle.share_of_oracle_gain(rep["mean_mos"], b[i], o[i]) for i, rep in enumerate(row["replicates"])]
-        row["share_of_oracle_gain"] = mean_ci(shares)
+    metrics = {"mean_mos": "share_of_oracle_gain"}
+    if after is not None:  # the oracle of the same episodes places the UAVs still flying
+        metrics[AFTER_FAILURE] = "share_of_oracle_gain_after_failure"
+    for metric, share in metrics.items():
+        o = [rep[metric] for rep in res["oracle"]["replicates"]]
+        b = [rep[metric] for rep in res["bs_only"]["replicates"]]
+        for row in res.values():
+            reps = row["replicates"]
+            row[share] = mean_ci([oracle.share_of_oracle_gain(rep[metric], b[i], o[i]) for i, rep in enumerate(reps)])
 
 
 def load_run(run_dir: str | Path, step: int | None = None) -> tuple[Experiment, Any]:
@@ -194,6 +245,19 @@ def scenario_bank(scenario: str) -> TraceBank:
     return bank
 
 
+def fleet_fields(trained: TrainConfig, env: Any) -> dict[str, Any]:
+    """The result's fleet: ``num_uavs`` evaluated, and where they differ, the fleet trained with
+    (``trained_num_uavs`` or ``trained_fleet_sizes``) and the evaluation's ``failures``."""
+    out: dict[str, Any] = {"num_uavs": env.config.num_uavs}
+    if trained.env.fleet_sizes:
+        out["trained_fleet_sizes"] = list(trained.env.fleet_sizes)
+    elif trained.env.num_uavs != env.config.num_uavs:
+        out["trained_num_uavs"] = trained.env.num_uavs
+    if env.config.failures != "none":
+        out["failures"] = env.config.failures
+    return out
+
+
 def scenario_env(cfg: TrainConfig, scenario: str, bank: TraceBank, expected: dict[str, Any]) -> tuple[Any, Any, int]:
     """``(env, env_params, held-out seeds)`` of ``cfg`` on the held-out trace seeds of map ``scenario`` (``bank``).
 
@@ -208,7 +272,7 @@ def scenario_env(cfg: TrainConfig, scenario: str, bank: TraceBank, expected: dic
     except ConfigError as exc:
         raise ConfigError(f"--scenario {scenario}: this map does not fit the policy's env config: {exc}") from exc
     obs, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), params)
-    check_fields_match(expected, shapes_of(obs), "the env on this map", f"--scenario {scenario}")
+    check_fields_match(expected, shapes_of(obs), "the env on this map", f"--scenario {scenario}", agents=False)
     return env, jax.device_put(params), held_out_seeds(bank, cfg.eval_trace_seeds)
 
 
@@ -250,6 +314,8 @@ def evaluate_run(
     sampled: bool = True,
     step: int | None = None,
     scenario: str | None = None,
+    uavs: int | None = None,
+    failures: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate a run (see the module docstring); returns a JSON-ready dict.
 
@@ -257,18 +323,20 @@ def evaluate_run(
     policy's ``share_of_oracle_gain``. ``sampled``: also play the trained policy with sampled
     actions (``trained_sampled``). ``step``: evaluate the checkpoint of that update (default: the newest).
     ``scenario``: evaluate on that map's held-out trace seeds (:func:`scenario_env`) instead of the run's;
-    the result then also says ``trained_on`` and ``evaluated_on``.
+    the result then also says ``trained_on`` and ``evaluated_on``. ``uavs`` / ``failures``: the fleet to evaluate
+    with (:func:`eval_config`).
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: expected a positive integer, got {episodes}")
     bank = None if scenario is None else scenario_bank(scenario)
     exp, state = load_run(run_dir, step)
+    cfg = eval_config(exp.cfg, uavs, failures)
     if scenario is None:
-        env, env_params = exp.eval_env
+        env, env_params = exp.eval_env if cfg is exp.cfg else exp.eval_env_of(cfg)
         held_out = exp.held_out_trace_seeds
     else:
         expected = shapes_of(jax.eval_shape(exp.env.reset, jax.random.PRNGKey(0), exp.env_params)[0])
-        env, env_params, held_out = scenario_env(exp.cfg, scenario, bank, expected)
+        env, env_params, held_out = scenario_env(cfg, scenario, bank, expected)
     trained = trained_policy_params(exp, state)
     n_ref = replicates if replicates is not None else max(MIN_REPLICATES, exp.cfg.num_seeds)
     res = policy_rows(
@@ -288,7 +356,7 @@ def evaluate_run(
         "algo": exp.cfg.algo,
         "scenario": exp.cfg.scenario if scenario is None else scenario,
         **({} if scenario is None else {"trained_on": exp.cfg.scenario, "evaluated_on": scenario}),
-        "num_uavs": exp.cfg.num_uavs,
+        **fleet_fields(exp.cfg, env),
         "episodes_per_replicate": episodes,
         "episode_slots": env.config.episode_slots,
         "held_out_trace_seeds": held_out,
@@ -307,6 +375,8 @@ def evaluate_policy_file(
     references: bool = True,
     oracle_rows: bool = True,
     sampled: bool = True,
+    uavs: int | None = None,
+    failures: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate an exported policy (``jaxmec export``) on map ``scenario`` exactly like :func:`evaluate_run`.
 
@@ -321,7 +391,11 @@ def evaluate_policy_file(
         raise ConfigError(f"--replicates: expected a positive integer, got {n}")
     pol = load_policy(path)
     bank = scenario_bank(scenario)
-    env, env_params, held_out = scenario_env(pol.train_config(scenario), scenario, bank, pol.spec["fields"])
+    train_cfg = pol.train_config(scenario)
+    cfg = eval_config(train_cfg, uavs, failures)
+    if cfg.env.num_uavs > pol.max_agents:
+        raise ConfigError(f"--uavs: this policy tells at most {pol.max_agents} agents apart, got {cfg.env.num_uavs}")
+    env, env_params, held_out = scenario_env(cfg, scenario, bank, pol.spec["fields"])
     # Placed like a run's restored state (one device, committed): the very programs of evaluate_run.
     params = jax.device_put(pol.params, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
     res = policy_rows(
@@ -344,7 +418,7 @@ def evaluate_policy_file(
         "trained_on": training.get("scenario", "?"),
         "evaluated_on": scenario,
         "train_seed": training.get("train_seed"),
-        "num_uavs": pol.num_agents,
+        **fleet_fields(train_cfg, env),
         "episodes_per_replicate": episodes,
         "episode_slots": env.config.episode_slots,
         "held_out_trace_seeds": held_out,
@@ -356,7 +430,10 @@ def evaluate_policy_file(
 
 def format_table(result: dict[str, Any]) -> str:
     """A plain-text table of mean +- 95% CI per policy and metric."""
-    cols = ("mean_mos", "offloading_rate", "uavs_offloading", "share_of_oracle_gain")
+    cols: tuple[str, ...] = ("mean_mos", "offloading_rate", "uavs_offloading", "share_of_oracle_gain")
+    first = next(iter(result["policies"].values()), {})
+    if AFTER_FAILURE in first:  # failures: the slots after it replace the offloading columns
+        cols = ("mean_mos", "share_of_oracle_gain", AFTER_FAILURE, "share_of_oracle_gain_after_failure")
     where = (
         f"on {result['scenario']}"
         if "evaluated_on" not in result
@@ -367,12 +444,19 @@ def format_table(result: dict[str, Any]) -> str:
         if "policy" not in result
         else (f"{result['algo']} policy {Path(result['policy']).name} (training seed {result['train_seed']})")
     )
+    fleet = f"N={result['num_uavs']}"
+    if "trained_fleet_sizes" in result or "trained_num_uavs" in result:
+        fleet += f", trained with N={result.get('trained_fleet_sizes', result.get('trained_num_uavs'))}"
+    if "failures" in result:
+        fleet += f", failures {result['failures']}"
+    width = max(24, *(len(c) + 2 for c in cols))
     lines = [
-        f"{what} {where} (N={result['num_uavs']}), "
-        f"{result['episodes_per_replicate']} episodes x replicates, 95% CI across replicates",
-        f"{'policy':<16}" + "".join(f"{c:>24}" for c in cols),
+        f"{what} {where} ({fleet}), {result['episodes_per_replicate']} episodes x replicates, 95% CI across replicates",
+        f"{'policy':<16}" + "".join(f"{c:>{width}}" for c in cols),
     ]
     for name, r in result["policies"].items():
-        cells = "".join(f"{r[c]['mean']:>15.4f} +- {r[c]['ci95']:<6.4f}" if c in r else f"{'-':>24}" for c in cols)
+        cells = "".join(
+            f"{r[c]['mean']:>{width - 9}.4f} +- {r[c]['ci95']:<6.4f}" if c in r else f"{'-':>{width}}" for c in cols
+        )
         lines.append(f"{name:<16}{cells}  (n={r['mean_mos']['n']})")
     return "\n".join(lines)

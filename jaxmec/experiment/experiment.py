@@ -159,8 +159,12 @@ class Experiment:
     def eval_env(self) -> tuple[UAVMecEnv, EnvParams]:
         """``(env, params)`` on the held-out trace seeds (the whole bank if it has too few seeds); several
         maps: every map's held-out seeds, combined."""
+        return self.eval_env_of(self.cfg)
+
+    def eval_env_of(self, cfg: TrainConfig) -> tuple[UAVMecEnv, EnvParams]:
+        """`eval_env` for another config of the same traces (e.g. another fleet: ``jaxmec eval --uavs``)."""
         _, eval_bank = split_for_training(self.bank if self.maps is None else self.maps, self.cfg.eval_trace_seeds)
-        env, params = make_env(self.cfg, eval_bank)
+        env, params = make_env(cfg, eval_bank)
         return env, jax.device_put(params)
 
     @property

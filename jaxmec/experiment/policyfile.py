@@ -112,11 +112,20 @@ def shapes_of(obs: Any) -> dict[str, dict[str, Any]]:
     }
 
 
-def check_fields_match(expected: Mapping[str, Any], got: Mapping[str, Any], what: str, where: str) -> None:
-    """ConfigError naming the first Observation field whose shape/dtype in ``got`` differs from ``expected``."""
+def check_fields_match(
+    expected: Mapping[str, Any], got: Mapping[str, Any], what: str, where: str, agents: bool = True
+) -> None:
+    """ConfigError naming the first Observation field whose shape/dtype in ``got`` differs from ``expected``
+    (``agents=False``: the leading agent axis may differ, as the network runs any N)."""
+
+    def key(field: Any) -> Any:
+        if agents or not field:
+            return field
+        return {"shape": list(field["shape"])[1:], "dtype": field["dtype"]}
+
     for k in OBSERVATION_FIELDS:
         e, g = expected.get(k), got.get(k)
-        if e != g:
+        if key(e) != key(g):
             raise ConfigError(
                 f"{where}: observation field {k!r}: the policy expects shape {e and e['shape']} "
                 f"{e and e['dtype']}, {what} gives {g and g['shape']} {g and g['dtype']}"
@@ -285,7 +294,8 @@ class ExportedPolicy:
     def observation(self, obs: Any) -> Observation:
         """``obs`` (an Observation or a dict of its fields; NumPy or JAX) checked against the spec and cast.
 
-        Shapes must equal the spec's ``[N, ...]``, optionally after common leading batch axes.
+        Shapes must equal the spec's ``[N, ...]`` for any number of agents ``N`` (the same in every field, at most
+        `max_agents`), optionally after common leading batch axes.
         """
         get = obs.get if isinstance(obs, Mapping) else lambda k: getattr(obs, k, None)
         out, lead = {}, None
@@ -295,19 +305,26 @@ class ExportedPolicy:
                 raise ConfigError(
                     f"obs: missing field {k!r} (expected the Observation fields {', '.join(OBSERVATION_FIELDS)})"
                 )
-            want = tuple(self.spec["fields"][k]["shape"])
+            want = tuple(self.spec["fields"][k]["shape"])[1:]  # after the agent axis
             shape = tuple(np.shape(x))
-            if shape[len(shape) - len(want) :] != want or (
-                lead is not None and shape[: len(shape) - len(want)] != lead
-            ):
+            here = shape[: len(shape) - len(want)]  # leading axes, the agent axis last
+            if len(shape) <= len(want) or shape[len(here) :] != want or (lead is not None and here != lead):
+                same = f", with obs.{OBSERVATION_FIELDS[0]}'s leading axes and N: {list(lead)}" if lead else ""
                 raise ConfigError(
-                    f"obs.{k}: expected shape {list(want)} (N={self.num_agents} agents"
-                    f"{', after the leading axes ' + str(list(lead)) if lead else ''}), "
+                    f"obs.{k}: expected shape [..., N, {', '.join(map(str, want))}] (any number of agents N{same}), "
                     f"got {list(shape)}"
                 )
-            lead = shape[: len(shape) - len(want)]
+            lead = here
             out[k] = jnp.asarray(x, np.dtype(self.spec["fields"][k]["dtype"]))
+        if lead[-1] > self.max_agents:
+            raise ConfigError(f"obs: N = {lead[-1]} agents; this policy tells at most {self.max_agents} agents apart")
         return Observation(**out)
+
+    @property
+    def max_agents(self) -> int:
+        """The most agents the policy runs (``2 ** agent_id_bits``; the env's limit of 64 without id bits)."""
+        bits = self.network.config.agent_id_bits
+        return 2**bits if bits else 64
 
     def act(self, obs: Any, key: Any = None) -> jax.Array:
         """Actions ``[N]`` int32 (``[..., N]`` for batched obs): argmax with ``key=None``, else sampled with ``key``."""

@@ -121,8 +121,20 @@ class EnvConfig(Validated):
     """Draw log-normal shadowing (``EnvParams.shadowing_sigma_db``) on the BS link every slot."""
     monitoring_density_weight: bool = False
     """``reward="monitoring"``: weight each raster cell's penalty by its vehicle count over the mean count."""
+    fleet_sizes: tuple[int, ...] = setting((), lo=1, hi=64)
+    """Fleet sizes drawn per episode (uniformly, at reset). Empty (the default): every episode flies all
+    ``num_uavs``. Otherwise ``num_uavs`` must be their maximum; an episode of ``n`` UAVs flies agents
+    ``0..n-1`` and the others are *absent*: they serve no one, appear in no observation, have no legal move
+    (an all-False ``action_mask`` row) and are masked out of the GAT and the learners' losses."""
+    failures: str = "none"
+    """UAV failures during an episode: ``none``, ``slot:K`` (one UAV, drawn uniformly among the flying
+    ones, fails at slot ``K``, ``1 <= K < episode_slots``: slot ``K`` is the first played without it) or
+    ``rate:P`` (every flying UAV fails independently with probability ``P`` in each slot, ``0 < P < 1``).
+    A failed UAV is absent from then on (as in ``fleet_sizes``); the episode's reset brings the whole fleet
+    back."""
 
     def check(self) -> None:
+        self._check_fleet()
         if self.window_size > 2 * self.raster_size - 1:
             raise ConfigError(
                 f"window_size: {self.window_size} is larger than 2 * raster_size - 1 = "
@@ -140,6 +152,30 @@ class EnvConfig(Validated):
                     f"(raster_size = {self.raster_size}); UAVs would share raster cells ambiguously"
                 )
 
+    def _check_fleet(self) -> None:
+        cells = self.lattice_xy[0] * self.lattice_xy[1]
+        if self.num_uavs > cells:
+            raise ConfigError(
+                f"num_uavs: {self.num_uavs} UAVs do not fit the {self.lattice_xy[0]} x {self.lattice_xy[1]} lattice "
+                f"({cells} horizontal cells, at most one UAV each at deployment); use fewer UAVs or a finer lattice_xy"
+            )
+        sizes = self.fleet_sizes
+        if sizes:
+            if len(set(sizes)) != len(sizes):
+                raise ConfigError(f"fleet_sizes: {list(sizes)} lists a fleet size twice")
+            if max(sizes) != self.num_uavs:
+                raise ConfigError(
+                    f"fleet_sizes: the largest fleet size ({max(sizes)}) must equal num_uavs ({self.num_uavs}), "
+                    "the agents every episode is padded to"
+                )
+        failure_spec(self.failures, self.episode_slots)
+
+    @property
+    def masks_agents(self) -> bool:
+        """Whether some agents can be absent (``fleet_sizes`` or ``failures`` set): the env then tracks
+        ``EnvState.alive`` and the learners mask absent agents out of their losses."""
+        return bool(self.fleet_sizes) or self.failures != "none"
+
     @property
     def num_actions(self) -> int:
         """A, the size of the action set."""
@@ -149,3 +185,29 @@ class EnvConfig(Validated):
     def lattice(self) -> tuple[int, int, int]:
         """``(G_x, G_y, G_h)``."""
         return (*self.lattice_xy, self.num_altitudes)
+
+
+def failure_spec(spec: str, episode_slots: int) -> tuple[str, float]:
+    """Parse ``EnvConfig.failures``: ``("none", 0)``, ``("slot", K)`` or ``("rate", P)``.
+
+    Raises `ConfigError` naming the field for anything else, a slot outside ``1..episode_slots - 1`` or a
+    rate outside ``(0, 1)``.
+    """
+    if spec == "none":
+        return "none", 0.0
+    kind, sep, value = str(spec).partition(":")
+    if not sep or kind not in ("slot", "rate"):
+        raise ConfigError(f"failures: expected 'none', 'slot:K' or 'rate:P', got {spec!r}")
+    try:
+        number = int(value) if kind == "slot" else float(value)
+    except ValueError:
+        what = "an integer slot" if kind == "slot" else "a probability"
+        raise ConfigError(f"failures: {spec!r}: expected {what} after '{kind}:', got {value!r}") from None
+    if kind == "slot" and not 1 <= number < episode_slots:
+        raise ConfigError(
+            f"failures: slot {number} lies outside the episode: a failure slot must be in 1..{episode_slots - 1} "
+            f"(episode_slots = {episode_slots})"
+        )
+    if kind == "rate" and not 0.0 < number < 1.0:
+        raise ConfigError(f"failures: rate {number} must lie strictly between 0 and 1 (a probability per UAV-slot)")
+    return kind, float(number)

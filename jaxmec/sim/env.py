@@ -36,7 +36,7 @@ import numpy as np
 
 from jaxmec.errors import ConfigError
 from jaxmec.sim import deployment, lattice, observation, physics, reward
-from jaxmec.sim.config import CELL_DEPLOYMENTS, EnvConfig
+from jaxmec.sim.config import CELL_DEPLOYMENTS, EnvConfig, failure_spec
 from jaxmec.sim.params import EnvParams, PhysicalParams, draw_trace_seed, make_params, map_view
 from jaxmec.sim.types import EnvState, Observation
 from jaxmec.traces.multimap import MapSet
@@ -138,16 +138,33 @@ class UAVMecEnv:
         seed = draw_trace_seed(k_seed, params, self.num_trace_seeds)
         frame = jax.random.randint(k_frame, (), 0, self.num_frames - self.config.episode_slots)
         cell = deployment.initial_cells(self.config, k_dep, seed, frame, map_view(params, seed))
-        return self.reset_to(k_eval, cell, seed, frame, params)
+        alive = None
+        if self.config.fleet_sizes:  # this episode's fleet: agents 0..n-1 fly
+            sizes = jnp.asarray(self.config.fleet_sizes, jnp.int32)
+            n = jax.random.choice(jax.random.fold_in(k_dep, 1), sizes)
+            alive = jnp.arange(self.config.num_uavs) < n
+        return self.reset_to(k_eval, cell, seed, frame, params, alive)
 
     def reset_to(
-        self, key: Array, uav_cell: Array, seed: Array, frame: Array, params: EnvParams
+        self,
+        key: Array,
+        uav_cell: Array,
+        seed: Array,
+        frame: Array,
+        params: EnvParams,
+        alive: Array | None = None,
     ) -> tuple[Observation, EnvState]:
-        """Start an episode at a given deployment, trace seed and start frame (evaluation, tests)."""
+        """Start an episode at a given deployment, trace seed and start frame (evaluation, tests);
+        ``alive [N]`` bool: the UAVs that fly (``None``: all)."""
         cfg = self.config
         t0 = jnp.zeros((), jnp.int32)
         params = map_view(params, seed)
-        res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params)
+        flying = jnp.ones((cfg.num_uavs,), bool) if alive is None else jnp.asarray(alive, bool)
+        phys_alive = next_alive = flying if cfg.masks_agents else None
+        if cfg.failures != "none":
+            key, k_fail = jax.random.split(key)
+            next_alive = failures_before(cfg, k_fail, flying, t0 + 1)
+        res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params, phys_alive)
         penalty = jnp.zeros((cfg.raster_size, cfg.raster_size), jnp.float32)
         if cfg.reward == "monitoring":
             penalty, _ = reward.monitoring_update(cfg, penalty, res, params)
@@ -158,8 +175,9 @@ class UAVMecEnv:
             t=t0,
             prev_total_mos=res.metrics["total_mos"],
             penalty=penalty,
+            alive=flying if next_alive is None else next_alive,
         )
-        return observation.observe(cfg, res, state.uav_cell, t0, params), state
+        return observation.observe(cfg, res, state.uav_cell, t0, params, next_alive), state
 
     def step_cells(self, key: Array, state: EnvState, uav_cell: Array, params: EnvParams) -> StepResult:
         """One slot with the UAVs *placed* at ``uav_cell [N, 3]`` (no movement limit), no automatic reset.
@@ -169,13 +187,22 @@ class UAVMecEnv:
         cfg = self.config
         t = state.t + 1
         params = map_view(params, state.trace_seed)
-        res = physics.simulate_slot(cfg, key, uav_cell, state.trace_seed, state.start_frame + t, params)
+        alive = next_alive = None
+        if cfg.masks_agents:  # absent UAVs stay where they are
+            alive = next_alive = state.alive
+            uav_cell = jnp.where(alive[:, None], uav_cell, state.uav_cell)
+            if cfg.failures != "none":
+                key, k_fail = jax.random.split(key)
+                next_alive = failures_before(cfg, k_fail, alive, t + 1)
+        res = physics.simulate_slot(cfg, key, uav_cell, state.trace_seed, state.start_frame + t, params, alive)
         team, penalty = reward.slot_reward(cfg, res, state.prev_total_mos, state.penalty, params)
         rew = team
         if cfg.credit == "difference":
             rew = reward.difference_rewards(cfg, res, team, state.prev_total_mos, state.penalty, params)
         new_state = state.replace(uav_cell=uav_cell, t=t, prev_total_mos=res.metrics["total_mos"], penalty=penalty)
-        obs = observation.observe(cfg, res, uav_cell, t, params)
+        if alive is not None:
+            new_state = new_state.replace(alive=next_alive)
+        obs = observation.observe(cfg, res, uav_cell, t, params, next_alive)
         truncated = t >= cfg.episode_slots
         terminated = jnp.zeros((), bool)
         info = {**res.metrics, "team_reward": team.astype(jnp.float32)}
@@ -241,6 +268,22 @@ class UAVMecEnv:
         obs, state = jax.lax.cond(any_done, with_reset, lambda _: (obs_st, state_st), None)
         info["final_obs"] = obs_st
         return obs, state, rew, terminated, truncated, info
+
+
+def failures_before(cfg: EnvConfig, key: Array, alive: Array, t: Array) -> Array:
+    """``alive [N]`` for slot ``t``: the fleet after the failures that strike before it (`EnvConfig.failures`).
+
+    ``slot:K``: before slot ``K`` one flying UAV, drawn uniformly, fails; ``rate:P``: before every slot each
+    flying UAV fails with probability ``P``. The failure is drawn when slot ``t - 1`` ends, so the
+    observation the policies act on for slot ``t`` already shows it (the failed UAV's ``action_mask`` row
+    is all False).
+    """
+    kind, value = failure_spec(cfg.failures, cfg.episode_slots)
+    if kind == "rate":
+        return alive & ~jax.random.bernoulli(key, value, alive.shape)
+    pick = jax.random.categorical(key, jnp.where(alive, 0.0, -jnp.inf))
+    strikes = (t == int(value)) & alive.any()
+    return alive & ~((jnp.arange(alive.shape[0]) == pick) & strikes)
 
 
 def make_env(

@@ -63,11 +63,14 @@ def raster_words(num_slots: int, num_uavs: int) -> tuple[np.ndarray, np.ndarray,
     return np.arange(3, dtype=np.int32), np.zeros(3, np.int32), np.full(3, (1 << 31) - 1, np.int32)
 
 
-def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: EnvParams) -> Observation:
+def observe(
+    cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: EnvParams, alive: Array | None = None
+) -> Observation:
     """The observation of every agent (agents on the leading axis) after a slot.
 
     ``params``: for several maps, the slot's map view (:func:`~jaxmec.sim.params.map_view`); the
-    vehicle counts are then scaled by that map's own ``M``.
+    vehicle counts are then scaled by that map's own ``M``. ``alive [N]`` bool (`EnvState.alive`;
+    ``None``: all fly): absent UAVs appear in no map and get an all-False ``action_mask`` row.
     """
     r, w, g = cfg.raster_size, cfg.window_size, cfg.global_size
     n = cfg.num_uavs
@@ -88,6 +91,8 @@ def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: 
     else:
         veh = jnp.stack([present_i, poor_i, jnp.zeros_like(present_i)], -1)  # [M, 3]
         uav = jnp.broadcast_to(jnp.array([0, 0, 1], jnp.int32), (n, 3))
+    if alive is not None:  # an absent UAV adds nothing to the raster
+        uav = uav * alive.astype(jnp.int32)[:, None]
     vc = raster_cells(cfg, res.vehicle_xy, params)  # [M, 2]
     uc = raster_cells(cfg, res.uav_xyz[:, :2], params)  # [N, 2]
     cells = jnp.concatenate([vc[:, 0] * r + vc[:, 1], uc[:, 0] * r + uc[:, 1]])
@@ -149,10 +154,17 @@ def observe(cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: 
         ],
         axis=-1,
     )
+    legal = lattice.action_mask(cfg, uav_cell)
+    if alive is not None:  # an absent UAV's own rows read zero
+        on = alive.astype(jnp.float32)
+        local = local * on[:, None, None, None]
+        global_map = global_map * on[:, None, None, None]
+        vector = vector * on[:, None]
+        legal = legal & alive[:, None]
     return Observation(
         local=local,
         global_map=global_map,
         vector=vector,
-        action_mask=lattice.action_mask(cfg, uav_cell),
+        action_mask=legal,
         uav_positions_m=res.uav_xyz,
     )

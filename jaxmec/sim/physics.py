@@ -34,12 +34,21 @@ from jaxmec.sim.types import SlotResult
 Array = jax.Array
 
 
-def active_uavs(cfg: EnvConfig, n_short: Array) -> Array:
-    """``[N]`` bool: which UAVs serve (``activation="shortage"``: the first ``min(N, short blocks)``)."""
+def active_uavs(cfg: EnvConfig, n_short: Array, alive: Array | None = None) -> Array:
+    """``[N]`` bool: which UAVs serve (``activation="shortage"``: the first ``min(N, short blocks)``).
+
+    ``alive [N]`` (`EnvState.alive`; ``None``: every UAV flies): an absent UAV never serves, and
+    ``activation="shortage"`` counts the first flying UAVs.
+    """
     n = cfg.num_uavs
+    if alive is None:
+        if cfg.activation == "shortage":
+            return jnp.arange(n) < jnp.minimum(n, n_short)
+        return jnp.ones((n,), bool)
     if cfg.activation == "shortage":
-        return jnp.arange(n) < jnp.minimum(n, n_short)
-    return jnp.ones((n,), bool)
+        rank = jnp.cumsum(alive.astype(jnp.int32)) - 1  # the index among the flying UAVs
+        return alive & (rank < n_short)
+    return alive
 
 
 def _atan_sq(num2: Array, den2: Array) -> Array:
@@ -149,12 +158,19 @@ def eligible_uav_snr(
 
 
 def simulate_slot(
-    cfg: EnvConfig, key: Array, uav_cell: Array, seed: Array, frame: Array, params: EnvParams
+    cfg: EnvConfig,
+    key: Array,
+    uav_cell: Array,
+    seed: Array,
+    frame: Array,
+    params: EnvParams,
+    alive: Array | None = None,
 ) -> SlotResult:
     """Association, rates, MOS and metrics for UAVs at ``uav_cell [N, 3]`` in trace frame ``frame``.
 
     Several maps: the slot is played on trace ``seed``'s map (:func:`~jaxmec.sim.params.map_view`);
-    padded blocks are never short.
+    padded blocks are never short. ``alive [N]`` bool (`EnvState.alive`; ``None``: all fly): absent
+    UAVs serve no one.
     """
     params = map_view(params, seed)
     tr = params.trace
@@ -167,7 +183,7 @@ def simulate_slot(
         short = short & real_blocks
     n_short = short.sum()
     uav = lattice.cell_positions_m(cfg, uav_cell, params)  # [N, 3]
-    active = active_uavs(cfg, n_short)
+    active = active_uavs(cfg, n_short, alive)
 
     bs_gain, bs_snr = bs_link(cfg, key, px, py, params)  # [M]
     masked_snr, uav_ok = eligible_uav_snr(cfg, uav, active, px, py, present, params)  # [N, M]

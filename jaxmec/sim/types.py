@@ -41,7 +41,8 @@ class Observation:
       vector: ``[N, 6]`` float32 `VECTOR_FEATURES`: own (x, y, h)
         normalised to [0, 1], slot fraction t / T, share of present vehicles
         the UAV serves, 1 if a block within its coverage is short of resources.
-      action_mask: ``[N, A]`` bool, False for moves that would leave the lattice.
+      action_mask: ``[N, A]`` bool, False for moves that would leave the lattice; a row of all False marks an
+        absent UAV (`EnvState.alive`), which policies, the GAT and the losses leave out.
       uav_positions_m: ``[N, 3]`` float32 UAV positions (m).
     """
 
@@ -63,6 +64,8 @@ class EnvState:
       t: int32 slot within the episode (0 after reset).
       prev_total_mos: float32 total MOS of the previous slot (paper reward).
       penalty: ``[R, R]`` float32 monitoring penalty per raster cell.
+      alive: ``[N]`` bool, the UAV flies (``False``: absent, by the episode's fleet size or a failure;
+        `EnvConfig.fleet_sizes`, `EnvConfig.failures`). All ``True`` unless the config masks agents.
     """
 
     uav_cell: Any
@@ -71,6 +74,7 @@ class EnvState:
     t: Any
     prev_total_mos: Any
     penalty: Any
+    alive: Any
 
     @property
     def frame(self) -> Any:
