@@ -57,10 +57,12 @@ algo = ["qlearning", "static"]
 [sweep]
 eval_episodes = 2
 """
-#: A tiny reproduction: one map, N = 1, Q-learning (which evaluates the references and the oracle) and the
-#: static policy as "learners"; 2 updates (of 8 envs x one 40-slot episode) each, a checkpoint after each.
+#: A tiny reproduction: one map, N = 1, the global information case, Q-learning (which evaluates the references
+#: and the oracle) and the static policy as "learners"; 2 updates (of 8 envs x one 40-slot episode) each, a
+#: checkpoint after each.
 TINY = dataclasses.replace(
     QUICK,
+    information=("global",),
     maps=("grid10",),
     reward_maps=(),
     learners=("qlearning", "static"),
@@ -351,7 +353,7 @@ def test_reproduce_on_ray_equals_local_and_resumes_from_checkpoints(
     # The tasks receive their Job objects (pickled), so the profile is swapped in this process only.
     monkeypatch.setitem(reproduce_run.PROFILES, "quick", TINY)
     names = [j.name for j in make_jobs(TINY)]
-    assert names == ["grid10-qlearning-n1-mos", "grid10-static-n1-mos"]
+    assert names == ["grid10-qlearning-n1-mos-global", "grid10-static-n1-mos-global"]
     local, on_ray = tmp_path / "local", tmp_path / "ray"
     assert main(["reproduce", "--profile", "quick", "--out", str(local), "--no-progress"]) == 0
     assert main(["reproduce", "--profile", "quick", "--out", str(on_ray), "--no-progress", "--backend", "ray"]) == 0
@@ -386,7 +388,7 @@ def test_reproduce_on_ray_equals_local_and_resumes_from_checkpoints(
     capsys.readouterr()
     assert main(["reproduce", "--profile", "quick", "--out", str(on_ray), "--no-progress", "--backend", "ray"]) == 0
     err = capsys.readouterr().err
-    assert "1/1 grid10-qlearning-n1-mos: done" in err and "static" not in err.split("queued on Ray")[1], err
+    assert "1/1 grid10-qlearning-n1-mos-global: done" in err and "static" not in err.split("queued on Ray")[1], err
     rows = _rows(victim)
     assert rows[: len(rows_1)] == rows_1  # kept, not recomputed (their sps and wall times too)
     _assert_same_rows(ref_rows, rows)

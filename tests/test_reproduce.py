@@ -6,13 +6,15 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxmec.errors import ConfigError
 from jaxmec.experiment.reproduce import claims as cl
-from jaxmec.experiment.reproduce.collect import CURVE_FIELDS, EVAL_FIELDS, read_csv, write_csv
-from jaxmec.experiment.reproduce.profiles import PAPER, QUICK, Profile, make_jobs
+from jaxmec.experiment.reproduce.collect import CLAIM_FIELDS, CURVE_FIELDS, EVAL_FIELDS, read_csv, write_csv
+from jaxmec.experiment.reproduce.profiles import CASE_FREE, INFORMATION, PAPER, QUICK, Profile, make_jobs
 from jaxmec.experiment.reproduce.report import render_report, share_of_oracle_gain, write_outputs
 
 MAPS = ("grid10", "berlin")
@@ -21,8 +23,8 @@ FAKE = Profile(name="fake", curve_uavs=6, uav_counts=COUNTS, num_seeds=5, episod
 
 
 # ----------------------------------------------------------------------------- fake numbers
-def fake_rows(mos_of, off_of, ret_of, reps: int = 5, noise: float = 0.01):
-    """Eval and curve rows with means given per (method, N); deterministic +-noise around them."""
+def fake_rows(mos_of, off_of, ret_of, reps: int = 5, noise: float = 0.01, case: str = "global"):
+    """Eval and curve rows of one information case with means given per (method, N); deterministic +-noise."""
     rng = np.random.default_rng(0)
     evals, curves = [], []
     methods = (*cl.ORDER, "random", "static", "greedy", "oracle", "bs_only")
@@ -33,6 +35,7 @@ def fake_rows(mos_of, off_of, ret_of, reps: int = 5, noise: float = 0.01):
                     jitter = noise * rng.standard_normal()
                     evals.append(
                         {
+                            "case": case,
                             "map": map_,
                             "algo": m if m in cl.ORDER else "magcdrl",
                             "num_uavs": n,
@@ -50,6 +53,7 @@ def fake_rows(mos_of, off_of, ret_of, reps: int = 5, noise: float = 0.01):
         for r in range(reps):  # the paper-reward M-AGCDRL at N = curve_uavs
             evals.append(
                 {
+                    "case": case,
                     "map": map_,
                     "algo": "magcdrl",
                     "num_uavs": FAKE.curve_uavs,
@@ -69,6 +73,7 @@ def fake_rows(mos_of, off_of, ret_of, reps: int = 5, noise: float = 0.01):
                 for b in range(10):
                     curves.append(
                         {
+                            "case": case,
                             "map": map_,
                             "algo": m,
                             "num_uavs": FAKE.curve_uavs,
@@ -163,31 +168,61 @@ def test_share_of_oracle_gain_pairs_replicates():
     assert share_of_oracle_gain(evals, "grid10", "magcdrl", 99) is None
 
 
+def local_reversed(m, n):  # the local case: AC above M-AGCDRL (the order fails there only)
+    return as_paper({"magcdrl": "ac", "ac": "magcdrl"}.get(m, m), n)
+
+
+def both_cases():
+    """Fake rows of both cases: the global ones follow the paper, the local ones swap M-AGCDRL and AC."""
+    curves, evals = fake_rows(as_paper, saturating, ret_paper, case="global")
+    c2, e2 = fake_rows(local_reversed, saturating, ret_paper, case="local")
+    e2 = [r for r in e2 if r["reward"] == "mos"]  # the reward comparison runs in the global case only
+    return curves + c2, evals + e2
+
+
 def test_report_generator_writes_figures_tables_and_flips_its_claims(tmp_path):
-    curves, evals = fake_rows(as_paper, saturating, ret_paper)
+    curves, evals = both_cases()
     report = write_outputs(tmp_path, FAKE, curves, evals, {"command": "jaxmec reproduce --profile fake", "wall": "1 s"})
     text = report.read_text()
-    assert "✅ holds" in text and "❌ fails" not in text.split("## Figures")[0]
-    for name in (
-        "fig6_grid10_reward.png",
-        "fig7_berlin_reward.png",
-        "fig8_uavs_offloading.png",
-        "fig9_offloading_vs_n.png",
-        "fig10_mos_vs_n.png",
-        "reward_mode.png",
-    ):
-        png = tmp_path / "figures" / name
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-        assert f"figures/{name}" in text
-    assert read_csv(tmp_path / "eval.csv", EVAL_FIELDS)[0]["num_uavs"] == 1
+    head = text.split("## Global information")[0]
+    assert "✅ holds" in head and "| global | grid10 | ✅ holds" in head
+    for case in ("global", "local"):
+        for name in (
+            "fig6_grid10_reward",
+            "fig7_berlin_reward",
+            "fig8_uavs_offloading",
+            "fig9_offloading_vs_n",
+            "fig10_mos_vs_n",
+            *(("reward_mode",) if case == "global" else ()),
+        ):
+            png = tmp_path / "figures" / f"{name}_{case}.png"
+            assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+            assert f"figures/{name}_{case}.png" in text
+    assert not (tmp_path / "figures" / "reward_mode_local.png").exists()
+    # The report names both cases and what an agent sees in each; a section per case.
+    assert "**global**: each agent sees the whole environment" in head
+    assert "**local**: an agent sees only itself and what lies within `env_params.sensing_range_m` = 500 m" in head
+    assert "## Global information" in text and "## Local information" in text
+    assert "### local, berlin: every method at N = 6" in text
+    # Per case claims: the same order holds globally and fails locally, where AC leads.
+    claims = read_csv(tmp_path / "claims.csv", CLAIM_FIELDS)
+    verdict = {(c["id"], c["case"], c["map"]): c["verdict"] for c in claims}
+    for map_ in MAPS:
+        assert verdict["order-mos", "global", map_] == "holds" and verdict["order-mos", "local", map_] == "fails"
+        assert verdict["mos-rises", "local", map_] == "holds"
+        assert ("reward-mode", "global", map_) in verdict and ("reward-mode", "local", map_) not in verdict
+    assert len(claims) == 5 * len(MAPS) + 4 * len(MAPS)
+    rows = read_csv(tmp_path / "eval.csv", EVAL_FIELDS)
+    assert rows[0]["num_uavs"] == 1 and {r["case"] for r in rows} == {"global", "local"}
     assert len(read_csv(tmp_path / "curves.csv", CURVE_FIELDS)) == len(curves)
     assert "share of oracle gain" in text and "| M-AGCDRL |" in text
     # the same generator on reversed numbers says "fails"
     curves2, evals2 = fake_rows(lambda m, n: 6.0 - as_paper(m, n), saturating, lambda m: 1000.0 - ret_paper(m))
-    claims2 = cl.all_claims(curves2, evals2, list(MAPS), FAKE.curve_uavs, list(COUNTS))
-    text2 = render_report(FAKE, claims2, evals2, {}, {"command": "x"})
-    table = text2.split("## Figures")[0]
+    claims2 = cl.case_claims(curves2, evals2, ["global"], list(MAPS), FAKE.curve_uavs, list(COUNTS), "global")
+    text2 = render_report(dataclasses.replace(FAKE, information=("global",)), claims2, evals2, {}, {"command": "x"})
+    table = text2.split("## Global information")[0]
     assert table.count("❌ fails") >= 3 * len(MAPS) and "✅ holds" in table  # offloading still saturates
+    assert "## Local information" not in text2 and "**local**" not in table
 
 
 def test_read_csv_names_the_bad_column(tmp_path):
@@ -200,8 +235,11 @@ def test_read_csv_names_the_bad_column(tmp_path):
 
 
 # ----------------------------------------------------------------------------- profiles and jobs
-@pytest.mark.parametrize("profile", [QUICK, PAPER], ids=["quick", "paper"])
-def test_job_list_covers_every_cell_once(profile):
+LOCAL = dataclasses.replace(PAPER, information=("local",))
+
+
+@pytest.mark.parametrize("profile", [QUICK, PAPER, LOCAL], ids=["quick", "paper", "paper-local"])
+def test_job_list_covers_every_cell_of_every_case_once(profile):
     jobs = make_jobs(profile)
     names = [j.name for j in jobs]
     assert len(names) == len(set(names))
@@ -209,9 +247,18 @@ def test_job_list_covers_every_cell_once(profile):
     for map_ in profile.maps:
         for n in counts:
             cell = [j for j in jobs if j.map == map_ and j.num_uavs == n and j.reward == "mos"]
-            assert sorted(j.algo for j in cell) == sorted(profile.learners)
-            assert sum(j.references for j in cell) == 1
-    assert sum(j.reward == "paper" for j in jobs) == len(profile.reward_maps)
+            assert sum(j.references for j in cell) == 1  # the references once per (map, N), for every case
+            assert next(j for j in cell if j.references).algo == "magcdrl"
+            for case in profile.information:
+                assert sorted(j.algo for j in cell if case in j.cases) == sorted(profile.learners), (map_, n, case)
+    for j in jobs:
+        assert j.name.endswith(f"-{j.tag}") and j.config["env"]["observe_others"] is INFORMATION[j.cases[0]]
+        shared = j.algo in CASE_FREE and len(profile.information) > 1
+        assert (j.tag == "shared") is shared and (j.cases == profile.information if shared else len(j.cases) == 1)
+    # Per case the M-AGCDRL and AC jobs; Q-learning's once for all cases; the reward jobs in one case.
+    per_case = len(profile.maps) * len(counts) * (len(profile.learners) - 1)
+    assert len(jobs) == per_case * len(profile.information) + per_case // 2 + len(profile.reward_maps)
+    assert [j.cases for j in jobs if j.reward == "paper"] == [(profile.reward_case,)] * len(profile.reward_maps)
     slots = profile.overrides_dict().get("env", {}).get("episode_slots", 100)
     for j in jobs:
         assert j.config["total_steps"] == profile.episodes_of(j.algo) * slots, j.name
@@ -219,6 +266,72 @@ def test_job_list_covers_every_cell_once(profile):
     if profile is PAPER:
         assert profile.episodes == 5000 and profile.num_seeds >= 5 and set(profile.maps) == {"grid10", "berlin"}
         assert profile.episodes_of("qlearning") >= profile.episodes  # a tuned, never smaller, baseline budget
+        assert profile.information == ("global", "local") and len(jobs) == 52 and profile.reward_case == "global"
+        assert "grid10-qlearning-n10-mos-shared" in names and "berlin-ac-n7-mos-local" in names
+    if profile is LOCAL:  # one case: no job is shared, the reward comparison moves to it
+        assert len(jobs) == 32 and "grid10-qlearning-n10-mos-local" in names and profile.reward_case == "local"
+
+
+def test_qlearning_reads_nothing_the_information_case_changes():
+    """``CASE_FREE``: the same keys give Q-learning the same tables and actions in both cases, while the
+    observation maps the PPO learners read differ."""
+    from small_env import small_env, small_trace
+
+    from jaxmec.agents import qlearning
+
+    trace = small_trace()
+    out = {}
+    for case, others in INFORMATION.items():
+        env, params = small_env(trace, num_uavs=3, observe_others=others)
+        algo = qlearning.build(env, params, 3 * 4 * 20, qlearning.QLearningConfig(num_envs=4, epsilon=0.5))
+        state, _ = jax.jit(algo.make_chunk(3))(algo.init(jax.random.PRNGKey(0), params), params)
+        obs, es = env.reset(jax.random.PRNGKey(1), params)
+        act = algo.policy(state, obs, es, params, jax.random.PRNGKey(2))
+        out[case] = (state.q, act, obs)
+    (q_g, a_g, o_g), (q_l, a_l, o_l) = out["global"], out["local"]
+    assert float(jnp.abs(q_g).sum()) > 0
+    np.testing.assert_array_equal(np.asarray(q_g), np.asarray(q_l))
+    np.testing.assert_array_equal(np.asarray(a_g), np.asarray(a_l))
+    for field in ("action_mask", "uav_positions_m", "vector"):
+        np.testing.assert_array_equal(np.asarray(getattr(o_g, field)), np.asarray(getattr(o_l, field)))
+    assert not np.array_equal(np.asarray(o_g.global_map), np.asarray(o_l.global_map))
+
+
+def test_eval_rows_serve_the_cases_of_the_job_and_the_references_every_case():
+    from jaxmec.experiment.reproduce.collect import curve_rows, eval_rows
+
+    jobs = {j.name: j for j in make_jobs(QUICK)}
+    rep = {"mean_mos": 3.0, "offloading_rate": 0.2}
+    result = {"policies": {p: {"replicates": [rep, rep]} for p in ("trained", "oracle")}}
+    shared = eval_rows(jobs["grid10-qlearning-n2-mos-shared"], {"policies": {"trained": result["policies"]["trained"]}})
+    assert sorted(r["case"] for r in shared) == ["global", "global", "local", "local"]
+    refs = eval_rows(jobs["grid10-magcdrl-n2-mos-global"], result, QUICK.information)
+    assert sorted((r["policy"], r["case"]) for r in refs if r["replicate"] == 0) == [
+        ("oracle", "global"),
+        ("oracle", "local"),
+        ("trained", "global"),
+    ]
+    metrics = [{"seed": 0, "update": u, "env_steps": 40 * u, "episode_return": 1.0, "mean_mos": 3.0} for u in (1, 2)]
+    assert {r["case"] for r in curve_rows(jobs["berlin-ac-n1-mos-local"], metrics, 40, 2)} == {"local"}
+    assert len(curve_rows(jobs["berlin-qlearning-n1-mos-shared"], metrics, 40, 2)) == 4
+
+
+def test_budget_estimate_charges_each_job_its_measured_counterpart():
+    from jaxmec.experiment.reproduce.jobs import base_name, estimate_seconds
+
+    one = make_jobs(dataclasses.replace(QUICK, information=("global",)))
+    # A reproduction from before the cases: names without the case; references cost 10 s more to evaluate.
+    measured = {base_name(j): {"train_s": 100.0, "eval_s": 20.0 if j.references else 10.0} for j in one}
+    refs = {base_name(j) for j in one if j.references}
+    est = estimate_seconds(one, measured, 1, refs)
+    assert est["missing"] == [] and est["job_s"] == pytest.approx(sum(110.0 + 10.0 * j.references for j in one))
+    both = make_jobs(QUICK)
+    est2 = estimate_seconds(both, measured, 2, refs)
+    extra = [j for j in both if "local" in j.cases and len(j.cases) == 1]  # the local M-AGCDRL and AC jobs
+    assert len(both) == len(one) + len(extra) and not any(j.references for j in extra)
+    assert est2["job_s"] == pytest.approx(est["job_s"] + 110.0 * len(extra))  # charged a no-reference evaluation
+    assert est2["wall_s"] == pytest.approx(est2["job_s"] / 2)
+    assert estimate_seconds(both, {}, 1)["missing"] == [j.name for j in both]
 
 
 def test_profile_validation():
@@ -228,6 +341,28 @@ def test_profile_validation():
         Profile(name="x", maps=("grid10",), reward_maps=("berlin",))
     with pytest.raises(ConfigError, match="UAV counts"):
         Profile(name="x", uav_counts=(0,))
+    for bad in ((), ("global", "global"), ("partial",)):
+        with pytest.raises(ConfigError, match="information must list distinct cases"):
+            Profile(name="x", information=bad)
+    with pytest.raises(ConfigError, match="env.observe_others is set by the information cases"):
+        Profile(name="x", overrides=(("env.observe_others", False),))
+
+
+def test_information_flag_selects_cases():
+    from jaxmec.experiment.reproduce.profiles import parse_information
+    from jaxmec.experiment.reproduce.run import plan, select_profile
+
+    assert parse_information(None) is None
+    assert parse_information("local, global") == ("global", "local")  # canonical order
+    assert parse_information("local") == ("local",)
+    for bad in ("", "global,partial"):
+        with pytest.raises(ConfigError, match="--information"):
+            parse_information(bad)
+    assert select_profile("paper").information == ("global", "local")
+    assert select_profile("paper", ("local",)).information == ("local",)
+    text = plan("quick", ("global",))
+    assert text.endswith(f"{len(make_jobs(dataclasses.replace(QUICK, information=('global',))))} jobs")
+    assert "-local " not in text and "cases=global " in text
 
 
 def test_out_dir_is_never_clobbered(tmp_path):
@@ -242,8 +377,12 @@ def test_out_dir_is_never_clobbered(tmp_path):
     changed = dataclasses.replace(QUICK, num_seeds=3)
     with pytest.raises(ConfigError, match="other settings.*num_seeds"):
         prepare_out(tmp_path / "r", changed, overwrite=False)
+    with pytest.raises(ConfigError, match="other settings.*differs in information"):  # another set of cases
+        prepare_out(tmp_path / "r", dataclasses.replace(QUICK, information=("global",)), overwrite=False)
     table = prepare_out(tmp_path / "r", QUICK, overwrite=False)  # same profile: resumed
     assert {e["status"] for e in table.values()} == {"pending"}
+    assert table["grid10-qlearning-n2-mos-shared"]["cases"] == ["global", "local"]
+    assert table["grid10-ac-n1-mos-local"]["cases"] == ["local"] and table["grid10-magcdrl-n1-mos-global"]["references"]
 
 
 def test_workers_get_one_device_and_the_longest_jobs_first():
@@ -286,23 +425,36 @@ def test_quick_profile_end_to_end_and_resume(tmp_path, capsys, monkeypatch, prof
     text = (out / "report.md").read_text()
     assert "quick profile" in text and "## The paper's claims" in text
     assert f"--out {out} --workers 2`" in text and "1 call of `jaxmec reproduce`" in text
-    assert len([ln for ln in text.splitlines() if ln.startswith("| ") and " | grid10 | " in ln]) == 5
-    pngs = ["fig6_grid10_reward.png", "fig10_mos_vs_n.png"]
-    pngs += ["fig7_berlin_reward.png"] if "berlin" in profile.maps else []
-    for png in pngs:
-        assert (out / "figures" / png).stat().st_size > 1000
+    claim_rows = [ln for ln in text.splitlines() if ln.startswith("| ") and " | grid10 | " in ln]
+    assert len([ln for ln in claim_rows if " | global | " in ln]) == 5  # the reward-mode question: global only
+    assert len([ln for ln in claim_rows if " | local | " in ln]) == 4
+    assert "## Global information" in text and "## Local information" in text
+    assert "**local**: an agent sees only itself" in text
+    for case in ("global", "local"):
+        pngs = ["fig6_grid10_reward", "fig10_mos_vs_n"] + (["fig7_berlin_reward"] if "berlin" in profile.maps else [])
+        for png in pngs:
+            assert (out / "figures" / f"{png}_{case}.png").stat().st_size > 1000
     evals = read_csv(out / "eval.csv", EVAL_FIELDS)
-    methods = {(r["map"], r["method"]) for r in evals}
-    for map_ in profile.maps:
-        for m in ("magcdrl", "ac", "qlearning", "random", "static", "greedy", "lookahead", "oracle", "bs_only"):
-            assert (map_, m) in methods, (map_, m)
+    methods = {(r["case"], r["map"], r["method"]) for r in evals}
+    for case in ("global", "local"):
+        for map_ in profile.maps:
+            for m in ("magcdrl", "ac", "qlearning", "random", "static", "greedy", "lookahead", "oracle", "bs_only"):
+                assert (case, map_, m) in methods, (case, map_, m)
     assert {r["map"] for r in evals} == set(profile.maps)
     assert all(np.isfinite(r["mean_mos"]) for r in evals)
+    # The shared Q-learning job's rows are the same numbers in both cases; the learners' local jobs differ.
+    q = {
+        c: [r["mean_mos"] for r in evals if r["case"] == c and r["method"] == "qlearning"] for c in ("global", "local")
+    }
+    assert q["global"] == q["local"]
+    configs = {n: json.loads((out / "runs" / n / "config.json").read_text()) for n in jobs}
+    assert all(cfg["env"]["observe_others"] is n.endswith(("-global", "-shared")) for n, cfg in configs.items())
     curves = read_csv(out / "curves.csv", CURVE_FIELDS)
     assert {r["algo"] for r in curves} == {"magcdrl", "ac", "qlearning"}
+    assert {r["case"] for r in curves} == {"global", "local"}
 
     # Resume: a job that lost its evaluation is evaluated again, nothing is retrained.
-    victim = f"{profile.maps[-1]}-ac-n1-mos"
+    victim = f"{profile.maps[-1]}-ac-n1-mos-local"
     (out / "runs" / victim / "eval.json").unlink()
     ckpt_before = sorted(p.name for p in (out / "runs" / victim).rglob("*"))
     mtimes = {n: (out / "runs" / n / "metrics.jsonl").stat().st_mtime_ns for n in jobs}

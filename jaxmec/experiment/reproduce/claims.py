@@ -10,7 +10,7 @@ significantly in the other direction; for saturation: a significant rise with no
 ``not significant`` (neither: some step within noise, whichever way its mean points), ``not
 assessable`` (the profile lacks the cells, e.g. fewer than 3 UAV counts for saturation).
 
-Claims (the paper's Fig. 6-10, docs/reproduce.md; per map):
+Claims (the paper's Fig. 6-10, docs/reproduce.md; per information case and map, :func:`case_claims`):
 
 * ``order-reward``: M-AGCDRL > AC > Q-learning in total training reward per episode at
   ``N = curve_uavs`` (the mean return of each seed's last ``tail`` share of episodes);
@@ -228,4 +228,31 @@ def all_claims(
                 **reward_mode_answer(evals, map_, curve_uavs),
             }
         )
+    return out
+
+
+def of_case(rows: list[dict], case: str) -> list[dict]:
+    """The rows of one information case (``row["case"]``)."""
+    return [r for r in rows if r.get("case") == case]
+
+
+def case_claims(
+    curves: list[dict],
+    evals: list[dict],
+    cases: list[str],
+    maps: list[str],
+    curve_uavs: int,
+    counts: list[int],
+    reward_case: str | None = None,
+    reward_maps: list[str] | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`all_claims` on each information case's rows: rows ``{id, case, map, claim, verdict, evidence}``.
+
+    ``reward-mode`` only in ``reward_case`` (on ``reward_maps``), the one case with the reward jobs.
+    """
+    out: list[dict[str, Any]] = []
+    for case in cases:
+        rmaps = (reward_maps if reward_maps is not None else maps) if case == reward_case else []
+        rows = all_claims(of_case(curves, case), of_case(evals, case), maps, curve_uavs, counts, reward_maps=rmaps)
+        out += [{"case": case, **c} for c in rows]
     return out

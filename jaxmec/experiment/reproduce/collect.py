@@ -1,18 +1,22 @@
 """Collect a reproduction's run folders into two long tables (CSV).
 
-``curves`` (Fig. 6 / 7): one row per job, seed and episode bin::
+``curves`` (Fig. 6 / 7): one row per job, case, seed and episode bin::
 
-    map, algo, num_uavs, reward, seed, bin, episode, episode_return, mean_mos
+    case, map, algo, num_uavs, reward, seed, bin, episode, episode_return, mean_mos
 
 ``episode`` is the bin's last training episode per seed (``env_steps / T``), and
 ``episode_return`` the mean total reward of the episodes that ended in the bin (the
 training reward of the job: ``mos`` = the sum over the episode's slots of the mean MOS,
 ``paper`` = Eq. 12).
 
-``evals`` (Fig. 8-10, the claims): one row per job, policy and replicate::
+``evals`` (Fig. 8-10, the claims): one row per job, case, policy and replicate::
 
-    map, algo, num_uavs, reward, policy, method, replicate, mean_mos, offloading_rate,
+    case, map, algo, num_uavs, reward, policy, method, replicate, mean_mos, offloading_rate,
     uavs_offloading, outage_share, episode_return
+
+``case`` is the information case (``global`` or ``local``, :data:`~jaxmec.experiment.reproduce.profiles.INFORMATION`).
+A job that serves several cases (Q-learning's) gives the same rows once per case, and so do the references
+(they read no observation map): every case's tables hold all its methods.
 
 ``policy`` is the evaluated policy of that job (``trained``, ``trained_sampled``,
 ``random``, ``static``, ``greedy``, ``lookahead``, ``oracle``, ``bs_only``); ``method`` names what it is
@@ -38,8 +42,9 @@ from jaxmec.experiment.reproduce.jobs import run_dir
 from jaxmec.experiment.reproduce.profiles import Job, Profile
 from jaxmec.experiment.rundir import read_metrics
 
-CURVE_FIELDS = ("map", "algo", "num_uavs", "reward", "seed", "bin", "episode", "episode_return", "mean_mos")
+CURVE_FIELDS = ("case", "map", "algo", "num_uavs", "reward", "seed", "bin", "episode", "episode_return", "mean_mos")
 EVAL_FIELDS = (
+    "case",
     "map",
     "algo",
     "num_uavs",
@@ -54,7 +59,11 @@ EVAL_FIELDS = (
     "episode_return",
 )
 _INT_FIELDS = {"num_uavs", "seed", "bin", "replicate"}
-_STR_FIELDS = {"map", "algo", "reward", "policy", "method"}
+#: ``claims.csv`` (:func:`jaxmec.experiment.reproduce.claims.case_claims`).
+CLAIM_FIELDS = ("id", "case", "map", "claim", "verdict", "evidence")
+_STR_FIELDS = {"case", "map", "algo", "reward", "policy", "method", "id", "claim", "verdict", "evidence"}
+#: The evaluated rows of a job's own (trained) policy; every other row is a reference's.
+TRAINED_POLICIES = ("trained", "trained_sampled")
 
 
 def _map_name(scenario: str) -> str:
@@ -62,7 +71,7 @@ def _map_name(scenario: str) -> str:
 
 
 def curve_rows(job: Job, metrics: list[dict[str, Any]], episode_slots: int, bins: int) -> list[dict[str, Any]]:
-    """Bin one job's metric rows (a run folder's metrics.jsonl) into training-curve rows."""
+    """Bin one job's metric rows (a run folder's metrics.jsonl) into training-curve rows, once per case of the job."""
     out: list[dict[str, Any]] = []
     by_seed: dict[int, list[dict[str, Any]]] = {}
     for r in metrics:
@@ -78,27 +87,28 @@ def curve_rows(job: Job, metrics: list[dict[str, Any]], episode_slots: int, bins
             sel = idx == b
             if not sel.any():
                 continue
-            out.append(
-                {
-                    "map": _map_name(job.map),
-                    "algo": job.algo,
-                    "num_uavs": job.num_uavs,
-                    "reward": job.reward,
-                    "seed": seed,
-                    "bin": b,
-                    "episode": float(ep[sel].max()),
-                    "episode_return": _nanmean(ret[sel]),
-                    "mean_mos": _nanmean(mos[sel]),
-                }
-            )
+            row = {
+                "map": _map_name(job.map),
+                "algo": job.algo,
+                "num_uavs": job.num_uavs,
+                "reward": job.reward,
+                "seed": seed,
+                "bin": b,
+                "episode": float(ep[sel].max()),
+                "episode_return": _nanmean(ret[sel]),
+                "mean_mos": _nanmean(mos[sel]),
+            }
+            out += [{"case": case, **row} for case in job.cases]
     return out
 
 
-def eval_rows(job: Job, result: dict[str, Any]) -> list[dict[str, Any]]:
-    """One job's ``eval.json`` (``jaxmec.experiment.evaluate.evaluate_run``) as long rows."""
+def eval_rows(job: Job, result: dict[str, Any], cases: tuple[str, ...] | None = None) -> list[dict[str, Any]]:
+    """One job's ``eval.json`` (``jaxmec.experiment.evaluate.evaluate_run``) as long rows: its trained policy's
+    once per case of the job, the references' once per case of ``cases`` (default: the job's)."""
     out: list[dict[str, Any]] = []
     for policy, res in result["policies"].items():
         method = {"trained": job.algo, "trained_sampled": f"{job.algo}-sampled"}.get(policy, policy)
+        row_cases = job.cases if policy in TRAINED_POLICIES or cases is None else cases
         for r, rep in enumerate(res["replicates"]):
             row = {
                 "map": _map_name(job.map),
@@ -109,9 +119,9 @@ def eval_rows(job: Job, result: dict[str, Any]) -> list[dict[str, Any]]:
                 "method": method,
                 "replicate": r,
             }
-            for m in EVAL_FIELDS[7:]:
+            for m in EVAL_FIELDS[8:]:
                 row[m] = _num(rep.get(m))
-            out.append(row)
+            out += [{"case": case, **row} for case in row_cases]
     return out
 
 
@@ -127,7 +137,7 @@ def collect(out: str | Path, profile: Profile, jobs: list[Job]) -> tuple[list[di
             continue
         if job.kind in ("curve", "reward") or job.num_uavs == profile.curve_uavs:
             curves += curve_rows(job, read_metrics(rdir), slots, profile.curve_bins)
-        evals += eval_rows(job, json.loads(ev.read_text()))
+        evals += eval_rows(job, json.loads(ev.read_text()), tuple(profile.information))
     return curves, evals
 
 

@@ -186,9 +186,14 @@ def all_figures(
     counts: list[int],
     reward_maps: list[str],
     out_dir: Path,
+    case: str | None = None,
 ) -> dict[str, Path]:
-    """Write every figure into ``out_dir``; returns ``{figure id: path}``."""
+    """Write every figure of one information case's rows into ``out_dir``; returns ``{figure id: path}``.
+
+    ``case``: the file names end in ``_<case>`` (``fig9_offloading_vs_n_local.png``) and the titles name it.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
+    sfx, in_case = (f"_{case}", f", {case} information") if case else ("", "")
     figs: dict[str, Path] = {}
     titles = {0: "Fig. 6", 1: "Fig. 7"}
     for i, map_ in enumerate(maps):
@@ -197,16 +202,16 @@ def all_figures(
             curves,
             map_,
             curve_uavs,
-            out_dir / f"{fid}_{map_}_reward.png",
-            f"{titles.get(i, 'Training')}: total reward per episode, {map_}, N = {curve_uavs}",
+            out_dir / f"{fid}_{map_}_reward{sfx}.png",
+            f"{titles.get(i, 'Training')}: total reward per episode, {map_}, N = {curve_uavs}{in_case}",
         )
     figs["fig8"] = bars_figure(
         evals,
         maps,
         curve_uavs,
         "uavs_offloading",
-        out_dir / "fig8_uavs_offloading.png",
-        "Fig. 8: UAVs performing offloading, by method",
+        out_dir / f"fig8_uavs_offloading{sfx}.png",
+        f"Fig. 8: UAVs performing offloading, by method{in_case}",
     )
     all_counts = sorted({curve_uavs, *counts})
     figs["fig9"] = versus_n_figure(
@@ -214,18 +219,18 @@ def all_figures(
         maps,
         all_counts,
         "offloading_rate",
-        out_dir / "fig9_offloading_vs_n.png",
-        "Fig. 9: offloading rate vs number of UAVs",
+        out_dir / f"fig9_offloading_vs_n{sfx}.png",
+        f"Fig. 9: offloading rate vs number of UAVs{in_case}",
     )
     figs["fig10"] = versus_n_figure(
         evals,
         maps,
         all_counts,
         "mean_mos",
-        out_dir / "fig10_mos_vs_n.png",
-        "Fig. 10: mean MOS vs number of UAVs (BS only = floor)",
+        out_dir / f"fig10_mos_vs_n{sfx}.png",
+        f"Fig. 10: mean MOS vs number of UAVs (BS only = floor){in_case}",
         floor=True,
     )
     if reward_maps:
-        figs["reward"] = reward_mode_figure(evals, reward_maps, curve_uavs, out_dir / "reward_mode.png")
+        figs["reward"] = reward_mode_figure(evals, reward_maps, curve_uavs, out_dir / f"reward_mode{sfx}.png")
     return figs

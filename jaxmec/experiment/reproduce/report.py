@@ -16,7 +16,7 @@ import numpy as np
 from jaxmec.experiment import machine
 from jaxmec.experiment.files import atomic_write_text
 from jaxmec.experiment.reproduce import claims as cl
-from jaxmec.experiment.reproduce.collect import CURVE_FIELDS, EVAL_FIELDS, write_csv
+from jaxmec.experiment.reproduce.collect import CLAIM_FIELDS, CURVE_FIELDS, EVAL_FIELDS, write_csv
 from jaxmec.experiment.reproduce.figures import REFERENCES, all_figures
 from jaxmec.experiment.rundir import versions
 from jaxmec.experiment.stats import mean_ci
@@ -86,10 +86,74 @@ def versus_n_table(evals: list[dict], map_: str, counts: list[int], metric: str)
     return lines
 
 
+#: What an agent observes in each information case (docs/reproduce.md, :mod:`jaxmec.sim.observation`).
+CASE_TEXT = {
+    "global": (
+        "each agent sees the whole environment: its local window and the pooled global map show every "
+        "vehicle, the vehicles with poor QoE and the other UAVs (`env.observe_others = true`)"
+    ),
+    "local": (
+        "an agent sees only itself and what lies within `env_params.sensing_range_m` = {range_m:g} m of it: no "
+        "other UAV in its local window or global map, and only the pooled cells whose centre lies within that "
+        "range; the other UAVs reach it only through the GAT's messages, so AC (no GAT) knows nothing of "
+        "them (`env.observe_others = false`)"
+    ),
+}
+_CAPTIONS = {
+    "fig6": "Fig. 6: training return per episode on the grid map",
+    "fig7": "Fig. 7: training return per episode on the real-world map",
+    "fig8": "Fig. 8: UAVs performing offloading",
+    "fig9": "Fig. 9: offloading rate vs N",
+    "fig10": "Fig. 10: mean MOS vs N",
+    "reward": "Training reward mode (mos vs paper)",
+}
+
+
+def sensing_range_m(profile: Any) -> float:
+    """The local case's sensing range (m): the profile's override, else ``PhysicalParams``' default."""
+    from jaxmec.sim.params import PhysicalParams
+
+    over = profile.overrides_dict().get("env_params", {})
+    return float(over.get("sensing_range_m", PhysicalParams().sensing_range_m))
+
+
+def case_lines(profile: Any) -> list[str]:
+    """The report's bullets naming the information cases, what each agent sees, and which jobs are shared."""
+    cases = list(profile.information)
+    lines = [f"* Information cases: {', '.join(f'**{c}**' for c in cases)}."]
+    lines += [f"  * **{c}**: {CASE_TEXT[c].format(range_m=sensing_range_m(profile))}." for c in cases]
+    if len(cases) > 1:
+        lines.append(
+            "  * Run once and reported in every case: Q-learning (its state is its own lattice cell and it reads "
+            "no observation map, so `env.observe_others` changes none of its numbers) and the references (they "
+            f"read no observation map; the same episodes as the learners'). The reward-mode comparison runs in "
+            f"the {profile.reward_case} case only."
+        )
+    return lines
+
+
+def case_section(profile: Any, case: str, evals: list[dict], figures: dict[str, str]) -> list[str]:
+    """One information case's figures and tables (``evals``: that case's rows)."""
+    counts = sorted({profile.curve_uavs, *profile.uav_counts})
+    seen = CASE_TEXT[case].format(range_m=sensing_range_m(profile))
+    lines = [f"## {case.capitalize()} information", "", f"In this case {seen}.", ""]
+    for fid, rel in figures.items():
+        cap = f"{_CAPTIONS.get(fid, fid)} ({case} information)"
+        lines += [f"### {cap}", "", f"![{cap}]({rel})", ""]
+    for map_ in profile.maps:
+        lines += [f"### {case}, {map_}: every method at N = {profile.curve_uavs}", ""]
+        lines += method_table(evals, map_, profile.curve_uavs) + [""]
+        lines += [f"### {case}, {map_}: mean MOS vs N", ""] + versus_n_table(evals, map_, counts, "mean_mos") + [""]
+        lines += [f"### {case}, {map_}: offloading rate vs N", ""]
+        lines += versus_n_table(evals, map_, counts, "offloading_rate") + [""]
+    return lines
+
+
 def render_report(
-    profile: Any, claims: list[dict], evals: list[dict], figures: dict[str, str], meta: dict[str, Any]
+    profile: Any, claims: list[dict], evals: list[dict], figures: dict[str, dict[str, str]], meta: dict[str, Any]
 ) -> str:
-    """The report's Markdown text. ``figures``: ``{id: relative path}``; ``meta``: command, machine, timings."""
+    """The report's Markdown text. ``figures``: ``{case: {id: relative path}}``; ``meta``: command, machine,
+    timings; ``claims`` and ``evals`` carry a ``case`` (:func:`jaxmec.experiment.reproduce.claims.case_claims`)."""
     maps = list(profile.maps)
     counts = sorted({profile.curve_uavs, *profile.uav_counts})
     lines = [
@@ -110,6 +174,7 @@ def render_report(
         "* Hyper-parameters: the trainer's defaults (`TrainConfig()`), the same for every job"
         + (f", with {', '.join(f'`{k}={v}`' for k, v in profile.overrides)}" if profile.overrides else "")
         + ".",
+        *case_lines(profile),
         "* Every number is a mean ± the 95% Student-t half-width across seeds (replicates); a difference is "
         "Welch's 95% interval, *n.s.* when it contains 0.",
         "",
@@ -120,32 +185,13 @@ def render_report(
             "say nothing about the methods.",
             "",
         ]
-    lines += ["## The paper's claims", "", "| claim | map | verdict | evidence |", "|---|---|---|---|"]
+    lines += ["## The paper's claims", "", "| claim | case | map | verdict | evidence |", "|---|---|---|---|---|"]
     for c in claims:
-        lines.append(
-            f"| {c['claim']} | {c['map']} | {_VERDICT_MARK.get(c['verdict'], c['verdict'])} | {c['evidence']} |"
-        )
-    lines += ["", "## Figures", ""]
-    captions = {
-        "fig6": "Fig. 6: training return per episode on the grid map",
-        "fig7": "Fig. 7: training return per episode on the real-world map",
-        "fig8": "Fig. 8: UAVs performing offloading",
-        "fig9": "Fig. 9: offloading rate vs N",
-        "fig10": "Fig. 10: mean MOS vs N",
-        "reward": "Training reward mode (mos vs paper)",
-    }
-    for fid, rel in figures.items():
-        lines += [f"### {captions.get(fid, fid)}", "", f"![{captions.get(fid, fid)}]({rel})", ""]
-    for map_ in maps:
-        lines += (
-            [f"## {map_}: every method at N = {profile.curve_uavs}", ""]
-            + method_table(evals, map_, profile.curve_uavs)
-            + [""]
-        )
-        lines += [f"### {map_}: mean MOS vs N", ""] + versus_n_table(evals, map_, counts, "mean_mos") + [""]
-        lines += (
-            [f"### {map_}: offloading rate vs N", ""] + versus_n_table(evals, map_, counts, "offloading_rate") + [""]
-        )
+        mark = _VERDICT_MARK.get(c["verdict"], c["verdict"])
+        lines.append(f"| {c['claim']} | {c.get('case', '')} | {c['map']} | {mark} | {c['evidence']} |")
+    lines.append("")
+    for case in profile.information:
+        lines += case_section(profile, case, cl.of_case(evals, case), figures.get(case, {}))
     lines += [
         "## Notes",
         "",
@@ -155,9 +201,9 @@ def render_report(
         "evaluated on the same episodes. Where jaxmec departs from the paper: docs/model.md.",
         "* Share of oracle gain = (MOS − MOS of BS only) / (MOS of the oracle − MOS of BS only), per replicate "
         "on the same episodes.",
-        "* Files: `curves.csv` (training curves per seed and episode bin), `eval.csv` (every evaluation per "
-        "replicate), `claims.csv`, `jobs.json` (timings), `runs/` (the run folders: `jaxmec eval --run` works "
-        "on each).",
+        "* Files: `curves.csv` (training curves per case, seed and episode bin), `eval.csv` (every evaluation per "
+        "case and replicate), `claims.csv`, `jobs.json` (timings), `runs/` (the run folders: `jaxmec eval --run` "
+        "works on each).",
         "",
     ]
     return "\n".join(lines)
@@ -172,25 +218,30 @@ def load_average() -> str:
 
 
 def write_outputs(out: Path, profile: Any, curves: list[dict], evals: list[dict], meta: dict[str, Any]) -> Path:
-    """Write ``curves.csv``, ``eval.csv``, ``claims.csv``, ``figures/*.png`` and ``report.md``; returns the report."""
+    """Write ``curves.csv``, ``eval.csv``, ``claims.csv``, ``figures/*_<case>.png`` and ``report.md``; returns the
+    report."""
     out = Path(out)
     write_csv(out / "curves.csv", curves, CURVE_FIELDS)
     write_csv(out / "eval.csv", evals, EVAL_FIELDS)
     counts = sorted({profile.curve_uavs, *profile.uav_counts})
-    claims = cl.all_claims(
-        curves, evals, list(profile.maps), profile.curve_uavs, counts, reward_maps=list(profile.reward_maps)
+    cases, maps = list(profile.information), list(profile.maps)
+    claims = cl.case_claims(
+        curves, evals, cases, maps, profile.curve_uavs, counts, profile.reward_case, list(profile.reward_maps)
     )
-    write_csv(out / "claims.csv", claims, ("id", "map", "claim", "verdict", "evidence"))
-    figs = all_figures(
-        curves,
-        evals,
-        list(profile.maps),
-        profile.curve_uavs,
-        list(profile.uav_counts),
-        list(profile.reward_maps),
-        out / "figures",
-    )
+    write_csv(out / "claims.csv", claims, CLAIM_FIELDS)
+    figs: dict[str, dict[str, str]] = {}
+    for case in cases:
+        paths = all_figures(
+            cl.of_case(curves, case),
+            cl.of_case(evals, case),
+            maps,
+            profile.curve_uavs,
+            list(profile.uav_counts),
+            list(profile.reward_maps) if case == profile.reward_case else [],
+            out / "figures",
+            case,
+        )
+        figs[case] = {k: str(p.relative_to(out)) for k, p in paths.items()}
     meta = {"machine": machine.describe(), "versions": ", ".join(f"{k} {v}" for k, v in versions().items()), **meta}
-    text = render_report(profile, claims, evals, {k: str(p.relative_to(out)) for k, p in figs.items()}, meta)
-    atomic_write_text(out / "report.md", text)
+    atomic_write_text(out / "report.md", render_report(profile, claims, evals, figs, meta))
     return out / "report.md"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import sys
@@ -13,7 +14,7 @@ from jaxmec.errors import ConfigError
 from jaxmec.experiment.files import atomic_write_text
 from jaxmec.experiment.reproduce.collect import collect
 from jaxmec.experiment.reproduce.jobs import run_all
-from jaxmec.experiment.reproduce.profiles import PROFILES, make_jobs
+from jaxmec.experiment.reproduce.profiles import PROFILES, Profile, make_jobs
 from jaxmec.experiment.reproduce.report import load_average, write_outputs
 
 #: ``OUT/calls.json``: one entry per ``jaxmec reproduce`` call that ran jobs (command, start, wall time, load),
@@ -44,12 +45,18 @@ def record_call(out: Path, entry: dict[str, Any]) -> list[dict[str, Any]]:
     return calls
 
 
-def plan(profile_name: str) -> str:
-    """The job list of a profile, one line per job (``--dry-run``)."""
+def select_profile(profile_name: str, information: tuple[str, ...] | None = None) -> Profile:
+    """The named profile, restricted to the ``information`` cases (``--information``; None: the profile's)."""
     profile = PROFILES[profile_name]
+    return profile if information is None else dataclasses.replace(profile, information=tuple(information))
+
+
+def plan(profile_name: str, information: tuple[str, ...] | None = None) -> str:
+    """The job list of a profile, one line per job (``--dry-run``)."""
+    profile = select_profile(profile_name, information)
     lines = [
-        f"{j.name:<32} {j.kind:<7} seeds={profile.num_seeds} total_steps={j.config['total_steps']}"
-        f"{'  +references' if j.references else ''}"
+        f"{j.name:<36} {j.kind:<7} cases={','.join(j.cases):<13} seeds={profile.num_seeds} "
+        f"total_steps={j.config['total_steps']}{'  +references' if j.references else ''}"
         for j in make_jobs(profile)
     ]
     return "\n".join([*lines, f"{len(lines)} jobs"])
@@ -65,14 +72,16 @@ def reproduce(
     backend: str = "local",
     ray_address: str | None = None,
     logger: str = "none",
+    information: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """Run (or continue) a reproduction and rebuild its outputs.
 
     ``backend``/``ray_address``: where the jobs run (:func:`jaxmec.experiment.reproduce.jobs.run_all`).
     ``logger``: each job's experiment tracker (:mod:`jaxmec.experiment.trackers`).
+    ``information``: the information cases to run (``--information``; None: the profile's, both).
     Returns ``{"report", "done", "total", "interrupted"}``.
     """
-    profile = PROFILES[profile_name]
+    profile = select_profile(profile_name, information)
     job_list = make_jobs(profile)
     out = Path(out)
     load_start = load_average()
@@ -98,6 +107,8 @@ def reproduce(
     eval_s = sum(e.get("eval_s") or 0.0 for e in table.values())
     done = sum(1 for e in table.values() if e.get("status") == "done")
     command = f"jaxmec reproduce --profile {profile.name} --out {shlex.quote(str(out))}"
+    if information is not None:
+        command += f" --information {','.join(profile.information)}"
     if workers > 1:
         command += f" --workers {workers}"
     if backend != "local":
