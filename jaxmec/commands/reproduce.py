@@ -19,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "list; seeds vmapped in each job), then write OUT/curves.csv, OUT/eval.csv, OUT/claims.csv, "
             "OUT/figures/*.png and OUT/report.md. Rerunning with the same --out resumes: finished jobs are not "
             "recomputed. Profiles: quick (a few minutes; checks the pipeline, not the claims) and paper "
-            "(the paper's 5000 episodes per seed, 5 seeds, both maps; about 1-1.5 h on 2 cores with --workers 2)."
+            "(the paper's 5000 episodes per seed, 5 seeds, both maps, both information cases; about 2 h on 2 cores "
+            "with --workers 2)."
         ),
         formatter_class=HelpFormatter,
     )
@@ -28,6 +29,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=("quick", "paper"),
         default="quick",
         help="quick = the pipeline in minutes; paper = the paper's budgets (docs/reproduce.md)",
+    )
+    p.add_argument(
+        "--information",
+        default=None,
+        metavar="CASES",
+        help="information cases, comma-separated (default: global,local): global = each agent sees the whole "
+        "environment, the other UAVs included; local = itself and what lies within env_params.sensing_range_m, "
+        "the others only through the GAT (docs/reproduce.md)",
     )
     p.add_argument("--out", required=True, help="output folder (resumed if it holds the same profile)")
     p.add_argument("--overwrite", action="store_true", help="delete an existing --out first")
@@ -51,14 +60,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from jaxmec.experiment.reproduce.profiles import parse_information
     from jaxmec.experiment.reproduce.run import plan, reproduce
 
+    information = parse_information(args.information)
     if args.dry_run:
-        print(plan(args.profile))
+        print(plan(args.profile, information))
         return 0
     status = reproduce(
         args.profile,
         args.out,
+        information=information,
         overwrite=args.overwrite,
         report_only=args.report_only,
         progress=not args.no_progress,
