@@ -307,6 +307,188 @@ def fleet_size_10() -> Section:
     return Section("fleet-size-10", "Fleet size 10, both maps", lead, [t], [provenance("fleet_size_10", None, files)])
 
 
+#: Variants of the local-information runs (``local_information/{map}_n{N}_{variant}.eval.json``), in table order.
+LOCAL_VARIANTS = {
+    "magcdrl_edges": "M-AGCDRL, relative-position messages",
+    "magcdrl": "M-AGCDRL, plain GAT messages",
+    "ac": "AC (no GAT)",
+}
+
+
+def local_information() -> Section:
+    """The local-information case: M-AGCDRL's messages against AC, Q-learning and full information."""
+    cells = sorted(
+        {"_".join(p.name.split("_")[:2]) for p in (RESULTS / "local_information").glob("*.eval.json")},
+        key=lambda g: (g.split("_")[0], int(g.split("_")[1][1:])),
+    )
+    if not cells:
+        raise ResultError("benchmarks/results/local_information/: no *.eval.json files")
+    rows, files = [], []
+    for g in cells:
+        m, n = g.split("_")
+        best = row(eval_file(f"local_information/{g}_magcdrl_edges.eval.json"), "trained", "mean_mos", g)
+        others = [(f"local_information/{g}_{v}.eval.json", label) for v, label in LOCAL_VARIANTS.items()]
+        others += [(FULL_INFORMATION[g], "M-AGCDRL, full information (the default observation)")]
+        for rel, label in others:
+            if not (RESULTS / rel).is_file():
+                continue
+            ev = eval_file(rel)
+            a = row(ev, "trained", "mean_mos", rel)
+            vs = "" if rel.endswith("_magcdrl_edges.eval.json") else clear_of_both(best, a)
+            rows.append([m, n[1:], label, pm(a), maybe_pm(ev, "trained", "share_of_oracle_gain"), vs])
+            files.append(rel)
+        q = qlearning_best(m, int(n[1:]))
+        if q is not None:
+            rel, label, a = q
+            rows.append([m, n[1:], label, pm(a), "", clear_of_both(best, a)])
+            files.append(rel)
+    lead = (
+        "The local-information case (`--set env.observe_others=false`): an agent's maps show no other UAV and its "
+        "global map only the cells within `sensing_range_m` of it, so what it knows of the others comes through the "
+        "GAT's messages alone. The trainer's defaults otherwise (4 seeds, 800k env slots per seed), evaluated on the "
+        "held-out trace seed with the same episodes for every row. *Relative-position messages* "
+        "(`network.edge_features=relative_position`) let each message and its attention score read where the sender "
+        "is relative to the receiver ([Network](training.md#network)). The last column asks whether the "
+        "relative-position M-AGCDRL beats the row by more than the sum of both 95% half-widths. Tabular Q-learning "
+        "reads no map, so its runs serve both cases; it is shown at its best budget."
+    )
+    header = (
+        "map",
+        "N",
+        "learner",
+        "mean MOS",
+        "share of the oracle gain",
+        "relative-position M-AGCDRL clear of both CIs",
+    )
+    t = table(header, rows)
+    return Section(
+        "local-information",
+        "Local information: what the messages carry",
+        lead,
+        [t],
+        [provenance("local_information", None, sorted(set(files)))],
+    )
+
+
+def qlearning_best(m: str, n: int) -> tuple[str, str, dict[str, Any]] | None:
+    """``(file, label, mean MOS)`` of tabular Q-learning at its best budget on map ``m`` with ``n`` UAVs, or None."""
+    if n == 10 and (RESULTS / f"fleet_size_10/{m}_qlearning_4x.eval.json").is_file():
+        rel = f"fleet_size_10/{m}_qlearning_4x.eval.json"
+        return rel, "tabular Q-learning, 4x budget", row(eval_file(rel), "trained", "mean_mos", rel)
+    rel = f"budget/{m}_n{n}_qlearning.json"
+    if (RESULTS / rel).is_file():
+        best = best_point(rel)
+        return rel, f"tabular Q-learning, best budget ({best['env_steps_per_seed']:,} slots per seed)", best["mean_mos"]
+    return None
+
+
+#: The full-information run of each (map, N) group, for the local-information table.
+FULL_INFORMATION = {
+    "grid10_n10": "fleet_size_10/grid10_magcdrl.eval.json",
+    "berlin_n10": "fleet_size_10/berlin_magcdrl.eval.json",
+    "grid10_n5": "quickstart/eval.json",
+    "berlin_n5": "ablation/berlin_n5_defaults.eval.json",
+}
+#: Policies of the any-fleet-size evaluations (``any_fleet/{policy}_n{N}.eval.json``).
+FLEET_POLICIES = {
+    "fleet358": "trained on N in {3, 5, 8}",
+    "readme_n5": "README command 1's policy (trained at N = 5)",
+}
+
+
+def any_fleet() -> Section:
+    """One policy at fleet sizes it never trained on, against the greedy heuristic."""
+    rows, files = [], []
+    for pol, label in FLEET_POLICIES.items():
+        for path in sorted(
+            (RESULTS / "any_fleet").glob(f"{pol}_n*.eval.json"), key=lambda p: int(p.stem.split("_n")[-1].split(".")[0])
+        ):
+            rel = f"any_fleet/{path.name}"
+            ev = eval_file(rel)
+            a, g = row(ev, "trained", "share_of_oracle_gain", rel), row(ev, "greedy", "share_of_oracle_gain", rel)
+            w = welch(replicates(ev, "trained", "mean_mos", rel), replicates(ev, "greedy", "mean_mos", rel))
+            rows.append(
+                [
+                    label,
+                    str(ev["num_uavs"]),
+                    pm(row(ev, "trained", "mean_mos", rel)),
+                    pm(a),
+                    pm(g),
+                    signed(w),
+                    clear_of_both(row(ev, "trained", "mean_mos", rel), row(ev, "greedy", "mean_mos", rel)),
+                ]
+            )
+            files.append(rel)
+    if not rows:
+        raise ResultError("benchmarks/results/any_fleet/: no *.eval.json files")
+    lead = (
+        "A policy evaluated at fleet sizes it was never trained with (`jaxmec eval --run RUN --uavs N`), grid10, the "
+        "trainer's defaults otherwise; the same weights run every N. The fleet-size policy was trained with "
+        "`--uavs 3,5,8` (each episode draws N, padded to 8 and masked). Held-out trace seed, the same episodes for "
+        "every row; *clear of both CIs* compares the MOS of the policy and the greedy heuristic."
+    )
+    header = (
+        "policy",
+        "evaluated at N",
+        "mean MOS",
+        "share of the oracle gain",
+        "greedy's share",
+        "policy − greedy (MOS)",
+        "clear of both CIs",
+    )
+    return Section(
+        "any-fleet-size", "Any fleet size", lead, [table(header, rows)], [provenance("any_fleet", None, files)]
+    )
+
+
+#: Policies of the failure evaluations (``failures/{policy}.eval.json``).
+FAILURE_POLICIES = {
+    "readme_n5": "README command 1's policy (trained without failures)",
+    "trained_with_failures": "trained with failures (`env.failures=rate:0.002`)",
+}
+
+
+def failures() -> Section:
+    """One UAV failing mid-episode: MOS of the slots after it, against the oracle of the UAVs left."""
+    rows, files = [], []
+    metric, share = "mean_mos_after_failure", "share_of_oracle_gain_after_failure"
+    references = [
+        ("greedy", "greedy heuristic"),
+        ("lookahead", "lookahead planner"),
+        ("oracle", "oracle of the UAVs left"),
+    ]
+    for pol, label in FAILURE_POLICIES.items():
+        rel, clean_rel = f"failures/{pol}.eval.json", f"failures/{pol}.no_failures.eval.json"
+        ev, clean = eval_file(rel), eval_file(clean_rel)
+        for p, name in [("trained", label)] + (references if not files else []):
+            rows.append(
+                [
+                    name,
+                    pm(row(ev, p, metric, rel)),
+                    pm(row(ev, p, share, rel)),
+                    pm(row(ev, p, "share_of_oracle_gain", rel)),
+                    maybe_pm(clean, p, "share_of_oracle_gain") if p == "trained" else "",
+                ]
+            )
+        files += [rel, clean_rel]
+    ev = eval_file(files[0])
+    lead = (
+        f"One of {ev['num_uavs']} UAVs fails before slot {ev['failures'].split(':')[1]} of each "
+        f"{ev['episode_slots']}-slot episode (`jaxmec eval --run RUN --failures {ev['failures']}`), grid10: the MOS of "
+        "the slots after the failure and its share of the oracle gain there, the oracle placing the UAVs left on the "
+        "same episodes. Held-out trace seed, the same episodes and the same failed UAV for every row. The last "
+        "column evaluates the same policy without failures (`--failures none`)."
+    )
+    header = (
+        "policy",
+        "MOS after the failure",
+        "share after the failure",
+        "share, whole episode",
+        "share, episodes without failures",
+    )
+    return Section("failures", "UAV failures", lead, [table(header, rows)], [provenance("failures", None, files)])
+
+
 def read_csv(path: Path) -> list[dict[str, str]]:
     """Rows of a CSV file; ResultError naming it when missing."""
     try:
@@ -326,7 +508,10 @@ def paper_profile() -> Section:
         "`jaxmec reproduce --profile paper`: the paper's Fig. 6-10 on both maps with global information, 5 seeds "
         "per job, the paper's 5000 training episodes (Q-learning 20000, its best budget), evaluated on the "
         f"held-out trace seed. It took **{minutes(wall)}** wall clock with 2 workers on 2 cores. The full report, "
-        "with its figures: [paper profile report](results/paper/report.md)."
+        "with its figures: [paper profile report](results/paper/report.md). The stored run holds the global case "
+        "only; the profile also runs the local-information case (both cases: about 2 h on 2 cores, "
+        "[budget](reproduce.md)), which has no stored run here; the local case's learners at N = 5 and 10 are in "
+        "[Local information](#local-information)."
     )
     t = table(("claim", "map", "verdict", "evidence (mean ± 95% CI over seeds; differences Welch)"), rows)
     files = ["docs/results/paper/claims.csv", "docs/results/paper/calls.json", "docs/results/paper/eval.csv"]
@@ -711,6 +896,9 @@ REQUIRED: tuple[Callable[[], Section], ...] = (
     fleet_size_10,
     paper_profile,
     ablation,
+    local_information,
+    any_fleet,
+    failures,
     budget,
     generalisation,
     planner_information,
