@@ -20,6 +20,7 @@ from jaxmec.experiment.reproduce.collect import CLAIM_FIELDS, CURVE_FIELDS, EVAL
 from jaxmec.experiment.reproduce.figures import REFERENCES, all_figures
 from jaxmec.experiment.rundir import versions
 from jaxmec.experiment.stats import mean_ci
+from jaxmec.sim.params import PhysicalParams
 
 _VERDICT_MARK = {
     "holds": "✅ holds",
@@ -111,8 +112,6 @@ _CAPTIONS = {
 
 def sensing_range_m(profile: Any) -> float:
     """The local case's sensing range (m): the profile's override, else ``PhysicalParams``' default."""
-    from jaxmec.sim.params import PhysicalParams
-
     over = profile.overrides_dict().get("env_params", {})
     return float(over.get("sensing_range_m", PhysicalParams().sensing_range_m))
 
