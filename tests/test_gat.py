@@ -27,6 +27,10 @@ CONFIGS = {
     "ac": NetworkConfig(use_gat=False),
     "v2-range-central": NetworkConfig(gat_version="v2", adjacency="range", comm_range_m=900.0, critic="central"),
     "conv": NetworkConfig(encoder="conv", local_channels=(4, 4), global_channels=(4,)),
+    "edges-v1": NetworkConfig(edge_features="relative_position"),
+    "edges-v2-range-2rounds": NetworkConfig(
+        edge_features="relative_position", gat_version="v2", gat_rounds=2, adjacency="range", comm_range_m=900.0
+    ),
 }
 
 
@@ -48,7 +52,7 @@ def test_shapes_and_any_n(name: str) -> None:
     assert logits.shape == (2, 3, 4, A) and value.shape == (2, 3, 4)
 
 
-@pytest.mark.parametrize("name", ["default", "v2-range-central"])
+@pytest.mark.parametrize("name", ["default", "v2-range-central", "edges-v1", "edges-v2-range-2rounds"])
 def test_permutation_equivariance(name: str) -> None:
     # Without agent-ID features the network is permutation-equivariant over agents.
     net = ActorCritic(A, dataclasses.replace(CONFIGS[name], agent_id_bits=0))
@@ -154,3 +158,79 @@ def test_fused_actor_critic_first_layer_is_two_heads() -> None:
     central = ActorCritic(A, NetworkConfig(critic="central"))
     names_c = set(init_params(central, jax.random.PRNGKey(4), obs)["params"])
     assert {"actor0", "critic0"} <= names_c
+
+
+def test_default_params_tree_unchanged() -> None:
+    """The default network has one GAT layer ``gat`` with the v1 parameters only (no edge or round weights)."""
+    obs = fake_obs(jax.random.PRNGKey(1), (1,), 5)
+    params = init_params(ActorCritic(A, NetworkConfig()), jax.random.PRNGKey(0), obs)["params"]
+    assert set(params) == {"local_enc", "global_enc", "embed", "gat", "actor_critic0", "actor_out", "critic_out"}
+    shapes = {jax.tree_util.keystr(k): v.shape for k, v in jax.tree_util.tree_leaves_with_path(params["gat"])}
+    assert shapes == {
+        "['W_l']['bias']": (32,),
+        "['W_l']['kernel']": (32, 32),
+        "['attn_l']": (2, 1, 16),
+        "['attn_r']": (2, 1, 16),
+    }
+    assert param_count({"params": params}) == 24_698
+    rounds = init_params(ActorCritic(A, NetworkConfig(gat_rounds=3)), jax.random.PRNGKey(0), obs)["params"]
+    assert {"gat", "gat1", "gat2"} <= set(rounds) and rounds["gat1"]["W_l"]["kernel"].shape == (64, 32)
+
+
+@pytest.mark.parametrize("version", ["v1", "v2"])
+def test_relative_position_message_reads_geometry(version: str) -> None:
+    """With edge features h_i changes when a neighbour moves (same features x), is unchanged under a common
+    translation of all agents, and has no NaN (values or gradients) for an agent with no neighbours."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 4, 8))
+    pos = jax.random.uniform(jax.random.PRNGKey(1), (2, 4, 3)) * 1000.0
+    adj = adjacency_matrix(pos, "full")
+    layer = GATLayer(2, 4, version, "relative_position", 500.0)
+    params = layer.init(jax.random.PRNGKey(2), x, adj, pos)
+    h = layer.apply(params, x, adj, pos)
+    moved = pos.at[:, 3, :2].add(300.0)
+    h_moved = layer.apply(params, x, adj, moved)
+    assert not np.allclose(np.asarray(h_moved[:, :3]), np.asarray(h[:, :3]), atol=1e-4)
+    shifted = layer.apply(params, x, adj, pos + jnp.array([700.0, -250.0, 30.0]))
+    np.testing.assert_allclose(np.asarray(shifted), np.asarray(h), rtol=1e-4, atol=1e-5)
+    # Without edge features the message ignores the geometry (full adjacency).
+    plain = GATLayer(2, 4, version)
+    p0 = plain.init(jax.random.PRNGKey(2), x, adj)
+    np.testing.assert_array_equal(np.asarray(plain.apply(p0, x, adj, moved)), np.asarray(plain.apply(p0, x, adj, pos)))
+    # Agent 2 isolated: h_2 = 0, finite gradients.
+    lonely = adj.at[:, 2, :].set(False)
+    h_l = layer.apply(params, x, lonely, pos)
+    np.testing.assert_allclose(np.asarray(h_l[:, 2]), 0.0)
+    grads = jax.grad(lambda p: jnp.sum(layer.apply(p, x, lonely, pos) ** 2))(params)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grads))
+    none = jnp.zeros_like(adj)
+    grads = jax.grad(lambda p: jnp.sum(layer.apply(p, x, none, pos)))(params)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grads))
+
+
+def test_relative_position_equals_dense_edge_projection() -> None:
+    """The split by linearity (`edge_terms`) equals the explicit ``W_e e_ij`` on ``[.., H, i, j, F]``."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 8))
+    pos = jax.random.uniform(jax.random.PRNGKey(1), (3, 3)) * 1000.0
+    adj = adjacency_matrix(pos, "full")
+    layer = GATLayer(1, 4, "v2", "relative_position", 500.0)
+    params = layer.init(jax.random.PRNGKey(2), x, adj, pos)
+    pr = params["params"]
+    diff = (pos[None, :, :] - pos[:, None, :]) / 500.0  # [i, j, 3]
+    e_ij = jnp.concatenate([diff, jnp.linalg.norm(diff, axis=-1, keepdims=True)], -1)
+    g = e_ij @ pr["W_e"]  # [i, j, F]
+    xl = x @ pr["W_l"]["kernel"] + pr["W_l"]["bias"]
+    xr = x @ pr["W_r"]["kernel"] + pr["W_r"]["bias"]
+    score = jnp.sum(jax.nn.leaky_relu(xr[:, None] + xl[None, :] + g, 0.2) * pr["attn"][0, 0], -1)
+    score = jnp.where(adj, score, -jnp.inf)
+    alpha = jax.nn.softmax(score, axis=-1)
+    expect = jax.nn.elu(jnp.einsum("ij,ijf->if", alpha, xl[None, :] + g))
+    np.testing.assert_allclose(np.asarray(layer.apply(params, x, adj, pos)), np.asarray(expect), rtol=1e-4, atol=1e-5)
+
+
+def test_edge_and_round_flops_counted() -> None:
+    args = (A, 10, (11, 11, 4), (5, 5, 4), 6)
+    base = forward_flops_per_agent(NetworkConfig(), *args)
+    edges = forward_flops_per_agent(NetworkConfig(edge_features="relative_position"), *args)
+    two = forward_flops_per_agent(NetworkConfig(edge_features="relative_position", gat_rounds=2), *args)
+    v2 = forward_flops_per_agent(NetworkConfig(edge_features="relative_position", gat_version="v2"), *args)
+    assert base < edges < two and edges < v2

@@ -36,6 +36,26 @@ def adjacency_matrix(positions_m: Array, mode: str = "full", comm_range_m: float
     raise ValueError(f"adjacency mode must be 'full' or 'range', got {mode!r}")
 
 
+def edge_terms(positions_m: Array, scale_m: float) -> tuple[Array, Array]:
+    """The edge features of ``edge_features="relative_position"``, split by linearity.
+
+    The feature of edge ``j -> i`` is ``e_ij = [(p_j - p_i) / s, |p_j - p_i| / s]`` (``s = scale_m``), so a
+    linear map ``W_e e_ij = W_p p_j / s - W_p p_i / s + d_ij w_d`` needs only the per-agent ``p / s [..., N, 3]``
+    and the pair distances ``d_ij = |p_j - p_i| / s [..., N, N]``.
+
+    Args:
+      positions_m: ``[..., N, 3]`` UAV positions (m).
+      scale_m: the length (m) that normalises the offsets.
+
+    Returns:
+      ``(p / s [..., N, 3], d [..., i, j])``.
+    """
+    p = positions_m / scale_m
+    diff = p[..., None, :, :] - p[..., :, None, :]  # [..., i, j, 3]: p_j - p_i
+    d = jnp.sqrt(jnp.sum(diff * diff, axis=-1) + 1e-12)
+    return p, d
+
+
 class GATLayer(nn.Module):
     """Masked multi-head graph attention over the agent axis.
 
@@ -49,6 +69,16 @@ class GATLayer(nn.Module):
     aggregation stays one batched ``einsum`` (an explicit broadcast-and-sum and an
     unrolled sum over ``j`` are slower forward + backward on XLA:CPU at the
     training shapes).
+
+    ``edge_features="relative_position"``: score and message also read the edge feature
+    ``e_ij = [(p_j - p_i) / s, |p_j - p_i| / s]`` (`edge_terms`) through ``g_ij^k = W_e^k e_ij``:
+    v1 ``e_ij^k = LeakyReLU(a_r^k . W^k x_i + a_l^k . W^k x_j + a_e^k . g_ij^k)`` (GAT with edge
+    attributes, as PyG ``GATConv(edge_dim=...)``), v2 ``e_ij^k = a^k . LeakyReLU(W_r^k x_i + W_l^k x_j +
+    g_ij^k)`` (GATv2 with edge attributes, Brody et al. Sec. 4 / PyG ``GATv2Conv``), and the message is
+    ``W_l^k x_j + g_ij^k``, so that ``h_i`` carries the (attention-weighted) offsets of the neighbours from
+    ``i`` itself, as in LPAC (Agarwal et al., 2024), whose GNN messages carry the relative positions. Static
+    (v1) attention ranks the neighbours the same for every ``i`` up to the edge term; the relative offsets
+    make each agent's message its own.
     """
 
     heads: int
@@ -57,34 +87,60 @@ class GATLayer(nn.Module):
     """Width of each head's output; ``h_i`` has ``heads * head_dim`` units."""
     version: Literal["v1", "v2"] = "v1"
     """``"v1"`` (GAT scores) or ``"v2"`` (GATv2 scores)."""
+    edge_features: Literal["none", "relative_position"] = "none"
+    """``"none"`` or ``"relative_position"`` (the scores and messages read ``e_ij``, above)."""
+    edge_scale_m: float = 500.0
+    """``s``, the length (m) that normalises the offsets of ``e_ij``."""
 
     @nn.compact
-    def __call__(self, x: Array, adj: Array) -> Array:
-        """``x [..., N, D]``, ``adj [..., N, N]`` bool -> ``h [..., N, heads * head_dim]``."""
+    def __call__(self, x: Array, adj: Array, positions_m: Array | None = None) -> Array:
+        """``x [..., N, D]``, ``adj [..., N, N]`` bool (``positions_m [..., N, 3]`` m with edge features)
+        -> ``h [..., N, heads * head_dim]``."""
         h, f = self.heads, self.head_dim
         n = x.shape[-2]
         # Heads-first layout [..., H, N, F]: the softmax and the weighted sum then
         # run over the minor axis (~3x faster on XLA:CPU than [..., N, N, H]).
         heads_first = lambda y: jnp.swapaxes(y.reshape(y.shape[:-1] + (h, f)), -2, -3)  # noqa: E731
         xl = heads_first(nn.Dense(h * f, name="W_l")(x))  # [..., H, N, F]
+        edges = self.edge_features == "relative_position"
+        if edges:
+            if positions_m is None:
+                raise ValueError("edge_features='relative_position' needs positions_m")
+            p, d = edge_terms(positions_m, self.edge_scale_m)
+            w_e = self.param("W_e", nn.initializers.lecun_normal(), (4, h * f))
+            gp = heads_first(p @ w_e[:3])  # [..., H, N, F]: W_p p / s
+            wd = w_e[3].reshape(h, 1, f)  # w_d per head
+            dh = d[..., None, :, :]  # [..., 1, i, j]
         if self.version == "v2":
             xr = heads_first(nn.Dense(h * f, name="W_r")(x))
             a = self.param("attn", nn.initializers.lecun_normal(), (h, 1, 1, f))
-            s = nn.leaky_relu(xr[..., :, :, None, :] + xl[..., :, None, :, :], 0.2)
-            e = jnp.sum(s * a, axis=-1)  # [..., H, i, j]
+            pre = xr[..., :, :, None, :] + xl[..., :, None, :, :]
+            if edges:  # + g_ij = W_p p_j - W_p p_i + d_ij w_d
+                pre = pre + gp[..., :, None, :, :] - gp[..., :, :, None, :] + dh[..., None] * wd[..., None, :]
+            e = jnp.sum(nn.leaky_relu(pre, 0.2) * a, axis=-1)  # [..., H, i, j]
         else:
             a_l = self.param("attn_l", nn.initializers.lecun_normal(), (h, 1, f))
             a_r = self.param("attn_r", nn.initializers.lecun_normal(), (h, 1, f))
             sl = jnp.sum(xl * a_l, axis=-1)  # [..., H, N]
             sr = jnp.sum(xl * a_r, axis=-1)
-            e = nn.leaky_relu(sr[..., :, :, None] + sl[..., :, None, :], 0.2)  # [..., H, i, j]
+            pre = sr[..., :, :, None] + sl[..., :, None, :]
+            if edges:  # + a_e . g_ij, per pair a scalar
+                a_e = self.param("attn_e", nn.initializers.lecun_normal(), (h, 1, f))
+                se = jnp.sum(gp * a_e, axis=-1)  # [..., H, N]
+                pre = pre + se[..., :, None, :] - se[..., :, :, None] + dh * jnp.sum(wd * a_e, -1)[..., None]
+            e = nn.leaky_relu(pre, 0.2)  # [..., H, i, j]
         mask = adj[..., None, :, :]  # [..., 1, i, j]
         e = jnp.where(mask, e, MASK_LOGIT)
         e = e - jax.lax.stop_gradient(jnp.max(e, axis=-1, keepdims=True))
         w = jnp.where(mask, jnp.exp(e), 0.0)
         denom = jnp.sum(w, axis=-1, keepdims=True)
         alpha = w / jnp.maximum(denom, 1e-30)  # rows without neighbours: all 0
-        out = jnp.einsum("...hij,...hjf->...hif", alpha, xl)  # [..., H, N, F]
+        if edges:  # sum_j alpha_ij (W_l x_j + W_p p_j - W_p p_i + d_ij w_d)
+            total = jnp.sum(alpha, axis=-1, keepdims=True)  # 1, or 0 without neighbours
+            out = jnp.einsum("...hij,...hjf->...hif", alpha, xl + gp) - total * gp
+            out = out + jnp.sum(alpha * dh, axis=-1, keepdims=True) * wd
+        else:
+            out = jnp.einsum("...hij,...hjf->...hif", alpha, xl)  # [..., H, N, F]
         out = jnp.swapaxes(out, -2, -3).reshape(x.shape[:-2] + (n, h * f))
         return nn.elu(out)
 

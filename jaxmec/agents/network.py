@@ -9,7 +9,9 @@ Per agent ``i`` (docs/model.md, Learners; the paper's Fig. 4):
 2. a multi-head graph-attention layer (GAT, or GATv2) over the *agent axis*
    aggregates the neighbours' ``hc_j`` into ``h_i [H * F]`` (``H`` heads of
    width ``F``); the adjacency is fully connected without self-loops (the
-   paper) or "within communication range" from ``uav_positions_m``;
+   paper) or "within communication range" from ``uav_positions_m``; with
+   ``edge_features="relative_position"`` the scores and messages also read the
+   offsets ``p_j - p_i`` (`GATLayer`), and ``gat_rounds > 1`` stacks rounds;
 3. the actor head maps ``[hc_i, h_i]`` to categorical logits over the ``A``
    moves, illegal moves (``action_mask == False``) set to ``MASK_LOGIT``;
    the critic head maps ``[hc_i, h_i]`` to a value ``V_i`` (decentralised), or,
@@ -75,6 +77,16 @@ class NetworkConfig(Validated):
     """Attention heads of the GAT layer."""
     gat_head_dim: int = setting(16, lo=1, hi=4096)
     """Width of each head's output; ``h_i`` has ``gat_heads * gat_head_dim`` units."""
+    gat_rounds: int = setting(1, lo=1, hi=8)
+    """Message-passing rounds: round 1 reads ``hc``, round ``k > 1`` (a GAT layer of its own) reads
+    ``[hc, h^{(k-1)}]``; the heads read the last round's ``h``. With ``k`` rounds an agent hears of agents up
+    to ``k`` hops away (under ``adjacency="range"``) and of what its neighbours heard."""
+    edge_features: Literal["none", "relative_position"] = "none"
+    """``"none"`` (the paper) or ``"relative_position"``: every round's scores and messages also read the offset
+    ``(p_j - p_i) / edge_scale_m`` and its norm (`GATLayer`), so each agent learns where the others are from
+    itself (with ``env.observe_others=false`` its maps do not show them)."""
+    edge_scale_m: float = setting(500.0, lo=0.0, lo_open=True)
+    """Length (m) that normalises the offsets of ``edge_features="relative_position"``."""
     use_gat: bool = True
     """Include the graph-attention layer (``False``: the ``ac`` baseline)."""
     adjacency: Literal["full", "range"] = "full"
@@ -166,8 +178,7 @@ class ActorCritic(nn.Module):
             raise ValueError("decoding='sequential' reads the earlier agents' moves through the GAT: needs use_gat")
         if cfg.use_gat:
             adj = adjacency_matrix(uav_positions_m, cfg.adjacency, cfg.comm_range_m)
-            h = GATLayer(cfg.gat_heads, cfg.gat_head_dim, cfg.gat_version, name="gat")(hc, adj)
-            z = jnp.concatenate([hc, h], -1)
+            z = jnp.concatenate([hc, self._message_passing(cfg, hc, adj, uav_positions_m)], -1)
         else:
             z = hc
         if cfg.decoding == "sequential":
@@ -198,6 +209,22 @@ class ActorCritic(nn.Module):
             return logits, value[..., 0]
         action = jnp.argmax(logits, axis=-1) if decode == "argmax" else jax.random.categorical(key, logits)
         return logits, value[..., 0], action.astype(jnp.int32)
+
+    def _message_passing(self, cfg: NetworkConfig, hc: Array, adj: Array, positions_m: Array) -> Array:
+        """``h^{(K)}`` of ``K = gat_rounds`` GAT layers: ``h^{(1)} = GAT_1(hc)``, ``h^{(k)} = GAT_k([hc, h^{(k-1)}])``
+        (layers ``gat``, ``gat1``, ...; called from ``__call__``, whose submodules these are)."""
+        h = hc
+        for k in range(cfg.gat_rounds):
+            layer = GATLayer(
+                cfg.gat_heads,
+                cfg.gat_head_dim,
+                cfg.gat_version,
+                cfg.edge_features,
+                cfg.edge_scale_m,
+                name="gat" if k == 0 else f"gat{k}",
+            )
+            h = layer(hc if k == 0 else jnp.concatenate([hc, h], -1), adj, positions_m)
+        return h
 
     def _sequential(
         self,
@@ -273,6 +300,23 @@ def param_count(params: Any) -> int:
     return int(sum(np.prod(x.shape) for x in jax.tree.leaves(params)))
 
 
+def _gat_flops(cfg: NetworkConfig, d_in: int, num_agents: int) -> int:
+    """FLOPs (2 per MAC) of one agent's row of one `GATLayer` with input width ``d_in``."""
+    hf, heads = cfg.gat_heads * cfg.gat_head_dim, cfg.gat_heads
+    edges = cfg.edge_features == "relative_position"
+    if cfg.gat_version == "v2":
+        flops = 2 * 2 * d_in * hf  # W_l, W_r
+        flops += num_agents * (3 * hf + 2 * hf)  # pair sums + score, weighted sum
+        if edges:  # W_p p, the pair offsets + distance term, the aggregated offsets and distance
+            flops += 2 * 3 * hf + num_agents * (4 * hf + 2 * heads) + 2 * hf
+    else:
+        flops = 2 * d_in * hf + 4 * hf  # W, the two score projections
+        flops += num_agents * (2 * heads + 2 * hf)  # pair scores, weighted sum
+        if edges:  # W_p p, a_e . W_p p, the pair distance terms, the aggregated distance
+            flops += 2 * 3 * hf + 2 * hf + num_agents * 4 * heads + 2 * hf
+    return flops
+
+
 def forward_flops_per_agent(
     cfg: NetworkConfig,
     num_actions: int,
@@ -303,12 +347,8 @@ def forward_flops_per_agent(
     z = cfg.embed_dim
     if cfg.use_gat:
         hf = cfg.gat_heads * cfg.gat_head_dim
-        if cfg.gat_version == "v2":
-            flops += 2 * 2 * cfg.embed_dim * hf  # W_l, W_r
-            flops += num_agents * (3 * hf + 2 * hf)  # pair sums + score, weighted sum
-        else:
-            flops += 2 * cfg.embed_dim * hf + 4 * hf  # W, the two score projections
-            flops += num_agents * (2 * cfg.gat_heads + 2 * hf)  # pair scores, weighted sum
+        for k in range(cfg.gat_rounds):
+            flops += _gat_flops(cfg, cfg.embed_dim + (hf if k else 0), num_agents)
         z += hf
     critic_in = z + (cfg.embed_dim if cfg.critic == "central" else 0)
     actor_in = z
