@@ -83,10 +83,12 @@ class NetworkConfig(Validated):
     """Message-passing rounds: round 1 reads ``hc``, round ``k > 1`` (a GAT layer of its own) reads
     ``[hc, h^{(k-1)}]``; the heads read the last round's ``h``. With ``k`` rounds an agent hears of agents up
     to ``k`` hops away (under ``adjacency="range"``) and of what its neighbours heard."""
-    edge_features: Literal["none", "relative_position"] = "none"
+    edge_features: Literal["auto", "none", "relative_position"] = "auto"
     """``"none"`` (the paper) or ``"relative_position"``: every round's scores and messages also read the offset
     ``(p_j - p_i) / edge_scale_m`` and its norm (`GATLayer`), so each agent learns where the others are from
-    itself (with ``env.observe_others=false`` its maps do not show them)."""
+    itself (with ``env.observe_others=false`` its maps do not show them). ``"auto"`` (the default):
+    ``relative_position`` when the agents cannot see each other (a `TrainConfig` whose ``env.observe_others``
+    is false resolves it; `resolved_network`), ``"none"`` otherwise, where the maps already show the others."""
     edge_scale_m: float = setting(500.0, lo=0.0, lo_open=True)
     """Length (m) that normalises the offsets of ``edge_features="relative_position"``."""
     use_gat: bool = True
@@ -109,6 +111,14 @@ class NetworkConfig(Validated):
     ``0..i-1`` and reads their chosen moves through a causal attention layer (`IntentionLayer`), so the
     graph carries what no map can: the neighbours' intentions. Needs the GAT (``use_gat``); the critic stays
     ``V(s)``."""
+
+
+def resolved_network(net: NetworkConfig, observe_others: bool) -> NetworkConfig:
+    """``net`` with ``edge_features="auto"`` resolved: ``relative_position`` when the agents' observations do not
+    show each other (``observe_others`` false), where the messages are the only news of where the others are."""
+    if net.edge_features != "auto":
+        return net
+    return dataclasses.replace(net, edge_features="none" if observe_others else "relative_position")
 
 
 def _conv_stack(x: Array, channels: Sequence[int], stride: int, prefix: str) -> Array:
@@ -228,7 +238,7 @@ class ActorCritic(nn.Module):
                 cfg.gat_heads,
                 cfg.gat_head_dim,
                 cfg.gat_version,
-                cfg.edge_features,
+                "relative_position" if cfg.edge_features == "relative_position" else "none",
                 cfg.edge_scale_m,
                 name="gat" if k == 0 else f"gat{k}",
             )

@@ -39,7 +39,7 @@ from typing import Any
 
 from jaxmec.agents import registry
 from jaxmec.agents.deployment_search import DeploymentConfig
-from jaxmec.agents.network import NetworkConfig
+from jaxmec.agents.network import NetworkConfig, resolved_network
 from jaxmec.agents.om_qlearning import OMQLearningConfig
 from jaxmec.agents.ppo import PPOConfig
 from jaxmec.agents.qlearning import QLearningConfig
@@ -101,6 +101,11 @@ class TrainConfig(Validated):
     ppo: PPOConfig = PPOConfig()
     #: Per-baseline configs and the deployment search.
     baselines: BaselinesConfig = BaselinesConfig()
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        # network.edge_features = "auto" follows what the agents see: fixed here, so config.json states it.
+        object.__setattr__(self, "network", resolved_network(self.network, self.env.observe_others))
 
     def check(self) -> None:
         if self.algo not in registry.REGISTRY:
