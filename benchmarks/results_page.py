@@ -312,6 +312,7 @@ LOCAL_VARIANTS = {
     "magcdrl_edges": "M-AGCDRL, relative-position messages",
     "magcdrl": "M-AGCDRL, plain GAT messages",
     "ac": "AC (no GAT)",
+    "magcdrl_edges_full": "M-AGCDRL, relative-position messages, full information",
 }
 
 
@@ -350,7 +351,10 @@ def local_information() -> Section:
         "(`network.edge_features=relative_position`) let each message and its attention score read where the sender "
         "is relative to the receiver ([Network](training.md#network)). The last column asks whether the "
         "relative-position M-AGCDRL beats the row by more than the sum of both 95% half-widths. Tabular Q-learning "
-        "reads no map, so its runs serve both cases; it is shown at its best budget."
+        "reads no map, so its runs serve both cases; it is shown at its best budget. The full-information and "
+        "Q-learning rows are the runs of [README command 1](#quickstart), [Fleet size 10](#fleet-size-10), "
+        "[Each ingredient](#ablation) and [Budget](#budget), with those sections' machines and dates; the "
+        "machine and date below are those of the `local_information/` runs."
     )
     header = (
         "map",
@@ -472,12 +476,16 @@ def failures() -> Section:
             )
         files += [rel, clean_rel]
     ev = eval_file(files[0])
+    a, b = (replicates(eval_file(f"failures/{p}.eval.json"), "trained", metric, p) for p in FAILURE_POLICIES)
+    w = welch(b, a)
     lead = (
         f"One of {ev['num_uavs']} UAVs fails before slot {ev['failures'].split(':')[1]} of each "
         f"{ev['episode_slots']}-slot episode (`jaxmec eval --run RUN --failures {ev['failures']}`), grid10: the MOS of "
         "the slots after the failure and its share of the oracle gain there, the oracle placing the UAVs left on the "
         "same episodes. Held-out trace seed, the same episodes and the same failed UAV for every row. The last "
-        "column evaluates the same policy without failures (`--failures none`)."
+        "column evaluates the same policy without failures (`--failures none`). Training with failures changes the "
+        f"MOS after the failure by {signed(w)} (Welch)"
+        + (": no measurable gain, as the observation already shows which UAVs fly." if not w["significant"] else ".")
     )
     header = (
         "policy",
