@@ -182,3 +182,23 @@ def test_tabular_learners_refuse_absent_uavs():
         train_config({"algo": "qlearning", "env": {"num_uavs": 5, "fleet_sizes": [3, 5]}})
     with pytest.raises(ConfigError, match="^env.failures: om-qlearning"):
         train_config({"algo": "om-qlearning", "env": {"failures": "slot:5"}})
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["--uavs", "0"], "--uavs"),
+        (["--uavs", "3,5,3"], "--uavs"),
+        (["--uavs", "101"], "num_uavs"),
+        (["--uavs", "30", "--set", "env.lattice_xy=[5, 5]"], "num_uavs"),
+        (["--set", "env.failures=slot:100"], "env.failures"),
+        (["--algo", "qlearning", "--uavs", "3,5"], "env.fleet_sizes"),
+    ],
+)
+def test_bad_fleet_flags_write_nothing(tmp_path, capsys, argv, flag):
+    from jaxmec.commands import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--out", str(out), *argv]) == 2
+    assert flag in capsys.readouterr().err
+    assert not out.exists()
