@@ -310,6 +310,7 @@ def fleet_size_10() -> Section:
 #: Variants of the local-information runs (``local_information/{map}_n{N}_{variant}.eval.json``), in table order.
 LOCAL_VARIANTS = {
     "magcdrl_edges": "M-AGCDRL, relative-position messages",
+    "magcdrl_edges_r2": "M-AGCDRL, relative-position messages, 2 rounds",
     "magcdrl_edges_v2": "M-AGCDRL, relative-position messages, GATv2 scores",
     "magcdrl": "M-AGCDRL, plain GAT messages",
     "ac": "AC (no GAT)",
