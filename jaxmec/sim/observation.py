@@ -136,35 +136,46 @@ def observe(
             seen * np.array([1.0, 1.0, 1.0, 0.0], np.float32) + np.array([0.0, 0.0, 0.0, 1.0], np.float32)
         )
 
-    # Vector features.
+    vector = vector_features(cfg, res, t, params)
+    obs = Observation(
+        local=local,
+        global_map=global_map,
+        vector=vector,
+        action_mask=lattice.action_mask(cfg, uav_cell),
+        uav_positions_m=res.uav_xyz,
+    )
+    return obs if alive is None else without_absent(obs, alive)
+
+
+def vector_features(cfg: EnvConfig, res: SlotResult, t: Array, params: EnvParams) -> Array:
+    """``[N, 6]`` the vector features (``VECTOR_FEATURES``): own ``(x / X, y / Y, h / h_max)``, ``t / T``, the
+    share of the present vehicles the UAV serves, and 1 if a short block's centre lies within its coverage."""
     served = res.load[1:]  # [N]
     n_present = jnp.maximum(res.present.astype(jnp.float32).sum(), 1.0)
     blocks = params.trace.block_centres  # [K, 2]
     # Explicit components: a reduction over a size-2 axis is very slow on XLA:CPU.
     dk2 = (blocks[None, :, 0] - res.uav_xyz[:, None, 0]) ** 2 + (blocks[None, :, 1] - res.uav_xyz[:, None, 1]) ** 2
     shortage = ((dk2 <= coverage_radius_sq_m2(params)) & res.short[None, :]).any(-1)
-    vector = jnp.stack(
+    return jnp.stack(
         [
             res.uav_xyz[:, 0] / params.trace.area[0],
             res.uav_xyz[:, 1] / params.trace.area[1],
             res.uav_xyz[:, 2] / params.altitudes_m[-1],
-            jnp.broadcast_to(t.astype(jnp.float32) / cfg.episode_slots, (n,)),
+            jnp.broadcast_to(t.astype(jnp.float32) / cfg.episode_slots, (cfg.num_uavs,)),
             served / n_present,
             shortage.astype(jnp.float32),
         ],
         axis=-1,
     )
-    legal = lattice.action_mask(cfg, uav_cell)
-    if alive is not None:  # an absent UAV's own rows read zero
-        on = alive.astype(jnp.float32)
-        local = local * on[:, None, None, None]
-        global_map = global_map * on[:, None, None, None]
-        vector = vector * on[:, None]
-        legal = legal & alive[:, None]
-    return Observation(
-        local=local,
-        global_map=global_map,
-        vector=vector,
-        action_mask=legal,
-        uav_positions_m=res.uav_xyz,
+
+
+def without_absent(obs: Observation, alive: Array) -> Observation:
+    """``obs`` with the absent UAVs' rows (``alive [N]`` False, `EnvState.alive`) zeroed and their
+    ``action_mask`` rows all False, the mark by which policies, the GAT and the losses leave them out."""
+    on = alive.astype(jnp.float32)
+    return obs.replace(
+        local=obs.local * on[:, None, None, None],
+        global_map=obs.global_map * on[:, None, None, None],
+        vector=obs.vector * on[:, None],
+        action_mask=obs.action_mask & alive[:, None],
     )
