@@ -41,7 +41,8 @@ import optax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, print_table, timed, write_json  # noqa: E402
 
-from jaxmec.agents.ppo import action_log_prob, build_network, entropy, make_optimizer, num_updates_for  # noqa: E402
+from jaxmec.agents.ppo import build_network, make_optimizer, num_updates_for  # noqa: E402
+from jaxmec.agents.ppo_loss import action_log_prob, entropy  # noqa: E402
 from jaxmec.env import EnvConfig, UAVMecEnv  # noqa: E402
 from jaxmec.experiment.config import train_config  # noqa: E402
 from jaxmec.experiment.experiment import Experiment  # noqa: E402

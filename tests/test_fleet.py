@@ -12,7 +12,7 @@ from small_env import small_env, small_trace
 
 from jaxmec.agents import oracle, reference
 from jaxmec.agents.network import ActorCritic, NetworkConfig, init_params
-from jaxmec.agents.ppo import agent_mean_fn, normalise_advantages
+from jaxmec.agents.ppo_loss import agent_mean_fn, normalise_advantages
 from jaxmec.errors import ConfigError
 from jaxmec.sim.config import EnvConfig, failure_spec
 

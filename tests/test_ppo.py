@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from jaxmec.agents.base import SEED_AXIS
-from jaxmec.agents.ppo import METRIC_NAMES, action_log_prob
+from jaxmec.agents.ppo import METRIC_NAMES
+from jaxmec.agents.ppo_loss import action_log_prob
 from jaxmec.env import EnvConfig, UAVMecEnv
 from jaxmec.errors import ConfigError
 from jaxmec.gat import ActorCritic, NetworkConfig

@@ -11,12 +11,13 @@ Truncation: the env auto-resets inside ``step``; on a truncated slot the value o
 *next* state is ``V(info["final_obs"])`` (the last observation of the finished episode),
 not 0 and not the value of the reset observation.
 
-Public API: `PPOConfig` (static, hashable hyper-parameters); `make_init`,
-`make_update_chunk` (``K`` updates per jitted call, what the experiment's training
-loop calls), `make_train` (``train(key, env_params)``: everything in one call,
-PureJaxRL style; ``jax.vmap`` it over seeds); `make_policy`; `build` (the
-``magcdrl`` / ``ac`` `Algorithm`). GAE is `jaxmec.agents.gae`. All
-functions here are written for *one* seed; the experiment vmaps them.
+Public API: `PPOConfig` (static, hashable hyper-parameters); the update's steps as functions
+(`collect_rollout`, `advantages_and_targets`, `run_epochs` on `jaxmec.agents.ppo_loss.ppo_loss`,
+`update_metrics`), composed by `make_update_step`; `make_init`, `make_update_chunk` (``K`` updates per
+jitted call, what the experiment's training loop calls), `make_train` (``train(key, env_params)``:
+everything in one call, PureJaxRL style; ``jax.vmap`` it over seeds); `make_policy`; `build` (the
+``magcdrl`` / ``ac`` `Algorithm`). GAE is `jaxmec.agents.gae`. All functions here are written for *one*
+seed; the experiment vmaps them.
 """
 
 from __future__ import annotations
@@ -32,11 +33,14 @@ from flax import struct
 
 from jaxmec.agents.base import SEED_AXIS, TRAINING_METRICS, Algorithm
 from jaxmec.agents.gae import bootstrap_values, compute_gae
-from jaxmec.agents.imitation import imitation_loss, imitation_weight_at, label_states, label_stride, make_expert
+from jaxmec.agents.imitation import imitation_weight_at, label_states, label_stride, make_expert
 from jaxmec.agents.network import ActorCritic, NetworkConfig, forward_flops_per_agent, init_params, param_count
+from jaxmec.agents.ppo_loss import Minibatch, action_log_prob, ppo_loss
 from jaxmec.errors import ConfigError
 from jaxmec.sim import rollout
-from jaxmec.sim.types import EPISODE_METRICS
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams
+from jaxmec.sim.types import EPISODE_METRICS, EnvState, Observation
 from jaxmec.validation import Validated, setting
 
 Array = jax.Array
@@ -119,9 +123,9 @@ class RunnerState:
     """The network parameters."""
     opt_state: Any
     """The optimiser's state (Adam moments, the schedule's step)."""
-    env_state: Any
+    env_state: EnvState
     """The envs' `EnvState`, leaves ``[B, ...]``."""
-    obs: Any
+    obs: Observation
     """The envs' current `Observation`, leaves ``[B, N, ...]``."""
     ep_return: Array
     """``[B]`` the return of each env's running episode so far."""
@@ -135,7 +139,7 @@ class RunnerState:
 class Transition:
     """One rollout slot for ``B`` envs and ``N`` agents."""
 
-    obs: Any
+    obs: Observation
     """The `Observation` the actions were picked from, leaves ``[B, N, ...]``."""
     action: Array
     """``[B, N]`` int32 actions."""
@@ -170,39 +174,13 @@ def make_optimizer(cfg: PPOConfig, num_updates: int) -> optax.GradientTransforma
     return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=1e-5))
 
 
-def action_log_prob(logp: Array, action: Array) -> Array:
-    """``logp[..., action]`` as a one-hot dot (no gather; ``logp [..., A]``, ``action [...]``)."""
-    return jnp.sum(jnp.where(jax.nn.one_hot(action, logp.shape[-1], dtype=bool), logp, 0.0), axis=-1)
-
-
-def entropy(logits: Array) -> Array:
-    """Entropy of the categorical distributions ``logits [..., A]``."""
-    logp = jax.nn.log_softmax(logits, axis=-1)
-    return -jnp.sum(jnp.exp(logp) * logp, axis=-1)
-
-
-def agent_mean_fn(present: Array) -> Callable[[Array], Array]:
-    """The mean over the present agents: ``x -> sum(x * w) / max(sum(w), 1)`` with ``w = present`` (a bool
-    array of ``x``'s shape), for losses over padded or failed agents (`EnvConfig.masks_agents`)."""
-    w = present.astype(jnp.float32)
-    total = jnp.maximum(jnp.sum(w), 1.0)
-    return lambda x: jnp.sum(x * w) / total
-
-
-def normalise_advantages(a: Array, mean: Callable[[Array], Array] = jnp.mean) -> Array:
-    """``(a - mu) / (sigma + 1e-8)`` with ``mu`` and ``sigma`` taken by ``mean`` (`jnp.mean`, the minibatch
-    statistics; or `agent_mean_fn`'s mean over the present agents)."""
-    if mean is jnp.mean:
-        return (a - a.mean()) / (a.std() + 1e-8)
-    mu = mean(a)
-    return (a - mu) / (jnp.sqrt(mean((a - mu) ** 2)) + 1e-8)
-
-
-def make_init(env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int) -> Callable[[Array, Any], RunnerState]:
+def make_init(
+    env: UAVMecEnv, net: ActorCritic, cfg: PPOConfig, num_updates: int
+) -> Callable[[Array, EnvParams], RunnerState]:
     """``init(key, env_params) -> RunnerState`` for one seed."""
     tx = make_optimizer(cfg, num_updates)
 
-    def init(key: Array, env_params: Any) -> RunnerState:
+    def init(key: Array, env_params: EnvParams) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
         obs, env_state = rollout.reset_batch(env, env_params, k_env, cfg.num_envs)
         params = init_params(net, k_net, obs)
@@ -229,14 +207,178 @@ def _rollout_keys(rng: Array, num_steps: int) -> tuple[Array, tuple[Array, Array
     return jax.lax.scan(gen, rng, None, length=num_steps)
 
 
+@struct.dataclass
+class Rollout:
+    """What :func:`collect_rollout` gathers in one update: the trajectory and where the envs stand after it."""
+
+    traj: Transition
+    """The slots, leaves ``[T, B, ...]``."""
+    episode_metrics: dict[str, Array]
+    """``[T]`` per slot, the env mean of each of `EPISODE_METRICS`."""
+    last_obs: Observation
+    """The envs' observation after the last slot."""
+    env_state: EnvState
+    """The envs' state after the last slot."""
+    ep_return: Array
+    """``[B]`` the return of each env's running episode so far."""
+    finished_return_sum: Array
+    """The summed return of the episodes that finished in the rollout."""
+    finished_count: Array
+    """How many episodes finished in the rollout."""
+    rng: Array
+    """The runner's key after the rollout's splits."""
+
+
+def _any_over_seeds(flag: Array, seed_axis: str | None) -> Array:
+    """``flag`` (a bool scalar) reduced with ``or`` over the seed vmap, so that a ``lax.cond`` on it stays a
+    real branch (the same predicate for every seed) instead of becoming a ``select``."""
+    if seed_axis is None:
+        return flag
+    return jax.lax.pmax(flag.astype(jnp.int32), seed_axis) > 0
+
+
+def collect_rollout(
+    env: UAVMecEnv,
+    net: ActorCritic,
+    cfg: PPOConfig,
+    state: RunnerState,
+    env_params: EnvParams,
+    expert: Any = None,
+    need_expert: Array | bool = False,
+    seed_axis: str | None = None,
+) -> Rollout:
+    """``cfg.num_steps`` slots of the ``B`` envs under the sampled policy (the one slot loop,
+    `jaxmec.sim.rollout.play`, with auto-reset).
+
+    On a truncated slot the next state's value is ``V(info["final_obs"])``, computed behind a real
+    ``lax.cond`` on the slots where any env (of any seed) was truncated. ``expert`` (imitation; None: off) labels
+    every ``label_stride``-th env while ``need_expert`` holds (DAgger: the states the learner visits; ``-1``:
+    unlabelled).
+    """
+    params = state.params
+    every = label_stride(cfg.imitation_label_every, env.num_agents)
+
+    def act(_: Any, obs: Observation, es: EnvState, k_act: Array) -> tuple[Array, tuple[Array, Array, Array | None]]:
+        logits, value, action = net.decode_obs(params, obs, k_act, deterministic=False)  # [B,N,A], [B,N], [B,N]
+        expert_action = None
+        if expert is not None:
+            expert_action = jax.lax.cond(
+                need_expert,
+                lambda: label_states(expert, obs, es, env_params, k_act, every, env.num_agents),
+                lambda: jnp.zeros_like(action),
+            )
+        return action, (action_log_prob(jax.nn.log_softmax(logits, axis=-1), action), value, expert_action)
+
+    def observe(carry: tuple, step: rollout.Step) -> tuple[tuple, tuple]:
+        ep_ret, fin_sum, fin_cnt = carry
+        log_prob, value, expert_action = step.aux
+        term, done = step.terminated, step.terminated | step.truncated
+        boot = step.truncated & ~term
+        next_final = jax.lax.cond(
+            _any_over_seeds(jnp.any(boot), seed_axis),
+            lambda: jnp.where(boot[:, None], net.apply_obs(params, step.info["final_obs"])[1], 0.0),
+            lambda: jnp.zeros_like(value),
+        )
+        ep_ret = ep_ret + step.info["team_reward"]
+        fin_sum = fin_sum + jnp.sum(jnp.where(done, ep_ret, 0.0))
+        fin_cnt = fin_cnt + jnp.sum(done.astype(jnp.float32))
+        ep_ret = jnp.where(done, 0.0, ep_ret)
+        tr = Transition(step.obs, step.actions, log_prob, value, step.reward, term, done, next_final, expert_action)
+        return (ep_ret, fin_sum, fin_cnt), (tr, {k: jnp.mean(step.info[k]) for k in EPISODE_METRICS})
+
+    rng, keys = _rollout_keys(state.rng, cfg.num_steps)
+    zero = jnp.zeros((), jnp.float32)
+    carry0 = (state.ep_return, zero, zero)
+    (ep_ret, fin_sum, fin_cnt), last_obs, env_state, (traj, infos) = rollout.play(
+        env, env_params, state.obs, state.env_state, keys, act, carry0, observe, autoreset=True, axis_name=seed_axis
+    )
+    return Rollout(traj, infos, last_obs, env_state, ep_ret, fin_sum, fin_cnt, rng)
+
+
+def advantages_and_targets(
+    net: ActorCritic, cfg: PPOConfig, params: Any, traj: Transition, last_obs: Observation
+) -> tuple[Array, Array]:
+    """GAE advantages and value targets ``[T, B, N]`` of a rollout (`jaxmec.agents.gae`), on rewards scaled by
+    ``cfg.reward_scale``; a team reward ``[T, B]`` broadcasts over the agents."""
+    _, last_val = net.apply_obs(params, last_obs)  # [B, N]
+    next_vals = bootstrap_values(traj.value, last_val, traj.next_value_final, traj.done & ~traj.terminated)
+    rewards = traj.reward if traj.reward.ndim == 3 else traj.reward[..., None]  # [T, B, N] or [T, B, 1]
+    return compute_gae(
+        rewards * cfg.reward_scale,
+        traj.value,
+        next_vals,
+        traj.terminated[..., None],
+        traj.done[..., None],
+        cfg.gamma,
+        cfg.gae_lambda,
+    )
+
+
+def run_epochs(
+    loss: Callable[[Any, Minibatch], tuple[Array, tuple]],
+    tx: optax.GradientTransformation,
+    cfg: PPOConfig,
+    params: Any,
+    opt_state: Any,
+    data: Minibatch,
+) -> tuple[Any, Any, tuple]:
+    """``cfg.update_epochs`` epochs of ``cfg.num_minibatches`` gradient steps on ``loss``: ``(params, opt_state,
+    loss terms [epochs, minibatches])``.
+
+    ``data`` has leaves ``[T, B, ...]``. A minibatch is a block of ``B / num_minibatches`` whole env
+    trajectories (envs are i.i.d., so contiguous blocks replace a full shuffle and avoid a gather of the whole
+    rollout). Epoch ``e`` visits the blocks in the order ``(e, e+1, ...) mod num_minibatches``: the same for
+    every seed, so under the seed vmap the slice stays a ``dynamic_slice`` (a per-seed random order made it a
+    gather copying every minibatch's observations).
+    """
+    mb_envs = cfg.num_envs // cfg.num_minibatches
+
+    def minibatch(c: tuple, idx: Array) -> tuple[tuple, tuple]:
+        p, o = c
+        mb = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, idx * mb_envs, mb_envs, axis=1), data)
+        (_, aux), grads = jax.value_and_grad(loss, has_aux=True)(p, mb)
+        updates, o = tx.update(grads, o, p)
+        return (optax.apply_updates(p, updates), o), aux
+
+    def epoch(carry: tuple, e: Array) -> tuple[tuple, tuple]:
+        order = (jnp.arange(cfg.num_minibatches) + e) % cfg.num_minibatches
+        return jax.lax.scan(minibatch, carry, order)
+
+    (params, opt_state), losses = jax.lax.scan(epoch, (params, opt_state), jnp.arange(cfg.update_epochs))
+    return params, opt_state, losses
+
+
+def update_metrics(ro: Rollout, losses: tuple, need_expert: Array | None, imitation_weight: Array) -> dict[str, Array]:
+    """An update's metrics (`METRIC_NAMES`, and `IMITATION_METRICS` when ``need_expert`` is not None): the mean
+    return of the episodes that finished (NaN if none), the slots' episode metrics and the loss terms, averaged
+    over epochs and minibatches."""
+    pg, vl, ent, kl = losses[:4]
+    cnt = ro.finished_count
+    metrics = {
+        "episode_return": jnp.where(cnt > 0, ro.finished_return_sum / jnp.maximum(cnt, 1.0), jnp.nan),
+        "episodes_finished": cnt,
+        **{k: jnp.mean(v) for k, v in ro.episode_metrics.items()},
+        "policy_loss": jnp.mean(pg),
+        "value_loss": jnp.mean(vl),
+        "entropy": jnp.mean(ent),
+        "approx_kl": jnp.mean(kl),
+    }
+    if need_expert is not None:
+        # NaN once the expert no longer runs (its labels are placeholders then).
+        metrics["imitation_loss"] = jnp.where(need_expert, jnp.mean(losses[4]), jnp.nan)
+        metrics["imitation_weight"] = imitation_weight
+    return metrics
+
+
 def make_update_step(
-    env: Any,
+    env: UAVMecEnv,
     net: ActorCritic,
     cfg: PPOConfig,
     num_updates: int,
     seed_axis: str | None = None,
-) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
-    """One PPO update ``(state, env_params) -> (state, metrics)`` (scalars), for one seed.
+) -> Callable[[RunnerState, EnvParams], tuple[RunnerState, dict[str, Array]]]:
+    """One PPO update ``(state, env_params) -> (state, metrics)`` (scalars), for one seed: :func:`collect_rollout`,
+    :func:`advantages_and_targets`, :func:`run_epochs` on `ppo_loss`, :func:`update_metrics`.
 
     ``seed_axis``: the ``axis_name`` of an enclosing ``jax.vmap`` over seeds, if any. It lets
     the "any env truncated?" test be reduced over seeds, so that ``V(final_obs)`` stays behind
@@ -244,155 +386,32 @@ def make_update_step(
     """
     cfg.check_minibatches()
     tx = make_optimizer(cfg, num_updates)
-    mb_envs = cfg.num_envs // cfg.num_minibatches
     imitate = cfg.imitation_coef > 0
-    every = label_stride(cfg.imitation_label_every, env.num_agents)
     expert = make_expert(env.config, cfg.expert) if imitate else None
-    masked = env.config.masks_agents
+    every = label_stride(cfg.imitation_label_every, env.num_agents)
 
-    def update(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
-        params = state.params
+    def update(state: RunnerState, env_params: EnvParams) -> tuple[RunnerState, dict[str, Array]]:
         imitation_weight = imitation_weight_at(cfg, state.update, num_updates)
-        # The expert runs only while its loss has weight, behind a real `lax.cond` (the same predicate for every
-        # seed, reduced over the seed vmap); afterwards its labels would be multiplied by 0.
-        need_expert = imitation_weight > 0.0
-        if seed_axis is not None:
-            need_expert = jax.lax.pmax(need_expert.astype(jnp.int32), seed_axis) > 0
+        # The expert runs only while its loss has weight, behind a real `lax.cond`; afterwards its labels
+        # would be multiplied by 0.
+        need_expert = _any_over_seeds(imitation_weight > 0.0, seed_axis)
+        ro = collect_rollout(env, net, cfg, state, env_params, expert, need_expert, seed_axis)
+        adv, targets = advantages_and_targets(net, cfg, state.params, ro.traj, ro.last_obs)
+        t = ro.traj
+        data = Minibatch(t.obs, t.action, t.log_prob, t.value, adv, targets, t.expert_action)
 
-        # ---------------- rollout ----------------
-        def act(_: Any, obs: Any, es: Any, k_act: Array) -> tuple[Array, tuple[Array, Array, Array | None]]:
-            logits, value, action = net.decode_obs(params, obs, k_act, deterministic=False)  # [B,N,A], [B,N], [B,N]
-            expert_action = None
-            if imitate:  # DAgger: the expert labels the states the learner visits (every k-th env; -1: unlabelled)
-                expert_action = jax.lax.cond(
-                    need_expert,
-                    lambda: label_states(expert, obs, es, env_params, k_act, every, env.num_agents),
-                    lambda: jnp.zeros_like(action),
-                )
-            return action, (action_log_prob(jax.nn.log_softmax(logits, axis=-1), action), value, expert_action)
+        def loss(p: Any, mb: Minibatch) -> tuple[Array, tuple]:
+            return ppo_loss(net, cfg, p, mb, imitation_weight, every, env.config.masks_agents)
 
-        def observe(carry: tuple, step: rollout.Step) -> tuple[tuple, tuple]:
-            ep_ret, fin_sum, fin_cnt = carry
-            log_prob, value, expert_action = step.aux
-            term, done = step.terminated, step.terminated | step.truncated
-            boot = step.truncated & ~term
-            # V(final_obs) only matters on truncated slots; skip the forward otherwise.
-            any_boot = jnp.any(boot)
-            if seed_axis is not None:
-                any_boot = jax.lax.pmax(any_boot.astype(jnp.int32), seed_axis) > 0
-            next_final = jax.lax.cond(
-                any_boot,
-                lambda: jnp.where(boot[:, None], net.apply_obs(params, step.info["final_obs"])[1], 0.0),
-                lambda: jnp.zeros_like(value),
-            )
-            ep_ret = ep_ret + step.info["team_reward"]
-            fin_sum = fin_sum + jnp.sum(jnp.where(done, ep_ret, 0.0))
-            fin_cnt = fin_cnt + jnp.sum(done.astype(jnp.float32))
-            ep_ret = jnp.where(done, 0.0, ep_ret)
-            tr = Transition(step.obs, step.actions, log_prob, value, step.reward, term, done, next_final, expert_action)
-            return (ep_ret, fin_sum, fin_cnt), (tr, {k: jnp.mean(step.info[k]) for k in EPISODE_METRICS})
-
-        rng, keys = _rollout_keys(state.rng, cfg.num_steps)
-        zero = jnp.zeros((), jnp.float32)
-        (ep_ret, fin_sum, fin_cnt), last_obs, env_state, (traj, infos) = rollout.play(
-            env,
-            env_params,
-            state.obs,
-            state.env_state,
-            keys,
-            act,
-            (state.ep_return, zero, zero),
-            observe,
-            autoreset=True,
-            axis_name=seed_axis,
-        )
-
-        # ---------------- GAE ----------------
-        _, last_val = net.apply_obs(params, last_obs)  # [B, N]
-        next_vals = bootstrap_values(traj.value, last_val, traj.next_value_final, traj.done & ~traj.terminated)
-        rewards = traj.reward if traj.reward.ndim == 3 else traj.reward[..., None]  # [T, B, N] or [T, B, 1]
-        adv, targets = compute_gae(
-            rewards * cfg.reward_scale,
-            traj.value,
-            next_vals,
-            traj.terminated[..., None],
-            traj.done[..., None],
-            cfg.gamma,
-            cfg.gae_lambda,
-        )
-
-        # ---------------- epochs x minibatches ----------------
-        def loss_fn(p: Any, mb: tuple) -> tuple[Array, tuple]:
-            obs, action, old_logp, old_v, a, tgt, expert_action = mb
-            logits, v = net.apply_obs(p, obs, action)  # sequential decoding: given the rollout's moves j < i
-            logp_all = jax.nn.log_softmax(logits, axis=-1)
-            logp = action_log_prob(logp_all, action)
-            mean, label_every = jnp.mean, every
-            if masked:  # absent UAVs (an all-False action-mask row) leave every term; they carry no label
-                mean = agent_mean_fn(jnp.broadcast_to(obs.action_mask.any(-1), logp.shape))
-                if imitate:
-                    expert_action, label_every = jnp.where(obs.action_mask.any(-1), expert_action, -1), 0
-            if cfg.norm_adv:
-                a = normalise_advantages(a, mean)
-            log_ratio = logp - old_logp
-            ratio = jnp.exp(log_ratio)
-            pg = -mean(jnp.minimum(ratio * a, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * a))
-            if cfg.clip_value:
-                v_clip = old_v + jnp.clip(v - old_v, -cfg.clip_eps, cfg.clip_eps)
-                vl = 0.5 * mean(jnp.maximum((v - tgt) ** 2, (v_clip - tgt) ** 2))
-            else:
-                vl = 0.5 * mean((v - tgt) ** 2)
-            ent = mean(entropy(logits))
-            kl = mean((ratio - 1.0) - log_ratio)
-            total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
-            if not imitate:
-                return total, (pg, vl, ent, kl)
-            # Unlabelled states (-1) match no action: their log-probability term is 0.
-            il = imitation_loss(action_log_prob(logp_all, expert_action), expert_action, label_every)
-            return total + imitation_weight * il, (pg, vl, ent, kl, il)
-
-        # Leaves [T, B, ...]. A minibatch is a block of mb_envs whole env trajectories (envs are
-        # i.i.d., so contiguous blocks replace a full shuffle and avoid a gather of the whole
-        # rollout). Epoch e visits the blocks in the order (e, e+1, ...) mod num_minibatches: the
-        # same for every seed, so under the seed vmap the slice stays a dynamic_slice (a per-seed
-        # random order made it a gather copying every minibatch's observations).
-        data = (traj.obs, traj.action, traj.log_prob, traj.value, adv, targets, traj.expert_action)
-
-        def epoch(carry: tuple, e: Array) -> tuple[tuple, tuple]:
-            order = (jnp.arange(cfg.num_minibatches) + e) % cfg.num_minibatches
-
-            def minibatch(c: tuple, idx: Array) -> tuple[tuple, tuple]:
-                p, o = c
-                mb = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, idx * mb_envs, mb_envs, axis=1), data)
-                (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, mb)
-                updates, o = tx.update(grads, o, p)
-                return (optax.apply_updates(p, updates), o), aux
-
-            return jax.lax.scan(minibatch, carry, order)
-
-        (params, opt_state), losses = jax.lax.scan(epoch, (params, state.opt_state), jnp.arange(cfg.update_epochs))
-        pg, vl, ent, kl = losses[:4]
-
-        metrics = {
-            "episode_return": jnp.where(fin_cnt > 0, fin_sum / jnp.maximum(fin_cnt, 1.0), jnp.nan),
-            "episodes_finished": fin_cnt,
-            **{k: jnp.mean(v) for k, v in infos.items()},
-            "policy_loss": jnp.mean(pg),
-            "value_loss": jnp.mean(vl),
-            "entropy": jnp.mean(ent),
-            "approx_kl": jnp.mean(kl),
-        }
-        if imitate:
-            # NaN once the expert no longer runs (its labels are placeholders then).
-            metrics["imitation_loss"] = jnp.where(need_expert, jnp.mean(losses[4]), jnp.nan)
-            metrics["imitation_weight"] = imitation_weight
+        params, opt_state, losses = run_epochs(loss, tx, cfg, state.params, state.opt_state, data)
+        metrics = update_metrics(ro, losses, need_expert if imitate else None, imitation_weight)
         new_state = RunnerState(
             params=params,
             opt_state=opt_state,
-            env_state=env_state,
-            obs=last_obs,
-            ep_return=ep_ret,
-            rng=rng,
+            env_state=ro.env_state,
+            obs=ro.last_obs,
+            ep_return=ro.ep_return,
+            rng=ro.rng,
             update=state.update + 1,
         )
         return new_state, metrics
@@ -401,13 +420,13 @@ def make_update_step(
 
 
 def make_update_chunk(
-    env: Any,
+    env: UAVMecEnv,
     net: ActorCritic,
     cfg: PPOConfig,
     num_updates: int,
     chunk: int,
     seed_axis: str | None = None,
-) -> Callable[[RunnerState, Any], tuple[RunnerState, dict[str, Array]]]:
+) -> Callable[[RunnerState, EnvParams], tuple[RunnerState, dict[str, Array]]]:
     """``chunk`` updates in one ``lax.scan``: ``(state, env_params) -> (state, metrics [chunk])``.
 
     Not jitted here: the experiment wraps it in
@@ -415,15 +434,15 @@ def make_update_chunk(
     """
     update = make_update_step(env, net, cfg, num_updates, seed_axis)
 
-    def run_chunk(state: RunnerState, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
+    def run_chunk(state: RunnerState, env_params: EnvParams) -> tuple[RunnerState, dict[str, Array]]:
         return jax.lax.scan(lambda s, _: update(s, env_params), state, None, length=chunk)
 
     return run_chunk
 
 
 def make_train(
-    env: Any, net: ActorCritic, cfg: PPOConfig, num_updates: int
-) -> Callable[[Array, Any], tuple[RunnerState, dict[str, Array]]]:
+    env: UAVMecEnv, net: ActorCritic, cfg: PPOConfig, num_updates: int
+) -> Callable[[Array, EnvParams], tuple[RunnerState, dict[str, Array]]]:
     """``train(key, env_params) -> (final_state, metrics [num_updates])``, one seed, one call.
 
     ``jax.jit(jax.vmap(train, in_axes=(0, None)))(keys, env_params)`` trains seeds in parallel.
@@ -431,7 +450,7 @@ def make_train(
     init = make_init(env, net, cfg, num_updates)
     run = make_update_chunk(env, net, cfg, num_updates, num_updates)
 
-    def train(key: Array, env_params: Any) -> tuple[RunnerState, dict[str, Array]]:
+    def train(key: Array, env_params: EnvParams) -> tuple[RunnerState, dict[str, Array]]:
         return run(init(key, env_params), env_params)
 
     return train
@@ -440,7 +459,7 @@ def make_train(
 def make_policy(net: ActorCritic, deterministic: bool = True) -> rollout.Policy:
     """The learned policy as a `Policy`: argmax (``deterministic``) or sampled."""
 
-    def policy(params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+    def policy(params: Any, obs: Observation, env_state: EnvState, env_params: EnvParams, key: Array) -> Array:
         return net.decode_obs(params, obs, key, deterministic)[2]
 
     return policy
@@ -458,7 +477,13 @@ def build_network(num_actions: int, net_cfg: NetworkConfig, use_gat: bool) -> Ac
 
 
 def build(
-    env: Any, env_params: Any, total_steps: int, ppo: PPOConfig, network: NetworkConfig, use_gat: bool, name: str
+    env: UAVMecEnv,
+    env_params: EnvParams,
+    total_steps: int,
+    ppo: PPOConfig,
+    network: NetworkConfig,
+    use_gat: bool,
+    name: str,
 ) -> Algorithm:
     """The PPO `Algorithm` (``magcdrl`` with the GAT, ``ac`` without)."""
     net = build_network(env.num_actions, network, use_gat)
