@@ -23,6 +23,10 @@ class SumoError(JaxmecError, RuntimeError):
     """A SUMO tool (netgenerate, netconvert, randomTrips, libsumo) failed."""
 
 
+class StorageError(JaxmecError, OSError):
+    """A write the storage refused (no space, a quota, a read-only or unwritable folder); names the path."""
+
+
 class TrainingError(JaxmecError, RuntimeError):
     """Training went wrong at run time (e.g. a non-finite loss); names the update."""
 

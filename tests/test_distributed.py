@@ -83,7 +83,6 @@ def _env(devices: int | None) -> dict[str, str]:
         "JAXMEC_COORDINATOR",
         "JAXMEC_NUM_PROCESSES",
         "JAXMEC_PROCESS_ID",
-        "JAXMEC_FAULT_NAN_AT_UPDATE",
         "JAXMEC_MEMORY_LIMIT",
     ):
         env.pop(k, None)

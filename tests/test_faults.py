@@ -9,6 +9,7 @@ describes what the user sees in each case.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import random
@@ -18,13 +19,17 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxmec.agents import registry
+from jaxmec.agents.base import Algorithm
 from jaxmec.agents.ppo import IMITATION_METRICS, METRIC_NAMES
 from jaxmec.commands import main
-from jaxmec.experiment.guards import FAULT_NAN_ENV
 from jaxmec.experiment.memory import MEMORY_LIMIT_ENV
 from jaxmec.experiment.rundir import checkpoint_steps, csv_columns
 
@@ -92,7 +97,6 @@ def xla_env() -> dict[str, str]:
         # Tiny programs: XLA's optimisation passes cost more than they save (~11 s less compile).
         XLA_FLAGS=_with_opt_level_0(os.environ.get("XLA_FLAGS", "")),
     )
-    env.pop(FAULT_NAN_ENV, None)
     env.pop(MEMORY_LIMIT_ENV, None)
     return env
 
@@ -288,20 +292,45 @@ def test_sigint_then_sigkills_resume_equals_uninterrupted(
 
 
 # ----------------------------------------------------------------------------- NaN
+def _poisoned(spec: registry.AlgorithmSpec, at: int) -> registry.AlgorithmSpec:
+    """``spec`` whose chunks set the policy parameters to NaN just before update ``at`` (1-based) runs."""
+
+    def build(*args: Any) -> Algorithm:
+        algo = spec.build(*args)
+
+        def make_chunk(k: int) -> Any:
+            inner = algo.make_chunk(k)
+
+            def chunk(state: Any, env_params: Any) -> Any:
+                hit = (state.update < at) & (at <= state.update + k)  # update `at` is in this chunk
+                nan = jax.tree.map(
+                    lambda x: jnp.where(hit, jnp.nan, x) if jnp.issubdtype(x.dtype, jnp.floating) else x, state.params
+                )
+                return inner(state.replace(params=nan), env_params)
+
+            return chunk
+
+        return dataclasses.replace(algo, make_chunk=make_chunk)
+
+    return dataclasses.replace(spec, build=build)
+
+
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(
-    reference: Path, xla_env: dict[str, str], tmp_path: Path
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     out = tmp_path / "nan"
-    res = _train(out, {**xla_env, FAULT_NAN_ENV: "5"})
-    assert res.returncode == 2
-    assert "Traceback" not in res.stderr
+    monkeypatch.setitem(registry.REGISTRY, "magcdrl", _poisoned(registry.REGISTRY["magcdrl"], 5))
+    assert main(["train", "--out", str(out), *FAULT, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
     msg = r"jaxmec: error: training diverged: non-finite .*policy_loss.* at update 5;"
-    assert re.search(msg, res.stderr), res.stderr
-    assert "checkpoints/4 (update 4), is kept" in res.stderr
+    assert re.search(msg, err), err
+    assert "checkpoints/4 (update 4), is kept" in err
     assert checkpoint_steps(out) == [4]
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "failed" and "update 5" in info["error"]
     assert [r["update"] for r in _rows(out)][-1] == 4  # the bad update's rows are not kept
+    monkeypatch.undo()
     params = _final_params(out)  # the last good checkpoint restores, with finite parameters
     assert params and all(np.isfinite(p).all() for p in params)
 

@@ -1,29 +1,20 @@
-"""Guards of the training loop: stop cleanly on SIGINT/SIGTERM, detect divergence, the test-only NaN fault.
+"""Guards of the training loop: stop cleanly on SIGINT/SIGTERM, detect divergence.
 
 * :class:`StopOnSignal`: the first SIGINT/SIGTERM asks the loop to stop after the current chunk
   (with a checkpoint); a second one aborts at once.
 * :func:`first_bad_update` / :func:`nonfinite`: a non-finite watched loss or parameter; the loop
   then records the failure and keeps the last good checkpoint.
-* :data:`FAULT_NAN_ENV`: tests set it to poison the parameters before a given update.
 """
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 import threading
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-
-from jaxmec.errors import JaxmecError
-
-#: Test-only fault injection: the policy parameters are set to NaN just before this
-#: update (1-based) runs, so the divergence guard must stop the run there.
-FAULT_NAN_ENV: str = "JAXMEC_FAULT_NAN_AT_UPDATE"
 
 
 class StopOnSignal:
@@ -90,19 +81,3 @@ def nonfinite(tree: Any) -> bool:
         if a.dtype.kind in "fc" and not np.isfinite(a).all():
             return True
     return False
-
-
-def fault_nan_update() -> int | None:
-    """The update (1-based) before which :data:`FAULT_NAN_ENV` asks to poison the parameters, if any."""
-    raw = os.environ.get(FAULT_NAN_ENV)
-    return int(raw) if raw and raw.strip().isdigit() else None
-
-
-def poison_params(state: Any) -> Any:
-    """Test hook (:data:`FAULT_NAN_ENV`): the state with NaN parameters."""
-    if not hasattr(state, "params") or not hasattr(state, "replace"):
-        raise JaxmecError(f"${FAULT_NAN_ENV}: this algorithm's state has no 'params'")
-    nan = jax.tree.map(
-        lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x, state.params
-    )
-    return state.replace(params=nan)

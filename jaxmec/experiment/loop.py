@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import math
 import signal
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,8 @@ import orbax.checkpoint as ocp
 from tqdm import tqdm
 
 from jaxmec.agents.base import SEED_AXIS, Algorithm
-from jaxmec.experiment import devices, guards, rundir, trackers
+from jaxmec.errors import StorageError
+from jaxmec.experiment import devices, guards, rundir, storage, trackers
 from jaxmec.experiment.rundir import csv_columns
 
 #: ``"<label>:k<chunk>" -> times that chunk function was traced`` in this process (a Python side
@@ -183,6 +185,174 @@ def _rows(
     return out
 
 
+class _Loop:
+    """The Python side of :func:`train_loop`: the runs' rows, checkpoints, divergence checks and progress bar."""
+
+    def __init__(
+        self,
+        algo: Algorithm,
+        runs: list[RunState],
+        state: Any,
+        schedule: Schedule,
+        num_seeds: int,
+        info: dict[str, Any],
+        layout: devices.Layout,
+        start_update: int,
+    ) -> None:
+        self.algo, self.runs, self.state, self.schedule = algo, runs, state, schedule
+        self.num_seeds, self.info, self.layout = num_seeds, info, layout
+        self.primary = devices.is_primary()
+        self.sharded = layout.mesh is not None
+        self.columns = csv_columns(algo.metric_names)
+        self.wall_offset = float(runs[0].rows[-1].get("wall_time_s") or 0.0) if runs[0].rows else 0.0
+        self.last_saved = start_update if start_update else -1
+        self.watched = [{k for k in algo.loss_names if any(row.get(k) is not None for row in r.rows)} for r in runs]
+        params = algo.policy_params(state)
+        self.check_params = params is not state and params is not None
+        self.mngrs = [rundir.checkpoint_manager(r.out_dir, schedule.keep_checkpoints) for r in runs]
+        self.checkpoint_bytes = storage.state_bytes(state) // len(runs)
+        for r in runs:
+            self.write_info(r)
+
+    def write_info(self, r: RunState, **extra: Any) -> None:
+        """Rewrite ``r``'s ``run.json``: the loop's facts, its status and error, and ``extra``."""
+        info_r = {**self.info, "status": r.status, **extra}
+        if r.error:
+            info_r["error"] = r.error
+        if self.primary:
+            rundir.write_run_info(r.out_dir, info_r)
+
+    def run_slice(self, i: int) -> Any:
+        """Run ``i``'s part of the stacked state."""
+        return self.state if len(self.runs) == 1 else replica_slice(self.state, i, self.num_seeds)
+
+    def flush(self, r: RunState) -> None:
+        """Rewrite ``r``'s metrics files."""
+        if self.primary:
+            self.guarded(r.out_dir / "metrics.jsonl", lambda: rundir.write_metrics(r.out_dir, r.rows, self.columns))
+
+    def flush_active(self) -> None:
+        """Rewrite the metrics files of every active run."""
+        for r in self.runs:
+            if r.active:
+                self.flush(r)
+
+    def _save(self, i: int, step: int, part: Any) -> None:
+        """Write checkpoint ``step`` of run ``i`` (its state slice ``part``)."""
+        self.mngrs[i].save(step, args=ocp.args.StandardSave(part))
+
+    def guarded(self, path: Path, write: Callable[[], None]) -> None:
+        """``write()``; a write the storage refuses (no space, a quota, an unwritable folder) becomes one
+        `StorageError` naming ``path``, after the unfinished checkpoints and temporary files are removed."""
+        try:
+            write()
+        except StorageError:
+            raise
+        except Exception as exc:
+            cause = storage.storage_cause(exc)
+            if cause is None:
+                raise
+            for r in self.runs:
+                storage.remove_unfinished_checkpoints(r.out_dir)
+                rundir.remove_stale_temps(r.out_dir)
+            raise storage.storage_error(path, cause, self.checkpoint_bytes, self.last_saved) from exc
+
+    def chunk(self, fn: Any, env_params: Any, u: int, k: int, t_start: float) -> float:
+        """Run the compiled chunk ``fn`` of updates ``u + 1 .. u + k`` and record its rows; its env-steps/s."""
+        t0 = time.perf_counter()
+        self.state, metrics = fn(self.state, env_params)
+        metrics = jax.device_get(metrics)
+        sps = k * self.algo.steps_per_update * len(self.runs) * self.num_seeds / (time.perf_counter() - t0)
+        self.record(metrics, u, k, sps, self.wall_offset + time.perf_counter() - t_start)
+        return sps
+
+    def save(self, step: int) -> None:
+        """Checkpoint every active run at ``step``, its metrics first (a checkpoint always has its rows)."""
+        for i, r in enumerate(self.runs):
+            if not r.active:
+                continue
+            self.flush(r)
+            if step not in self.mngrs[i].all_steps():
+                part = self.run_slice(i)
+                path = r.out_dir / "checkpoints" / str(step)
+                self.guarded(path, functools.partial(self._save, i, step, part))
+        for r, m in zip(self.runs, self.mngrs, strict=True):
+            self.guarded(r.out_dir / "checkpoints" / str(step), m.wait_until_finished)
+        self.last_saved = step
+
+    def diverged(self, i: int, u: int, k: int, bad: tuple[int, str]) -> None:
+        """Stop run ``i``: a non-finite ``bad`` in the chunk of updates ``u + 1 .. u + k``; its rows are kept."""
+        idx, what = bad
+        where = f"update {u + idx + 1}" if what != "parameters" else f"updates {u + 1}-{u + k}"
+        last = self.last_saved
+        ckpt = (
+            f"the last good checkpoint, checkpoints/{last} (update {last}), is kept"
+            if last > 0
+            else "no checkpoint had been written yet"
+        )
+        r = self.runs[i]
+        r.active, r.status = False, "failed"
+        r.error = (
+            f"training diverged: non-finite {what} at {where}; {ckpt}; nothing of that chunk was saved. "
+            f"Lower ppo.lr, ppo.reward_scale or ppo.max_grad_norm (a new run), or resume with --resume "
+            f"after fixing the cause"
+        )
+        self.flush(r)
+        self.write_info(r, updates_done=u)
+
+    def first_bad(self, i: int, m: dict[str, np.ndarray], k: int) -> tuple[int, str] | None:
+        """The first non-finite watched loss of run ``i``'s chunk metrics ``m``, or its non-finite parameters."""
+        bad = guards.first_bad_update(m, self.watched[i], self.algo.loss_names, k)
+        if bad is None and self.check_params:
+            pp = self.algo.policy_params(self.run_slice(i))
+            if (not devices.all_finite(pp, self.layout)) if self.sharded else guards.nonfinite(pp):
+                bad = (0, "parameters")
+        return bad
+
+    def record(self, metrics: dict[str, Any], u: int, k: int, sps: float, wall: float) -> None:
+        """Append each active run's rows of the chunk of updates ``u + 1 .. u + k`` (or stop a diverged run)."""
+        n_runs = len(self.runs)
+        for i, r in enumerate(self.runs):
+            if not r.active:
+                continue
+            m = {name: np.asarray(v).reshape(n_runs, self.num_seeds, k)[i] for name, v in metrics.items()}
+            bad = self.first_bad(i, m, k)
+            if bad is not None:
+                self.diverged(i, u, k, bad)
+                continue
+            new = _rows(m, self.algo.metric_names, u, k, self.algo.steps_per_update, sps, wall)
+            r.rows += new
+            r.tracker.log_rows(new)
+            self.watched[i] |= {n for n in self.algo.loss_names if np.isfinite(m[n]).any()}
+
+    def postfix(self, sps: float) -> dict[str, str]:
+        """The progress bar's figures: throughput, and the last rows' mean MOS and episode return."""
+        last = [row for r in self.runs if r.active for row in r.rows[-self.num_seeds :]]
+        rets = [row["episode_return"] for row in last if math.isfinite(row["episode_return"])]
+        mos = np.nanmean([row["mean_mos"] for row in last] or [np.nan])
+        return {"sps": f"{sps:,.0f}", "mos": f"{mos:.3f}", "ret": f"{np.mean(rets):.2f}" if rets else "-"}
+
+    def close(self) -> None:
+        """Close the checkpoint managers and the trackers (however the loop ended; a storage failure there is
+        the one already reported)."""
+        for m in self.mngrs:
+            try:
+                m.close()
+            except Exception as exc:
+                if storage.storage_cause(exc) is None:
+                    raise
+        for r in self.runs:
+            r.tracker.close()
+
+    def finish(self, u: int, signum: int | None) -> None:
+        """Each active run's final status in its ``run.json``."""
+        for r in self.runs:
+            if r.active:
+                total = self.schedule.num_updates
+                r.status = "finished" if u >= total else ("interrupted" if signum is not None else "stopped")
+                self.write_info(r, updates_done=u)
+
+
 def train_loop(
     algo: Algorithm,
     runs: list[RunState],
@@ -209,139 +379,51 @@ def train_loop(
     kept current). A diverged run gets ``status = "failed"`` and an ``error`` message; the caller
     decides whether that is an error (``jaxmec train``) or a cell's result (``jaxmec sweep``).
     """
-    primary = devices.is_primary()
-    multi = jax.process_count() > 1
-    sharded = layout.mesh is not None
-    n_runs = len(runs)
-    if n_runs > 1 and sharded:
+    if len(runs) > 1 and layout.mesh is not None:
         raise ValueError("train_loop: several runs in one program need the single-device layout")
-    columns = csv_columns(algo.metric_names)
-    total = schedule.num_updates
-    target = target_update(schedule, start_update)
-    wall_offset = float(runs[0].rows[-1].get("wall_time_s") or 0.0) if runs[0].rows else 0.0
-
-    def write_info(r: RunState, **extra: Any) -> None:
-        info_r = {**info, "status": r.status, **extra}
-        if r.error:
-            info_r["error"] = r.error
-        if primary:
-            rundir.write_run_info(r.out_dir, info_r)
-
-    for r in runs:
-        write_info(r)
-    mngrs = [rundir.checkpoint_manager(r.out_dir, schedule.keep_checkpoints) for r in runs]
+    lp = _Loop(algo, runs, state, schedule, num_seeds, info, layout, start_update)
     chunks: dict[int, Any] = dict(compiled or {})
-    last_saved = start_update if start_update else -1
-    watched = [{k for k in algo.loss_names if any(row.get(k) is not None for row in r.rows)} for r in runs]
-    check_params = algo.policy_params(state) is not state and algo.policy_params(state) is not None
-    fault_at = guards.fault_nan_update()
-
-    def save(step: int) -> None:
-        nonlocal last_saved
-        for i, r in enumerate(runs):
-            if not r.active:
-                continue
-            if primary:
-                rundir.write_metrics(r.out_dir, r.rows, columns)  # first: a checkpoint always has its rows
-            if step not in mngrs[i].all_steps():
-                part = state if n_runs == 1 else replica_slice(state, i, num_seeds)
-                mngrs[i].save(step, args=ocp.args.StandardSave(part))
-        for m in mngrs:
-            m.wait_until_finished()
-        last_saved = step
-
-    def diverged(i: int, u: int, k: int, bad: tuple[int, str]) -> None:
-        idx, what = bad
-        where = f"update {u + idx + 1}" if what != "parameters" else f"updates {u + 1}-{u + k}"
-        ckpt = (
-            f"the last good checkpoint, checkpoints/{last_saved} (update {last_saved}), is kept"
-            if last_saved > 0
-            else "no checkpoint had been written yet"
-        )
-        r = runs[i]
-        r.active, r.status = False, "failed"
-        r.error = (
-            f"training diverged: non-finite {what} at {where}; {ckpt}; nothing of that chunk was saved. "
-            f"Lower ppo.lr, ppo.reward_scale or ppo.max_grad_norm (a new run), or resume with --resume "
-            f"after fixing the cause"
-        )
-        if primary:
-            rundir.write_metrics(r.out_dir, r.rows, columns)
-        write_info(r, updates_done=u)
-
+    target = target_update(schedule, start_update)
     bar = tqdm(
-        total=total, initial=start_update, disable=not (progress and primary), unit="upd", dynamic_ncols=True, desc=desc
+        total=schedule.num_updates,
+        initial=start_update,
+        disable=not (progress and lp.primary),
+        unit="upd",
+        dynamic_ncols=True,
+        desc=desc,
     )
-    t_start = time.perf_counter()
-    last_flush = t_start
+    t_start = last_flush = time.perf_counter()
     u = start_update
     stopper = guards.StopOnSignal()
-    agreed: list[int | None] = [None]  # multi-host: the signal all processes agreed on after a chunk
+    multi = jax.process_count() > 1
+    agreed: int | None = None  # multi-host: the signal all processes agreed on after a chunk
 
     def stop_sig() -> int | None:
-        return agreed[0] if multi else stopper.signum
+        return agreed if multi else stopper.signum
 
     try:
         with stopper:
             while u < target and stop_sig() is None and any(r.active for r in runs):
                 k = chunk_size(schedule, u, target)
-                if fault_at is not None and u < fault_at <= u + k:
-                    state = guards.poison_params(state)
-                    if sharded:
-                        state = jax.device_put(state, shardings)
                 if k not in chunks:
                     chunks[k] = jit_chunk(algo, k, layout, shardings, params_axes, label)
-                t0 = time.perf_counter()
-                state, metrics = chunks[k](state, env_params)
-                metrics = jax.device_get(metrics)
-                sps = k * algo.steps_per_update * n_runs * num_seeds / (time.perf_counter() - t0)
-                wall = wall_offset + time.perf_counter() - t_start
-                for i, r in enumerate(runs):
-                    if not r.active:
-                        continue
-                    m = {name: np.asarray(v).reshape(n_runs, num_seeds, k)[i] for name, v in metrics.items()}
-                    bad = guards.first_bad_update(m, watched[i], algo.loss_names, k)
-                    if bad is None and check_params:
-                        pp = algo.policy_params(state if n_runs == 1 else replica_slice(state, i, num_seeds))
-                        if (not devices.all_finite(pp, layout)) if sharded else guards.nonfinite(pp):
-                            bad = (0, "parameters")
-                    if bad is not None:
-                        diverged(i, u, k, bad)
-                        continue
-                    new = _rows(m, algo.metric_names, u, k, algo.steps_per_update, sps, wall)
-                    r.rows += new
-                    r.tracker.log_rows(new)
-                    watched[i] |= {n for n in algo.loss_names if np.isfinite(m[n]).any()}
+                sps = lp.chunk(chunks[k], env_params, u, k, t_start)
                 u += k
-                last = [row for r in runs if r.active for row in r.rows[-num_seeds:]]
-                rets = [row["episode_return"] for row in last if math.isfinite(row["episode_return"])]
-                mos = np.nanmean([row["mean_mos"] for row in last] or [np.nan])
-                bar.set_postfix(
-                    sps=f"{sps:,.0f}", mos=f"{mos:.3f}", ret=f"{np.mean(rets):.2f}" if rets else "-", refresh=False
-                )
+                bar.set_postfix(**lp.postfix(sps), refresh=False)
                 bar.update(k)
                 if (schedule.checkpoint_every and u % schedule.checkpoint_every == 0) or u == target:
-                    save(u)
+                    lp.save(u)
                     last_flush = time.perf_counter()
                 elif time.perf_counter() - last_flush > METRICS_FLUSH_S:
-                    if primary:
-                        for r in runs:
-                            if r.active:
-                                rundir.write_metrics(r.out_dir, r.rows, columns)
+                    lp.flush_active()
                     last_flush = time.perf_counter()
                 if multi:  # a signal to any process stops all of them at the same update
-                    agreed[0] = devices.any_process(stopper.signum or 0) or None
-            if stop_sig() is not None and u != last_saved and any(r.active for r in runs):
-                save(u)
+                    agreed = devices.any_process(stopper.signum or 0) or None
+            if stop_sig() is not None and u != lp.last_saved and any(r.active for r in runs):
+                lp.save(u)
     finally:
         bar.close()
-        for m in mngrs:
-            m.close()
-        for r in runs:
-            r.tracker.close()
-    signum = stop_sig()
-    for r in runs:
-        if r.active:
-            r.status = "finished" if u >= total else ("interrupted" if signum is not None else "stopped")
-            write_info(r, updates_done=u)
-    return LoopResult(updates=u, wall_time_s=wall_offset + time.perf_counter() - t_start, signum=signum, runs=runs)
+        lp.close()
+    lp.finish(u, stop_sig())
+    wall = lp.wall_offset + time.perf_counter() - t_start
+    return LoopResult(updates=u, wall_time_s=wall, signum=stop_sig(), runs=runs)

@@ -255,7 +255,11 @@ def checkpoint_manager(out_dir: Path, keep: int = 1000, read_only: bool = False)
         absl.logging.set_verbosity(absl.logging.ERROR)
         opts = ocp.CheckpointManagerOptions(create=False)
     else:  # the training process (under run_lock) also removes unfinished saves
-        opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
+        # Synchronous saves: the loop waits for every save anyway, and a failed write (a full disk) then raises
+        # here, in the training thread, instead of in orbax's background writers.
+        opts = ocp.CheckpointManagerOptions(
+            max_to_keep=keep, create=True, cleanup_tmp_directories=True, enable_async_checkpointing=False
+        )
     return ocp.CheckpointManager((Path(out_dir) / "checkpoints").absolute(), options=opts)
 
 
@@ -358,15 +362,15 @@ def restore_latest_good(
         except JaxmecError as exc:
             errors.append((step, exc))
             continue
-        for bad, exc in errors:
+        for bad, err in errors:
             if move_corrupt:
                 aside = Path(out_dir) / "checkpoints.corrupt"
                 aside.mkdir(exist_ok=True)
                 dst = aside / f"{bad}-{int(time.time())}"
                 os.replace(Path(out_dir) / "checkpoints" / str(bad), dst)
-                print(f"jaxmec: warning: {exc}; moved it to {dst}, {verb} checkpoint {step}", file=sys.stderr)
+                print(f"jaxmec: warning: {err}; moved it to {dst}, {verb} checkpoint {step}", file=sys.stderr)
             else:
-                print(f"jaxmec: warning: {exc}; {verb} checkpoint {step}", file=sys.stderr)
+                print(f"jaxmec: warning: {err}; {verb} checkpoint {step}", file=sys.stderr)
         return state, step
     if errors:
         raise errors[0][1]

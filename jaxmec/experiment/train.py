@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from jaxmec.errors import ConfigError, TrainingError
-from jaxmec.experiment import devices, loop, machine, programs, rundir, trackers
+from jaxmec.experiment import devices, loop, machine, programs, rundir, storage, trackers
 from jaxmec.experiment.config import TrainConfig, config_dict, save_json
 from jaxmec.experiment.experiment import Experiment
 from jaxmec.experiment.memory import check_memory, estimate_memory
@@ -91,9 +91,11 @@ def train(
         cfg.num_seeds, cfg.ppo.num_envs, shard, num_devices, devices.env_shardable(exp.abstract_state)
     )
     primary = devices.is_primary()
+    if primary:
+        storage.warn_if_short(out_dir, estimate_run_bytes(exp))
     devices.barrier("jaxmec-run-dir-checked")  # every process checked before process 0 writes
     if not resume and primary:
-        rundir.create_run_dir(out_dir, exp.cfg, overwrite)
+        _create_run_dir(out_dir, exp, overwrite)
     devices.barrier("jaxmec-run-dir-created")
     with rundir.run_lock(out_dir) if primary else contextlib.nullcontext():
         return _train_locked(exp, out_dir, resume, progress, stop_after, layout, logger, extension)
@@ -119,6 +121,28 @@ def initial_state_and_first_chunk(
     return got["init"](*init_args), {k: got["chunk"]}
 
 
+def estimate_run_bytes(exp: Experiment) -> int:
+    """The run folder's size at its largest (:func:`jaxmec.experiment.storage.estimate_run_bytes`): the kept
+    checkpoints of the training state and one metrics row per update and seed."""
+    cfg, n_up = exp.cfg, exp.algo.num_updates
+    n_ckpt = n_up // cfg.checkpoint_every + 1 if cfg.checkpoint_every else 1
+    return storage.estimate_run_bytes(
+        storage.state_bytes(exp.abstract_state), cfg.keep_checkpoints, n_ckpt, n_up * cfg.num_seeds
+    )
+
+
+def _create_run_dir(out_dir: Path, exp: Experiment, overwrite: bool) -> None:
+    """:func:`jaxmec.experiment.rundir.create_run_dir`; a folder the storage refuses is a `StorageError`."""
+    try:
+        rundir.create_run_dir(out_dir, exp.cfg, overwrite)
+    except OSError as exc:
+        cause = storage.storage_cause(exc)
+        if cause is None:
+            raise
+        need = storage.state_bytes(exp.abstract_state)
+        raise storage.storage_error(out_dir, cause, need, 0, started=False) from exc
+
+
 def _train_locked(
     exp: Experiment,
     out_dir: Path,
@@ -142,37 +166,14 @@ def _train_locked(
         shardings = devices.state_shardings(abstract, layout)
         abstract = devices.with_shardings(abstract, shardings)
         env_params = devices.put_replicated(env_params, layout)
-    state, done, rows = None, 0, []
-    if resume:
-        if primary:
-            rundir.remove_stale_temps(out_dir)
-        restored = rundir.restore_latest_good(out_dir, abstract, move_corrupt=primary)
-        if restored is not None:
-            state, done = restored
-        # Rows after the restored checkpoint are recomputed: drop them, keep one row per (update, seed).
-        rows = rundir.rows_up_to(out_dir, done)
-        missing = done * cfg.num_seeds - len(rows)
-        if missing > 0:
-            print(
-                f"jaxmec: warning: {out_dir / 'metrics.jsonl'} lacks {missing} row(s) up to update "
-                f"{done}; they are not recomputed",
-                file=sys.stderr,
-            )
-        if primary:
-            rundir.write_metrics(out_dir, rows, rundir.csv_columns(algo.metric_names))
-        devices.barrier("jaxmec-resume-prepared")
+    state, done, rows = _resume_point(exp, out_dir, abstract) if resume else (None, 0, [])
     schedule = schedule_of(cfg, algo.num_updates, stop_after)
     compiled: dict[int, Any] = {}
     if state is None:  # new run, or crashed before the first checkpoint: start over
         state, compiled = initial_state_and_first_chunk(exp, schedule, layout, shardings, abstract, env_params)
-    info = run_info(exp)
     if extension is not None:
         extensions.append({**extension, "at_update": done})
-    if extensions:
-        info["extensions"] = extensions
-    if sharded:
-        info["layout"] = layout.describe()
-    info.update(trackers.run_info_entries(logger, trackers.recorded_loggers(out_dir) if resume else ()))
+    info = _loop_info(exp, out_dir, layout, logger, resume, extensions)
     tracker = trackers.open_tracker(
         logger if primary else "none",
         out_dir,
@@ -194,18 +195,63 @@ def _train_locked(
         progress=progress,
         compiled=compiled,
     )
+    return _summary(result, out_dir, algo.num_updates, cfg.num_seeds)
+
+
+def _resume_point(exp: Experiment, out_dir: Path, abstract: Any) -> tuple[Any, int, list[dict[str, Any]]]:
+    """``(state or None, updates done, metrics rows)`` to resume ``out_dir`` from: its newest checkpoint that
+    restores (stale temporaries removed, corrupt ones moved aside) and its rows up to it (the later ones are
+    recomputed; the metrics files are rewritten)."""
+    primary = devices.is_primary()
+    state, done = None, 0
+    if primary:
+        rundir.remove_stale_temps(out_dir)
+    restored = rundir.restore_latest_good(out_dir, abstract, move_corrupt=primary)
+    if restored is not None:
+        state, done = restored
+    # Rows after the restored checkpoint are recomputed: drop them, keep one row per (update, seed).
+    rows = rundir.rows_up_to(out_dir, done)
+    missing = done * exp.cfg.num_seeds - len(rows)
+    if missing > 0:
+        print(
+            f"jaxmec: warning: {out_dir / 'metrics.jsonl'} lacks {missing} row(s) up to update "
+            f"{done}; they are not recomputed",
+            file=sys.stderr,
+        )
+    if primary:
+        rundir.write_metrics(out_dir, rows, rundir.csv_columns(exp.algo.metric_names))
+    devices.barrier("jaxmec-resume-prepared")
+    return state, done, rows
+
+
+def _loop_info(
+    exp: Experiment, out_dir: Path, layout: devices.Layout, logger: str, resume: bool, extensions: list[Any]
+) -> dict[str, Any]:
+    """The facts the loop writes to ``run.json``: :func:`run_info`, the budget extensions, the device layout
+    and the experiment trackers."""
+    info = run_info(exp)
+    if extensions:
+        info["extensions"] = extensions
+    if layout.mesh is not None:
+        info["layout"] = layout.describe()
+    info.update(trackers.run_info_entries(logger, trackers.recorded_loggers(out_dir) if resume else ()))
+    return info
+
+
+def _summary(result: loop.LoopResult, out_dir: Path, num_updates: int, num_seeds: int) -> dict[str, Any]:
+    """What :func:`train` returns (TrainingError when the run diverged)."""
     run = result.runs[0]
     if run.status == "failed":
         raise TrainingError(run.error or "training diverged")
-    last = run.rows[-cfg.num_seeds :] if run.rows else []
+    last = run.rows[-num_seeds:] if run.rows else []
     summary: dict[str, Any] = {
         "out_dir": str(out_dir),
         "updates": result.updates,
-        "num_updates": algo.num_updates,
+        "num_updates": num_updates,
         "mean_mos": float(np.nanmean([r["mean_mos"] for r in last])) if last else float("nan"),
         "wall_time_s": run.rows[-1]["wall_time_s"] if run.rows else 0.0,
     }
-    if result.interrupted:
+    if result.interrupted and result.signum is not None:
         summary["interrupted"] = result.interrupted
         summary["signal"] = int(result.signum)
     return summary
