@@ -125,3 +125,39 @@ def test_slot_metrics_hand_made():
     for name in ("total_mos", "offloading_rate", "uavs_offloading", "outage_share"):
         assert float(getattr(empty, name)) == 0.0
         assert float(R.slot_metrics(mos, np.zeros(5, bool), assoc)[name]) == 0.0
+
+
+def _tied_table(seed: int, aps: int = 5, vehicles: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """An SNR table from few distinct values (exact ties in most columns), some links ineligible and some
+    below the threshold 1.0."""
+    rng = np.random.default_rng(seed)
+    snr = rng.choice([0.5, 1.0, 2.0, 4.0], (aps, vehicles)).astype(np.float32)
+    return snr, rng.random((aps, vehicles)) < 0.7
+
+
+@given(st.integers(0, 2**31 - 1))
+@HYP_SETTINGS
+def test_every_association_form_matches_the_definition(seed):
+    """The env's running pass, the top-2 pass and the one-row replacement give the one-hot definition's
+    association, ties to the lowest index included; the next-best AP is the association without the serving AP."""
+    snr, ok = _tied_table(seed)
+    want = np.asarray(C.associate_max_snr(snr, ok, 1.0))
+    idx, sel = C.max_snr_access(snr[0], snr[1:], ok[0], ok[1:], 1.0)
+    np.testing.assert_array_equal(np.asarray(C.access_one_hot(idx, snr.shape[0])), want)
+    np.testing.assert_array_equal(np.asarray(sel), np.where(want.any(0), (snr * want).sum(0), 0.0))
+    first, second = (np.asarray(x) for x in C.top2_access(snr, ok, 1.0))
+    np.testing.assert_array_equal(first, np.asarray(idx))
+    cols = np.arange(snr.shape[1])
+    without = ok.copy()
+    without[first[first >= 0], cols[first >= 0]] = False
+    want2 = np.asarray(C.associate_max_snr(snr, without, 1.0))
+    np.testing.assert_array_equal(second, np.where(want2.any(0), want2.argmax(0), -1))
+    # Row k replaced by its own values: the association is unchanged, for every k.
+    values = np.asarray(C.servable_snr(snr, ok, 1.0))
+    hi_best, hi_idx = C.later_best_access(values[1:], 1)
+    lo = (np.full(snr.shape[1], -1.0, np.float32), np.full(snr.shape[1], -1, np.int32))
+    lo = C.join_below(*lo, values[0], 0)
+    for k in range(snr.shape[0] - 1):
+        got, _ = C.associate_with_row(*lo, values[k + 1], k + 1, hi_best[k], hi_idx[k])
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(idx))
+        lo = C.join_below(*lo, values[k + 1], k + 1)

@@ -302,10 +302,6 @@ def test_grad_finite_at_edge_cases(case):
     assert all_finite(grads), grads
 
 
-@pytest.mark.xfail(
-    reason="channel.distance_3d has a NaN gradient at horizontal = height = 0 (sqrt at 0); "
-    "unreachable through horizontal_distance's smoothing; reported to the lead",
-)
 def test_grad_distance_3d_finite_at_zero_distance():
     grads = jax.grad(C.distance_3d, argnums=(0, 1))(jnp.float32(0.0), jnp.float32(0.0))
     assert all_finite(grads)

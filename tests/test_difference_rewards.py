@@ -2,8 +2,7 @@
 
 ``physics.total_mos_without_each_uav`` computes, for each UAV ``i``, the slot's total MOS with ``i`` removed from
 one running top-2 pass (each vehicle's serving and next-best access point). Its definition is ``N`` more max-SNR
-associations, each with UAV ``i``'s links made ineligible (``physics.total_mos_without_each_uav_by_reassociation``,
-the form the env used before).
+associations, each with UAV ``i``'s links made ineligible (:func:`by_definition`, here).
 They must agree bit for bit: on real slots, on slots with stacked UAVs (exact SNR ties), and on random SNR tables
 with forced ties, ineligible links, absent vehicles and SNRs below the threshold, for both BS models.
 """
@@ -18,7 +17,7 @@ import numpy as np
 import pytest
 from small_env import small_env, small_trace
 
-from jaxmec.sim import association, physics
+from jaxmec.sim import channel, physics
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +25,19 @@ def trace():
     return small_trace()
 
 
-#: The definition: the association re-run ``N`` times, UAV ``i``'s links ineligible.
-by_definition = physics.total_mos_without_each_uav_by_reassociation
+def by_definition(cfg, res, params):
+    """The definition: ``N`` more max-SNR associations (``physics.serve_rows``), each with UAV ``i``'s links made
+    ineligible; the total MOS of each."""
+    n = cfg.num_uavs
+    present_f = res.present.astype(jnp.float32)
+    totals = []
+    for i in range(n):
+        keep = jnp.arange(n)[:, None] != i
+        _, _, mos = physics.serve_rows(
+            cfg, res.snr[0], res.snr[1:], res.eligible[0], res.eligible[1:] & keep, res.bs_gain, params
+        )
+        totals.append((mos * present_f).sum())
+    return jnp.stack(totals)
 
 
 def fallback_by_sorting(snr: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,7 +131,7 @@ def test_closed_form_equals_the_definition_on_adversarial_snr_tables(trace, num_
 
 @pytest.mark.parametrize("num_uavs,bs_model", [(1, "psd"), (4, "psd"), (10, "psd"), (5, "paper")])
 def test_association_with_one_row_replaced_equals_the_running_pass(trace, num_uavs, bs_model):
-    """The lookahead planner's split (``association.later_best_access`` once, ``associate_with_row`` per candidate
+    """The lookahead planner's split (``channel.later_best_access`` once, ``associate_with_row`` per candidate
     row): for every UAV ``k`` and candidate rows drawn from the same 3 levels (exact ties with the APs below
     and above it, ineligible links, SNRs below the threshold), the serving AP and the MOS equal ``serve_rows``'
     running pass over all ``N + 1`` rows with row ``k`` replaced, bit for bit."""
@@ -134,13 +144,13 @@ def test_association_with_one_row_replaced_equals_the_running_pass(trace, num_ua
 
     @jax.jit
     def both(snr, ok, c_snr, c_ok):
-        values = association.servable_snr(snr, ok, params)
-        hi_best, hi_idx = association.later_best_access(values[1:], 1)
+        values = channel.servable_snr(snr, ok, params.snr_threshold)
+        hi_best, hi_idx = channel.later_best_access(values[1:], 1)
         lo_best, lo_idx = values[0], jnp.where(values[0] > -1.0, 0, -1)
         out = []
         for k in range(num_uavs):
-            c_val = association.servable_snr(c_snr[k], c_ok[k], params)
-            idx, sel = association.associate_with_row(lo_best, lo_idx, c_val, k + 1, hi_best[k], hi_idx[k])
+            c_val = channel.servable_snr(c_snr[k], c_ok[k], params.snr_threshold)
+            idx, sel = channel.associate_with_row(lo_best, lo_idx, c_val, k + 1, hi_best[k], hi_idx[k])
             mos = physics.serve_association(cfg, idx, jnp.log1p(sel), res.bs_gain, params)[1]
             assoc, _, ref_mos = physics.serve_rows(
                 cfg, snr[0], snr[1:].at[k].set(c_snr[k]), ok[0], ok[1:].at[k].set(c_ok[k]), res.bs_gain, params

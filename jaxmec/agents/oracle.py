@@ -38,10 +38,11 @@ import numpy as np
 
 from jaxmec.agents.reference import greedy_targets
 from jaxmec.errors import ConfigError
-from jaxmec.sim import association, lattice, physics
+from jaxmec.sim import channel, lattice, physics
 from jaxmec.sim.config import EnvConfig
-from jaxmec.sim.params import map_view
+from jaxmec.sim.params import EnvParams, map_view
 from jaxmec.sim.rollout import BatchPolicy, Policy
+from jaxmec.sim.types import EnvState, Observation
 
 Array = jax.Array
 
@@ -73,7 +74,7 @@ def oracle_cells(
     Cost: the ``P`` candidates' links to the ``M`` vehicles once (``P x M``), then ``N * P`` association, rate
     and MOS passes. Placing UAV ``k``, the not-yet-placed UAVs sit on the candidate and never win a vehicle
     (module docstring), so a candidate's association is its row against the running best of the BS and the
-    UAVs placed before it (:func:`~jaxmec.sim.association.associate_with_row`): the slot :func:`~jaxmec.sim.physics.
+    UAVs placed before it (:func:`~jaxmec.sim.channel.associate_with_row`): the slot :func:`~jaxmec.sim.physics.
     simulate_slot` would give, in ``O(M)`` per candidate (``tests/test_oracle_and_references.py`` checks the
     cells against a whole-slot simulation per candidate).
     """
@@ -92,14 +93,14 @@ def oracle_cells(
         res.present,
         view,
     )
-    c_val = association.servable_snr(c_snr, c_ok, view)  # [P, M], every UAV active
-    bs_val = association.servable_snr(res.snr[0], res.eligible[0], view)
+    c_val = channel.servable_snr(c_snr, c_ok, view.snr_threshold)  # [P, M], every UAV active
+    bs_val = channel.servable_snr(res.snr[0], res.eligible[0], view.snr_threshold)
     none_best, none_idx = jnp.full_like(bs_val, -1.0), jnp.full(bs_val.shape, -1, jnp.int32)
 
     def place(carry: tuple[Array, Array, Array], k: Array) -> tuple[tuple[Array, Array, Array], None]:
         cells, lo_best, lo_idx = carry
         val = jnp.where(res.active[k], c_val, -1.0)  # an inactive UAV k serves no one (activation="shortage")
-        idx, sel = association.associate_with_row(lo_best, lo_idx, val, k + 1, none_best, none_idx)  # [P, M]
+        idx, sel = channel.associate_with_row(lo_best, lo_idx, val, k + 1, none_best, none_idx)  # [P, M]
 
         def score(i: Array, s: Array) -> Array:
             mos = physics.serve_association(cfg, i, jnp.log1p(s), res.bs_gain, view)[1]
@@ -107,9 +108,9 @@ def oracle_cells(
 
         scores = jax.vmap(score)(idx, sel)  # [P]
         best = lattice.first_max_index(scores, jnp.ones(scores.shape, bool))
-        return (cells.at[k].set(cand[best]), *association.join_below(lo_best, lo_idx, val[best], k + 1)), None
+        return (cells.at[k].set(cand[best]), *channel.join_below(lo_best, lo_idx, val[best], k + 1)), None
 
-    lo0 = association.join_below(none_best, none_idx, bs_val, 0)  # the BS
+    lo0 = channel.join_below(none_best, none_idx, bs_val, 0)  # the BS
     (cells, _, _), _ = jax.lax.scan(place, (jnp.zeros((n, 3), jnp.int32), *lo0), jnp.arange(n))
     return cells
 
@@ -118,7 +119,7 @@ def oracle_placement(cfg: EnvConfig, params: Any, all_altitudes: bool | None = N
     """A placement batch policy (``place=True`` rollouts): each env's oracle cells for its next frame."""
     k_eval = jax.random.PRNGKey(0)
 
-    def act(_: Any, obs: Any, env_state: Any, key: Array) -> tuple[Array, None]:
+    def act(_: Any, obs: Observation, env_state: EnvState, key: Array) -> tuple[Array, None]:
         frame = env_state.start_frame + env_state.t + 1
         if cfg.masks_agents:
             cells = jax.vmap(lambda s, f, a: oracle_cells(cfg, k_eval, s, f, params, all_altitudes, a))(
@@ -156,8 +157,8 @@ def lookahead_actions(
     (:func:`~jaxmec.sim.physics.eligible_uav_snr`) and ``A`` rate / MOS passes over the ``M`` vehicles. The
     other access points enter a candidate's association only through the best of those below UAV ``k`` (the
     BS and the moves already chosen, kept as a running best) and of those above it (UAVs ``k+1..N-1`` where
-    they are, :func:`~jaxmec.sim.association.later_best_access` once per slot), so each candidate's association is
-    ``O(M)`` (:func:`~jaxmec.sim.association.associate_with_row`) rather than a pass over all ``N + 1`` rows.
+    they are, :func:`~jaxmec.sim.channel.later_best_access` once per slot), so each candidate's association is
+    ``O(M)`` (:func:`~jaxmec.sim.channel.associate_with_row`) rather than a pass over all ``N + 1`` rows.
     """
     params = map_view(params, seed)
     res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params, alive)
@@ -165,9 +166,9 @@ def lookahead_actions(
     legal = lattice.action_mask(cfg, uav_cell)  # [N, A]
     present_f = res.present.astype(jnp.float32)
     px, py = res.vehicle_xy[:, 0], res.vehicle_xy[:, 1]
-    values = association.servable_snr(res.snr, res.eligible, params)  # [N+1, M]; -1: cannot serve
-    hi_best, hi_idx = association.later_best_access(values[1:], 1)  # [N, M]: UAVs k+1..N-1 for UAV k
-    lo0 = association.join_below(
+    values = channel.servable_snr(res.snr, res.eligible, params.snr_threshold)  # [N+1, M]; -1: cannot serve
+    hi_best, hi_idx = channel.later_best_access(values[1:], 1)  # [N, M]: UAVs k+1..N-1 for UAV k
+    lo0 = channel.join_below(
         jnp.full_like(values[0], -1.0), jnp.full(values.shape[1:], -1, jnp.int32), values[0], 0
     )  # the BS
 
@@ -179,8 +180,8 @@ def lookahead_actions(
         c_snr, c_ok = physics.eligible_uav_snr(
             cfg, lattice.cell_positions_m(cfg, cand, params), active, px, py, res.present, params
         )  # [A, M]
-        c_val = association.servable_snr(c_snr, c_ok, params)
-        idx, sel = association.associate_with_row(lo_best, lo_idx, c_val, k + 1, hb, hi)  # [A, M]
+        c_val = channel.servable_snr(c_snr, c_ok, params.snr_threshold)
+        idx, sel = channel.associate_with_row(lo_best, lo_idx, c_val, k + 1, hb, hi)  # [A, M]
 
         def total_mos(i: Array, s: Array) -> Array:
             mos = physics.serve_association(cfg, i, jnp.log1p(s), res.bs_gain, params)[1]
@@ -190,7 +191,7 @@ def lookahead_actions(
         best = jnp.max(jnp.where(legal[k], scores, -jnp.inf))
         d2 = ((cand[:, :2] - tie_target[k][None, :]) ** 2).sum(-1).astype(jnp.float32)
         a = lattice.first_max_index(-d2, legal[k] & (scores == best))
-        return association.join_below(lo_best, lo_idx, c_val[a], k + 1), a  # UAV k's move joins the APs below
+        return channel.join_below(lo_best, lo_idx, c_val[a], k + 1), a  # UAV k's move joins the APs below
 
     _, actions = jax.lax.scan(pick, lo0, (jnp.arange(cfg.num_uavs), hi_best, hi_idx))
     return actions
@@ -210,7 +211,9 @@ def make_lookahead_policy(cfg: EnvConfig, reads_next_frame: bool = True) -> Poli
     k_eval = jax.random.PRNGKey(0)
     ahead = 1 if reads_next_frame else 0
 
-    def lookahead(policy_params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+    def lookahead(
+        policy_params: Any, obs: Observation, env_state: EnvState, env_params: EnvParams, key: Array
+    ) -> Array:
         if env_state is None or env_params is None:
             raise ConfigError("the lookahead planner reads the true vehicle positions: pass env_state and env_params")
         seed, frame = env_state.trace_seed, env_state.start_frame + env_state.t

@@ -19,6 +19,7 @@ AP axis); the distances are kept squared where only a power of them is needed
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -107,7 +108,9 @@ def bs_link(cfg: EnvConfig, key: Array, px: Array, py: Array, params: EnvParams)
     return gain, channel.snr_constant_psd(params.bs_power_w, gain, params.bs_bandwidth_hz, params.bs_noise_psd_w_hz)
 
 
-def uav_links(cfg: EnvConfig, uav: Array, px: Array, py: Array, ok: Array, params: EnvParams) -> tuple[Array, Array]:
+def uav_links(
+    cfg: EnvConfig, uav: Array, px: Array, py: Array, ok: Callable[[Array], Array], params: EnvParams
+) -> tuple[Array, Array]:
     """``(snr [N, M], squared horizontal distance [N, M])`` of the UAV links (AP axis first); ``snr`` is ``-1``
     where ``ok [N, M]`` (a callable of the squared distance) is False."""
     dx = px[None, :] - uav[:, None, 0]
@@ -275,24 +278,13 @@ def serve_rows(
 ) -> tuple[Array, Array, Array]:
     """:func:`serve` on the BS row ``[M]`` and the UAV rows ``[N, M]`` kept apart.
 
-    The association is ``channel.associate_max_snr`` (max-SNR among eligible links above the threshold,
-    ties to the lowest AP index) as one running pass over the ``N + 1`` rows: a strictly greater SNR
-    takes the vehicle, so the first AP attaining the maximum keeps it. Rates only for each vehicle's
-    serving link (one ``log`` per vehicle), by :func:`serve_association`.
+    The association is ``channel.max_snr_access`` (max-SNR among eligible links above the threshold, ties to
+    the lowest AP index, one running pass over the ``N + 1`` rows). Rates only for each vehicle's serving link
+    (one ``log`` per vehicle), by :func:`serve_association`.
     """
-    th = params.snr_threshold
     n = uav_snr.shape[0]
-    ok0 = bs_ok & (bs_snr >= th)
-    best = jnp.where(ok0, bs_snr, -1.0)
-    idx = jnp.where(ok0, 0, -1)
-    sel_snr = jnp.where(ok0, bs_snr, 0.0)
-    for i in range(n):
-        s_i = uav_snr[i]
-        take = uav_ok[i] & (s_i >= th) & (s_i > best)
-        best = jnp.where(take, s_i, best)
-        idx = jnp.where(take, i + 1, idx)
-        sel_snr = jnp.where(take, s_i, sel_snr)
-    assoc = (idx[..., None, :] == jnp.arange(n + 1)[:, None]).astype(jnp.float32)  # [N+1, M]
+    idx, sel_snr = channel.max_snr_access(bs_snr, uav_snr, bs_ok, uav_ok, params.snr_threshold)
+    assoc = channel.access_one_hot(idx, n + 1)  # [N+1, M]
     load, mos = serve_association(cfg, idx, jnp.log1p(sel_snr), bs_gain, params)
     return assoc, load, mos
 
@@ -337,38 +329,10 @@ def serve(cfg: EnvConfig, snr: Array, eligible: Array, bs_gain: Array, params: E
 
 
 def fallback_access(cfg: EnvConfig, res: SlotResult, params: EnvParams) -> tuple[Array, Array]:
-    """``(serving AP [M], next-best AP [M])`` (int32) of every vehicle slot.
-
-    The serving AP is :func:`serve`'s max-SNR association (eligible links at or above the threshold, ties to the
-    lowest AP index, ``-1``: none). The next-best AP is that association with the serving AP removed (the
-    lowest-index AP attaining the maximum among the others, ``-1``: none). So removing UAV ``i`` moves exactly
-    the vehicles that ``i`` serves to their next-best AP and leaves every other association as it is. One
-    running top-2 pass over the ``N + 1`` rows.
-
-    Performance (XLA:CPU): the pass is elementwise and cheap per op, so XLA would copy it into every consumer
-    fusion (each counterfactual's reductions and selects recomputing the ``N + 1``-row pass: the difference
-    rewards then cost ~2x the whole slot at N = 10). The pair is therefore read back through integer divisions,
-    expensive ops that XLA does not duplicate: the pass runs once per slot and its result is read from memory.
-    """
-    th = params.snr_threshold
-    n = cfg.num_uavs
-    ok = res.eligible & (res.snr >= th)  # [N+1, M]
-    best = jnp.where(ok[0], res.snr[0], -1.0)
-    idx = jnp.where(ok[0], 0, -1)
-    second = jnp.full_like(best, -1.0)
-    idx2 = jnp.full_like(idx, -1)
-    for a in range(1, n + 1):
-        s_a = res.snr[a]
-        take = ok[a] & (s_a > best)  # strictly greater: the first AP attaining the max keeps the vehicle
-        runner_up = ok[a] & ~take & (s_a > second)
-        second = jnp.where(take, best, jnp.where(runner_up, s_a, second))
-        idx2 = jnp.where(take, idx, jnp.where(runner_up, a, idx2))
-        best = jnp.where(take, s_a, best)
-        idx = jnp.where(take, a, idx)
-    bound = n + 2
-    code = (idx + 1) * bound + (idx2 + 1)  # in [0, bound^2)
-    code = jax.lax.div(code * 7 + 3, jnp.int32(7))  # = code: the fusion boundary (above)
-    return jax.lax.div(code, jnp.int32(bound)) - 1, jax.lax.rem(code, jnp.int32(bound)) - 1
+    """``(serving AP [M], next-best AP [M])`` (int32, ``-1``: none) of every vehicle slot of the slot ``res``:
+    ``channel.top2_access`` of its SNR table (:func:`serve`'s association and, without the serving AP, the
+    next best)."""
+    return channel.top2_access(res.snr, res.eligible, params.snr_threshold)
 
 
 def _row_value(rows: Array, idx: Array) -> Array:
@@ -397,21 +361,5 @@ def total_mos_without_each_uav(cfg: EnvConfig, res: SlotResult, params: EnvParam
     for i in range(1, n + 1):  # unrolled: elementwise passes over [M]
         moved = idx == i
         _, mos = serve_association(cfg, jnp.where(moved, idx2, idx), jnp.where(moved, eff2, eff1), res.bs_gain, params)
-        totals.append((mos * present_f).sum())
-    return jnp.stack(totals)
-
-
-def total_mos_without_each_uav_by_reassociation(cfg: EnvConfig, res: SlotResult, params: EnvParams) -> Array:
-    """:func:`total_mos_without_each_uav` by its definition: ``N`` more max-SNR associations (:func:`serve_rows`),
-    each with UAV ``i``'s links made ineligible. The slow form, kept as the reference the tests hold the closed form
-    to (bit for bit)."""
-    n = cfg.num_uavs
-    present_f = res.present.astype(jnp.float32)
-    totals = []
-    for i in range(n):
-        keep = jnp.arange(n)[:, None] != i
-        _, _, mos = serve_rows(
-            cfg, res.snr[0], res.snr[1:], res.eligible[0], res.eligible[1:] & keep, res.bs_gain, params
-        )
         totals.append((mos * present_f).sum())
     return jnp.stack(totals)
