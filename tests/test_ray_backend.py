@@ -357,7 +357,8 @@ def test_reproduce_on_ray_equals_local_and_resumes_from_checkpoints(
     local, on_ray = tmp_path / "local", tmp_path / "ray"
     assert main(["reproduce", "--profile", "quick", "--out", str(local), "--no-progress"]) == 0
     assert main(["reproduce", "--profile", "quick", "--out", str(on_ray), "--no-progress", "--backend", "ray"]) == 0
-    table = json.loads((on_ray / "jobs.json").read_text())["jobs"]
+    saved = json.loads((on_ray / "jobs.json").read_text())
+    table = saved["jobs"]
     assert {e["status"] for e in table.values()} == {"done"}
     for fields, name in ((EVAL_FIELDS, "eval.csv"), (CURVE_FIELDS, "curves.csv")):
         ra, rb = read_csv(local / name, fields), read_csv(on_ray / name, fields)
@@ -383,12 +384,16 @@ def test_reproduce_on_ray_equals_local_and_resumes_from_checkpoints(
     (victim / "run.json").write_text(json.dumps({**info, "status": "interrupted", "updates_done": 1}))
     rows_1 = [r for r in ref_rows if r["update"] <= 1]  # metrics.jsonl keeps the rows past it, as after a kill
     table[names[0]].update(status="pending", eval_s=None)
-    (on_ray / "jobs.json").write_text(json.dumps({"jobs": table}))
+    (on_ray / "jobs.json").write_text(json.dumps({**saved, "jobs": table}))
     untouched = _mtimes(done)
     capsys.readouterr()
     assert main(["reproduce", "--profile", "quick", "--out", str(on_ray), "--no-progress", "--backend", "ray"]) == 0
     err = capsys.readouterr().err
-    assert "1/1 grid10-qlearning-n1-mos-global: done" in err and "static" not in err.split("queued on Ray")[1], err
+    assert (
+        "grid10-qlearning-n1-mos-global: done" in err
+        and "1/1 of this call" in err
+        and "static" not in err.split("queued on Ray")[1]
+    ), err
     rows = _rows(victim)
     assert rows[: len(rows_1)] == rows_1  # kept, not recomputed (their sps and wall times too)
     _assert_same_rows(ref_rows, rows)

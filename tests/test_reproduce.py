@@ -375,23 +375,19 @@ def test_out_dir_is_never_clobbered(tmp_path):
     assert (tmp_path / "other" / "keep.txt").read_text() == "precious"
     prepare_out(tmp_path / "r", QUICK, overwrite=False)
     changed = dataclasses.replace(QUICK, num_seeds=3)
-    with pytest.raises(ConfigError, match="other settings.*num_seeds"):
+    with pytest.raises(ConfigError, match="another spec.*differs in num_seeds"):
         prepare_out(tmp_path / "r", changed, overwrite=False)
-    with pytest.raises(ConfigError, match="other settings.*differs in information"):  # another set of cases
+    with pytest.raises(ConfigError, match="another spec.*differs in information"):  # another set of cases
         prepare_out(tmp_path / "r", dataclasses.replace(QUICK, information=("global",)), overwrite=False)
-    table = prepare_out(tmp_path / "r", QUICK, overwrite=False)  # same profile: resumed
+    table = prepare_out(tmp_path / "r", QUICK, overwrite=False).data["jobs"]  # same profile: resumed
     assert {e["status"] for e in table.values()} == {"pending"}
     assert table["grid10-qlearning-n2-mos-shared"]["cases"] == ["global", "local"]
     assert table["grid10-ac-n1-mos-local"]["cases"] == ["local"] and table["grid10-magcdrl-n1-mos-global"]["references"]
 
 
 def test_workers_get_one_device_and_the_longest_jobs_first():
-    from jaxmec.experiment.reproduce.jobs import job_cost, one_device_flags
+    from jaxmec.experiment.reproduce.jobs import job_cost
 
-    assert one_device_flags("--a=1 --xla_force_host_platform_device_count=2 --b") == (
-        "--a=1 --b --xla_force_host_platform_device_count=1"
-    )
-    assert one_device_flags("") == "--xla_force_host_platform_device_count=1"
     jobs = {(j.algo, j.num_uavs): j for j in make_jobs(PAPER)}
     assert job_cost(jobs["magcdrl", 10]) > job_cost(jobs["magcdrl", 7]) > job_cost(jobs["magcdrl", 1])
     assert job_cost(jobs["magcdrl", 10]) > job_cost(jobs["qlearning", 10])  # 4x the slots at a fifth the cost

@@ -301,3 +301,22 @@ def test_shipped_examples_parse(path: Path) -> None:
     """Every example sweep file in examples/ is valid for this version of the config."""
     spec = sweep_spec.load_spec(path)
     assert spec.cells and spec.groups
+
+
+def test_groups_run_in_worker_processes(tmp_path: Path, capsys) -> None:
+    """``--workers 2``: the two groups (two algorithms) run at once in spawned workers, one CPU device each; the
+    driver records both in sweep.json and writes the tables."""
+    cfg = _write(tmp_path / "s.toml", BASE + '\n[grid]\nalgo = ["magcdrl", "ac"]\n\n[sweep]\neval_episodes = 2\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(cfg), "--out", str(out), "--no-progress", "--workers", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "2 group(s) queued on 2 workers" in err, err
+    jobs = _jobs(out)
+    assert [c["status"] for c in jobs["cells"]] == ["done", "done"]
+    assert [g["status"] for g in jobs["groups"]] == ["done", "done"]
+    for c in jobs["cells"]:
+        assert [r["update"] for r in _rows(out / c["dir"]) if r["seed"] == 0] == [1, 2, 3, 4]
+        assert np.isfinite(c["eval"]["mean_mos"]["mean"])
+    assert "| done |" in (out / "results.md").read_text()
+    assert main(["sweep", str(cfg), "--out", str(out), "--workers", "2", "--backend", "ray", "--resume"]) == 2
+    assert "--workers 2: with --backend ray" in capsys.readouterr().err

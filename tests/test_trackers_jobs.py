@@ -50,7 +50,7 @@ def test_sweep_logs_each_cell(tmp_path: Path) -> None:
 
 
 def test_reproduce_passes_the_logger_to_every_job(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The logger travels in the args tuple of ``run_job`` (what the pool and Ray get), not in profile.json."""
+    """The logger travels in the args tuple of ``run_job`` (what the pool and Ray get), not in the table's spec."""
     seen = []
 
     def fake_run_job(out: Path, job: Job, entry: dict, *args: Any) -> tuple[dict, bool]:
@@ -61,7 +61,7 @@ def test_reproduce_passes_the_logger_to_every_job(tmp_path: Path, monkeypatch: p
     out = tmp_path / "rep"
     reproduce_jobs.run_all(PROFILES["quick"], out, progress=False, logger="tensorboard")
     assert seen and all(a[-1] == "tensorboard" for a in seen)
-    assert "logger" not in json.dumps(json.loads((out / "profile.json").read_text()))
+    assert "logger" not in json.dumps(json.loads((out / "jobs.json").read_text())["spec"])
 
 
 def test_reproduce_job_logs_training_and_evaluation(tmp_path: Path) -> None:

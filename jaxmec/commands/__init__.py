@@ -55,8 +55,17 @@ BACKENDS: tuple[str, ...] = ("local", "ray")
 
 
 def add_backend_flags(p: argparse.ArgumentParser, unit: str) -> None:
-    """Add ``--backend`` and ``--ray-address`` (docs/scaling.md "Ray") to ``p``; ``unit``: what one task runs."""
-    g = p.add_argument_group("backend (docs/scaling.md, Ray)")
+    """Add ``--workers``, ``--backend`` and ``--ray-address`` (docs/scaling.md) to ``p``; ``unit``: what one task
+    runs."""
+    g = p.add_argument_group("executor (docs/scaling.md)")
+    g.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help=f"with --backend local: how many of the {unit}s run at once, in worker processes on one CPU device "
+        "each, longest first (one per core: 2 on a 2-core machine; 1 = in this process, with progress bars); "
+        "not with --backend ray",
+    )
     g.add_argument(
         "--backend",
         default="local",

@@ -47,13 +47,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="rebuild the CSVs, figures and report from the finished jobs, train nothing",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=1,
-        help="jobs run at once in worker processes, each on one CPU device, longest first "
-        "(one per core: 2 on a 2-core machine); not with --backend ray",
-    )
     add_logger_flag(p, "every job's training and evaluation (in OUT/runs/<job>/)")
     add_backend_flags(p, "job")
     p.set_defaults(func=_cmd_reproduce)

@@ -23,6 +23,7 @@ def _cmd(args: argparse.Namespace) -> int:
         evaluate=not args.no_eval,
         progress=not args.no_progress,
         memory_limit=args.memory_limit,
+        workers=args.workers,
         backend=args.backend,
         ray_address=args.ray_address,
         logger=args.logger,
@@ -33,6 +34,7 @@ def _cmd(args: argparse.Namespace) -> int:
         print(
             f"jaxmec: sweep interrupted by {summary['interrupted']}; checkpoints written; continue with: "
             f"jaxmec sweep {args.config} --out {args.out} --resume"
+            + (f" --workers {args.workers}" if args.workers != 1 else "")
             + (f" --backend {args.backend}" if args.backend != "local" else "")
             + (f" --logger {args.logger}" if args.logger != "none" else ""),
             file=sys.stderr,

@@ -9,8 +9,9 @@ docs/scaling.md ("Ray") is the user's side; the design:
   neither given starts a local instance with the machine's cores (and shuts it down afterwards);
   an already initialised Ray (a notebook, the tests) is reused as it is. A given address is first
   probed with a TCP connection (:func:`probe_address`: ``ray.init`` would retry an unreachable one
-  for minutes), before anything is written. Ray's own log lines are
-  kept to warnings; the tasks' stdout/stderr are forwarded to the driver, prefixed with their name.
+  for minutes), before anything is written. Ray's own log lines are kept to warnings, and the
+  workers' output stays in Ray's log files on their nodes (``log_to_driver=False``): the driver prints
+  one line per finished task, not the workers' logs or a lost raylet's.
 * **Tasks** (:class:`Task`): a module-level function of jaxmec and its arguments (pickled: a job or a
   group and the paths of the shared output folder). Each task asks Ray for ``num_cpus = devices``,
   the CPU host devices it trains on (1 for every reproduction job and every sweep group: the layout
@@ -32,10 +33,11 @@ docs/scaling.md ("Ray") is the user's side; the design:
   still starting) may miss both the cancellation and the signal and run to its end. So every task runs
   through :func:`run_unless_stopped`, which first asks a stop flag (a zero-CPU Ray actor,
   :class:`StopFlag`, set on Ctrl-C before the cancellations) and returns :class:`NotStarted` at once
-  when it is set.
-* **Retries.** A task whose worker process dies (node lost, out of memory) is retried
-  :data:`MAX_RETRIES` time(s): it continues from its checkpoints, as a rerun would; a task that
-  raises is not retried.
+  when it is set. The flag lives on the driver's node (a lost worker node cannot take it along); a task
+  that cannot reach it runs.
+* **Retries.** A task whose worker process or node dies (node lost, out of memory) is retried by Ray on
+  the nodes left, up to :data:`MAX_RETRIES` times: it continues from its run folders' checkpoints, as
+  a rerun would, so the command still finishes every job; a task that raises is not retried.
 """
 
 from __future__ import annotations
@@ -56,8 +58,8 @@ from jaxmec.errors import ConfigError, JaxmecError
 
 #: ``--backend`` choices (``local`` is the default).
 BACKENDS: tuple[str, ...] = ("local", "ray")
-#: Retries of a task whose worker died (a task that raises is never retried).
-MAX_RETRIES: int = 1
+#: Retries of a task whose worker or node died (a task that raises is never retried).
+MAX_RETRIES: int = 3
 #: The XLA flag that sets the CPU host-device count.
 DEVICE_FLAG: str = "--xla_force_host_platform_device_count"
 #: Seconds between checks for Ctrl-C while waiting for tasks.
@@ -91,6 +93,8 @@ class Task:
     fn: Callable[..., Any]
     args: tuple[Any, ...]
     devices: int = 1
+    kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Keyword arguments of ``fn`` (pickled like ``args``)."""
 
 
 @dataclasses.dataclass
@@ -174,7 +178,7 @@ def connect(ray_address: str | None = None) -> Iterator[Any]:
         yield ray
         return
     address = resolve_address(ray_address)
-    quiet = {"logging_level": logging.WARNING, "log_to_driver": True}
+    quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
     try:
         with warnings.catch_warnings():
             # Ray starts its processes with subprocess (fork + exec at once): JAX's fork warning does not apply.
@@ -232,12 +236,25 @@ class NotStarted:
     """What a task returns when the driver was interrupted before it started."""
 
 
-def run_unless_stopped(flag: Any, fn: Callable[..., Any], *args: Any) -> Any:
-    """``fn(*args)``, or :class:`NotStarted` if ``flag`` (a :class:`StopFlag` actor handle) is set (in a worker)."""
+def run_unless_stopped(flag: Any, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)``, or :class:`NotStarted` if ``flag`` (a :class:`StopFlag` actor handle) is set (in a
+    worker); a flag that cannot be read (its node is gone) counts as not set."""
     ray = extras.require("ray", "the Ray backend")
-    if ray.get(flag.is_set.remote()):
+    try:
+        stopped = ray.get(flag.is_set.remote())
+    except ray.exceptions.RayActorError:
+        stopped = False
+    if stopped:
         return NotStarted()
-    return fn(*args)
+    return fn(*args, **kwargs)
+
+
+def stop_flag(ray: Any) -> Any:
+    """A :class:`StopFlag` actor on this (the driver's) node."""
+    here = ray.util.scheduling_strategies.NodeAffinitySchedulingStrategy(
+        ray.get_runtime_context().get_node_id(), soft=False
+    )
+    return ray.remote(num_cpus=0, scheduling_strategy=here)(StopFlag).remote()
 
 
 def run_tasks(
@@ -257,11 +274,11 @@ def run_tasks(
     if not tasks:
         return outcome
     with connect(ray_address) as ray:
-        flag = ray.remote(num_cpus=0)(StopFlag).remote()
+        flag = stop_flag(ray)
         remote = ray.remote(run_unless_stopped)
         refs: dict[Any, Task] = {}
         for task in tasks:
-            refs[remote.options(**task_options(task)).remote(flag, task.fn, *task.args)] = task
+            refs[remote.options(**task_options(task)).remote(flag, task.fn, *task.args, **task.kwargs)] = task
         cpus = "/".join(str(n) for n in sorted({t.devices for t in tasks}))
         log(f"jaxmec: {len(tasks)} {what}(s) queued on Ray ({describe_cluster(ray)}), {cpus} CPU(s) each")
 

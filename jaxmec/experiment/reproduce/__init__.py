@@ -6,7 +6,8 @@ Pipeline (one module per step):
    a list of independent training jobs (method x map x N x reward mode x information case, ``global``
    or ``local``; the seeds of a job are vmapped inside it by the runner; a job whose numbers the case
    cannot change runs once for every case).
-2. :mod:`jaxmec.experiment.reproduce.jobs`: runs the job list with ``jaxmec.experiment.train.train`` and
+2. :mod:`jaxmec.experiment.reproduce.jobs`: runs the job list, through the job table and executors a sweep uses
+   too (:mod:`jaxmec.experiment.orchestration`), with ``jaxmec.experiment.train.train`` and
    ``jaxmec.experiment.evaluate.evaluate_run``; the list's state is in ``OUT/jobs.json`` (atomic
    writes), so an interrupted reproduction resumes: finished jobs are not recomputed and a
    job stopped mid-training continues from its last checkpoint.

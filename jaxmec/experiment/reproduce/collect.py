@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -37,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from jaxmec.errors import ConfigError
-from jaxmec.experiment.files import atomic_write_text
+from jaxmec.experiment.files import atomic_write_text, read_json
 from jaxmec.experiment.reproduce.jobs import run_dir
 from jaxmec.experiment.reproduce.profiles import Job, Profile
 from jaxmec.experiment.rundir import read_metrics
@@ -137,7 +136,7 @@ def collect(out: str | Path, profile: Profile, jobs: list[Job]) -> tuple[list[di
             continue
         if job.kind in ("curve", "reward") or job.num_uavs == profile.curve_uavs:
             curves += curve_rows(job, read_metrics(rdir), slots, profile.curve_bins)
-        evals += eval_rows(job, json.loads(ev.read_text()), tuple(profile.information))
+        evals += eval_rows(job, read_json(ev, "run directory"), tuple(profile.information))
     return curves, evals
 
 

@@ -1,9 +1,9 @@
-"""Run a reproduction's job list, resumably.
+"""Run a reproduction's job list, resumably, through the one orchestration (:mod:`jaxmec.experiment.orchestration`).
 
 Layout of ``OUT``::
 
-    OUT/profile.json          the profile (a resume must find the same one)
-    OUT/jobs.json             one entry per job: status (pending | trained | done), its cases, timings
+    OUT/jobs.json             the job table: the profile (``spec``; a resume must find the same one) and one
+                              entry per job: status (pending | trained | done), its cases, timings
     OUT/runs/<job>/           a normal jaxmec run folder (config.json, metrics, checkpoints, eval.json)
 
 A job is *done* once its ``eval.json`` is written; done jobs are never recomputed. A job
@@ -15,81 +15,69 @@ Every file here is written atomically.
 
 from __future__ import annotations
 
-import json
-import multiprocessing
-import os
-import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 from jaxmec.errors import ConfigError
-from jaxmec.experiment import ray_backend, rundir, trackers
+from jaxmec.experiment import orchestration, rundir, trackers
 from jaxmec.experiment.config import train_config
 from jaxmec.experiment.evaluate import evaluate_run
-from jaxmec.experiment.files import write_json
+from jaxmec.experiment.files import read_json, write_json
+from jaxmec.experiment.orchestration import JobTable
+from jaxmec.experiment.ray_backend import Task
 from jaxmec.experiment.reproduce.profiles import Job, Profile, make_jobs, map_tag
 from jaxmec.experiment.train import train
 
-STATUSES = ("pending", "trained", "done")
+#: The job table's file in ``OUT``.
+TABLE_FILE: str = "jobs.json"
+#: The statuses a reproduction job takes (of `jaxmec.experiment.orchestration.STATUSES`).
+STATUSES: tuple[str, ...] = ("pending", "trained", "done")
 
 
 def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: unreadable ({exc}); delete it or rerun with --overwrite") from exc
+    return read_json(path, "reproduction folder", fix="delete it or rerun with --overwrite")
 
 
-def prepare_out(out: Path, profile: Profile, overwrite: bool) -> dict[str, Any]:
-    """Check/create ``out`` and return the job table (``{name: entry}``); nothing is clobbered.
+def new_entry(job: Job) -> dict[str, Any]:
+    """A pending job's entry in the table."""
+    return {
+        "status": "pending",
+        "kind": job.kind,
+        "cases": list(job.cases),
+        "references": job.references,
+        "train_s": None,
+        "eval_s": None,
+    }
 
-    A directory that holds a reproduction of the same profile is resumed; one with another
-    profile, or any other non-empty directory, is refused unless ``overwrite``.
+
+def prepare_out(out: Path, profile: Profile, overwrite: bool) -> JobTable:
+    """Check/create ``out`` and return its job table (``table.data["jobs"]``: ``{name: entry}``); nothing is
+    clobbered: a folder that holds a reproduction of the same profile is resumed; one with another profile, or
+    any other non-empty folder, is refused unless ``overwrite`` (:func:`~jaxmec.experiment.orchestration.open_folder`).
     """
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a directory")
-    prof_file = out / "profile.json"
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        if not prof_file.exists():
-            raise ConfigError(
-                f"--out {out}: exists, is not empty and holds no reproduction (no profile.json); "
-                f"choose another directory or pass --overwrite"
-            )
-        saved = _read_json(prof_file)
-        if saved != profile.to_json():
-            diff = sorted(k for k in set(saved) | set(profile.to_json()) if saved.get(k) != profile.to_json().get(k))
-            raise ConfigError(
-                f"--out {out}: holds a reproduction with other settings (profile {saved.get('name')!r}; "
-                f"differs in {', '.join(diff)}); choose another directory or pass --overwrite"
-            )
-    elif out.is_dir() and overwrite:
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(prof_file, profile.to_json())
-    table_file = out / "jobs.json"
-    table = _read_json(table_file)["jobs"] if table_file.exists() else {}
+    spec = profile.to_json()
+    table = orchestration.open_folder(out, spec, TABLE_FILE, "reproduction", overwrite=overwrite, resume="auto")
+    if table is None:
+        orchestration.empty_folder(out)
+        table = JobTable.create(out / TABLE_FILE, spec, jobs={})
+    jobs = table.data["jobs"]
     for job in make_jobs(profile):
-        entry = table.get(job.name)
+        entry = jobs.get(job.name)
         if entry is None or entry.get("status") not in STATUSES:
-            table[job.name] = {
-                "status": "pending",
-                "kind": job.kind,
-                "cases": list(job.cases),
-                "references": job.references,
-                "train_s": None,
-                "eval_s": None,
-            }
-    save_table(out, table)
+            jobs[job.name] = new_entry(job)
+    table.save()
     return table
 
 
-def save_table(out: Path, table: dict[str, Any]) -> None:
-    """Write ``OUT/jobs.json`` atomically."""
-    write_json(Path(out) / "jobs.json", {"jobs": table})
+def read_table(out: Path) -> dict[str, Any]:
+    """The ``{name: entry}`` of a reproduction folder's job table."""
+    data = _read_json(Path(out) / TABLE_FILE)
+    if not isinstance(data, dict) or not isinstance(data.get("jobs"), dict):
+        raise ConfigError(f"{Path(out) / TABLE_FILE}: not a reproduction's job table (no jobs)")
+    return data["jobs"]
 
 
 def run_dir(out: Path, job: Job) -> Path:
@@ -99,11 +87,8 @@ def run_dir(out: Path, job: Job) -> Path:
 
 def _train(job: Job, rdir: Path, progress: bool, logger: str = "none") -> dict[str, Any]:
     cfg = train_config(job.config)
-    info = rdir / "run.json"
-    if info.exists():
-        status = _read_json(info).get("status")
-        if status == "finished":
-            return {"status": "finished"}
+    if rundir.read_run_info(rdir).get("status") == "finished":
+        return {"status": "finished"}
     resume = bool(rdir.is_dir() and rundir.checkpoint_steps(rdir))
     if resume:
         print(f"jaxmec reproduce: {job.name}: resuming from its last checkpoint", file=sys.stderr)
@@ -128,6 +113,7 @@ def run_job(
     logged to the trackers the run folder has logged to.
     """
     entry = dict(entry)
+    print(f"jaxmec reproduce: {job.name}: {entry['status']} -> done", file=sys.stderr)
     rdir = run_dir(out, job)
     rdir.parent.mkdir(parents=True, exist_ok=True)
     if entry["status"] == "pending":
@@ -207,12 +193,6 @@ def estimate_seconds(
     return {"job_s": total, "wall_s": total / workers, "missing": missing}
 
 
-def one_device_flags(flags: str) -> str:
-    """``XLA_FLAGS`` with the host-device count set to 1 (other flags kept)."""
-    kept = [f for f in flags.split() if not f.startswith("--xla_force_host_platform_device_count")]
-    return " ".join([*kept, "--xla_force_host_platform_device_count=1"])
-
-
 def run_all(
     profile: Profile,
     out: str | Path,
@@ -225,132 +205,59 @@ def run_all(
 ) -> dict[str, Any]:
     """Run every job of ``profile`` not yet done in ``out``; returns ``{"done", "total", "interrupted", "wall_s"}``.
 
-    ``workers > 1`` runs that many jobs at once in worker processes (``spawn``), longest jobs
-    first, each on one CPU device: one job's compile and evaluation (mostly one core) overlap
-    another's training, and two single-device jobs use 2 cores as well as one job sharded over
-    2 host devices does (docs/reproduce.md). ``backend="ray"`` runs each job as a Ray task instead
-    (the same :func:`run_job`, one CPU device and one Ray CPU each, longest first; on the cluster at
-    ``ray_address`` or ``$RAY_ADDRESS``, else a local instance): :mod:`jaxmec.experiment.ray_backend`.
-    ``logger``: each job's experiment tracker, in its run folder (not part of ``profile.json``).
+    The jobs go to the executor of ``workers`` / ``backend`` (:func:`~jaxmec.experiment.orchestration.make_executor`):
+    this process, ``workers > 1`` spawned worker processes each on one CPU device (one job's compile and
+    evaluation, mostly one core, overlap another's training: docs/reproduce.md), or Ray tasks (one CPU device and
+    one Ray CPU each, on the cluster at ``ray_address`` or ``$RAY_ADDRESS``, else a local instance); longest jobs
+    first unless inline. ``logger``: each job's experiment tracker, in its run folder (not part of the spec).
     """
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"--workers: expected a positive integer, got {workers!r}")
-    ray_backend.check_backend(backend, ray_address, workers)
+    executor = orchestration.make_executor(backend, ray_address=ray_address, workers=workers, what="job")
     trackers.check_logger(logger)
     out = Path(out)
     table = prepare_out(out, profile, overwrite)
     jobs = make_jobs(profile)
+    entries = table.data["jobs"]
     t_start = time.perf_counter()
-    todo = []
-    for i, job in enumerate(jobs, 1):
-        entry = table[job.name]
-        if entry["status"] == "done" and (run_dir(out, job) / "eval.json").exists():
-            continue
-        if entry["status"] == "done":  # eval.json lost: evaluate again
-            entry["status"] = "trained"
-        todo.append((i, job))
-    if workers > 1 or backend == "ray":
-        # Longest jobs first, so that no worker is left with one long job at the end.
+    todo = [(i, job) for i, job in enumerate(jobs, 1) if not _is_done(out, job, entries[job.name])]
+    inline = isinstance(executor, orchestration.InlineExecutor)
+    if not inline:  # longest jobs first, so that no worker is left with one long job at the end
         todo.sort(key=lambda ij: -job_cost(ij[1]))
+    args = (profile.eval_episodes, progress and inline, profile.eval_sampled, logger)
+    where = out.absolute()  # a worker's working directory may be another
+    index = {job.name: i for i, job in todo}
+    tasks = [Task(job.name, run_job, (where, job, entries[job.name], *args)) for _, job in todo]
+    recorded: list[str] = []
 
-    def announce(i: int, job: Job) -> None:
+    def record(task: Task, result: tuple[dict[str, Any], bool]) -> bool:
+        entries[task.name], finished = result
+        table.save()
+        recorded.append(task.name)
+        e = entries[task.name]
+        state = e["status"] if finished else "stopped (it continues from its checkpoint)"
         print(
-            f"jaxmec reproduce [{i}/{len(jobs)}] {job.name}: {table[job.name]['status']} -> done "
-            f"({profile.num_seeds} seeds, {profile.episodes_of(job.algo)} episodes each)",
+            f"jaxmec reproduce [{index[task.name]}/{len(jobs)}] {task.name}: {state} (training "
+            f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s; {len(recorded)}/{len(todo)} "
+            f"of this call)",
             file=sys.stderr,
         )
+        return finished
 
-    interrupted = False
-    args = (profile.eval_episodes, progress and workers == 1 and backend == "local", profile.eval_sampled, logger)
-    if backend == "ray":
-        interrupted = _run_ray(todo, out, table, args, ray_address)
-    elif workers == 1:
-        for i, job in todo:
-            announce(i, job)
-            table[job.name], finished = run_job(out, job, table[job.name], *args)
-            save_table(out, table)
-            if not finished:
-                interrupted = True
-                break
-    else:
-        saved_flags = os.environ.get("XLA_FLAGS")
-        # Each worker runs its job on one CPU device: W single-device jobs keep the cores as busy as
-        # one job sharded over W host devices, and one job's compile (one core) overlaps another's
-        # training (docs/reproduce.md). Workers are spawned on demand and inherit this environment,
-        # so it stays set while the pool lives (this process runs no XLA meanwhile).
-        os.environ["XLA_FLAGS"] = one_device_flags(saved_flags or "")
-        try:
-            interrupted = _run_pool(workers, todo, out, table, args)
-        finally:
-            if saved_flags is None:
-                os.environ.pop("XLA_FLAGS", None)
-            else:
-                os.environ["XLA_FLAGS"] = saved_flags
-    done = sum(1 for j in jobs if table[j.name]["status"] == "done")
+    try:
+        interrupted = executor.run(tasks, record)
+    finally:
+        table.save()  # an entry whose saving a Ctrl-C cut short
+    done = sum(1 for j in jobs if entries[j.name]["status"] == "done")
     return {"done": done, "total": len(jobs), "interrupted": interrupted, "wall_s": time.perf_counter() - t_start}
 
 
-def _run_pool(workers: int, todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple) -> bool:
-    """Run ``todo`` in ``workers`` spawned processes, recording each entry as it finishes; True if interrupted."""
-    interrupted = False
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {}
-        for _, job in todo:
-            futures[pool.submit(run_job, out, job, table[job.name], *args)] = job
-        print(f"jaxmec reproduce: {len(todo)} jobs queued on {workers} workers, longest first", file=sys.stderr)
-        try:
-            for k, fut in enumerate(as_completed(futures), 1):
-                job = futures[fut]
-                table[job.name], finished = fut.result()
-                save_table(out, table)
-                interrupted |= not finished
-                e = table[job.name]
-                print(
-                    f"jaxmec reproduce: {k}/{len(todo)} {job.name}: {e['status']} (training "
-                    f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)",
-                    file=sys.stderr,
-                )
-        except KeyboardInterrupt:  # the workers got the signal too: let them write their checkpoints
-            interrupted = True
-            for fut in futures:
-                fut.cancel()
-            for fut, job in futures.items():
-                if not fut.cancelled():
-                    try:
-                        table[job.name], _ = fut.result()
-                    except Exception:  # noqa: BLE001 - a job that failed while stopping stays pending
-                        pass
-            save_table(out, table)
-    return interrupted
-
-
-def _run_ray(
-    todo: list[tuple[int, Job]], out: Path, table: dict[str, Any], args: tuple, ray_address: str | None
-) -> bool:
-    """``--backend ray``: each job of ``todo`` is one Ray task running :func:`run_job` with ``args``, on one CPU
-    device; each entry is recorded in ``jobs.json`` as its task returns. True if interrupted (Ctrl-C, or a
-    job stopped by a signal: it continues from its checkpoint on the next call)."""
-    stopped: list[str] = []
-    recorded: list[str] = []
-    where = out.absolute()  # the workers' working directory may be another
-    tasks = [ray_backend.Task(job.name, run_job, (where, job, table[job.name], *args)) for _, job in todo]
-
-    def record(task: ray_backend.Task, result: tuple[dict[str, Any], bool]) -> None:
-        table[task.name], finished = result
-        save_table(out, table)
-        recorded.append(task.name)
-        if not finished:
-            stopped.append(task.name)
-        e = table[task.name]
-        state = e["status"] if finished else "stopped (it continues from its checkpoint)"
-        print(
-            f"jaxmec reproduce: {len(recorded)}/{len(todo)} {task.name}: {state} (training "
-            f"{e.get('train_s') or 0:.0f} s, evaluation {e.get('eval_s') or 0:.0f} s)",
-            file=sys.stderr,
-        )
-
-    try:
-        outcome = ray_backend.run_tasks(tasks, record, ray_address, what="job")
-    finally:
-        save_table(out, table)  # an entry whose saving a Ctrl-C cut short
-    return outcome.interrupted or bool(stopped)
+def _is_done(out: Path, job: Job, entry: dict[str, Any]) -> bool:
+    """Whether ``job`` is done; a done job whose ``eval.json`` was lost is set back to ``trained`` (it is
+    evaluated again)."""
+    if entry["status"] != "done":
+        return False
+    if (run_dir(out, job) / "eval.json").exists():
+        return True
+    entry["status"] = "trained"
+    return False

@@ -152,7 +152,7 @@ class Profile:
         return out
 
     def to_json(self) -> dict[str, Any]:
-        """JSON-ready dict (saved in ``OUT/profile.json``; a resume must find the same one)."""
+        """JSON-ready dict (the ``spec`` of ``OUT/jobs.json``; a resume must find the same one)."""
         d = dataclasses.asdict(self)
         d["overrides"] = [list(kv) for kv in self.overrides]
         for k in ("maps", "learners", "uav_counts", "reward_maps", "information"):

@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Any
 
 from jaxmec.errors import ConfigError
-from jaxmec.experiment.files import atomic_write_text
+from jaxmec.experiment.files import atomic_write_text, read_json
 from jaxmec.experiment.reproduce.collect import collect
-from jaxmec.experiment.reproduce.jobs import run_all
+from jaxmec.experiment.reproduce.jobs import TABLE_FILE, read_table, run_all
 from jaxmec.experiment.reproduce.profiles import PROFILES, Profile, make_jobs
 from jaxmec.experiment.reproduce.report import load_average, write_outputs
 
@@ -31,10 +31,7 @@ def read_calls(out: Path) -> list[dict[str, Any]]:
     path = Path(out) / CALLS_FILE
     if not path.exists():
         return []
-    try:
-        calls = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{path}: unreadable ({exc}); delete it (the report then omits earlier calls)") from exc
+    calls = read_json(path, "reproduction folder", fix="delete it (the report then omits earlier calls)")
     return calls if isinstance(calls, list) else []
 
 
@@ -60,6 +57,31 @@ def plan(profile_name: str, information: tuple[str, ...] | None = None) -> str:
         for j in make_jobs(profile)
     ]
     return "\n".join([*lines, f"{len(lines)} jobs"])
+
+
+def _command(
+    profile: Profile, out: Path, named_cases: bool, workers: int, backend: str, ray_address: str | None
+) -> str:
+    """The ``jaxmec reproduce`` command line that runs this reproduction (for the report)."""
+    command = f"jaxmec reproduce --profile {profile.name} --out {shlex.quote(str(out))}"
+    if named_cases:
+        command += f" --information {','.join(profile.information)}"
+    if workers > 1:
+        command += f" --workers {workers}"
+    if backend != "local":
+        command += f" --backend {backend}" + (f" --ray-address {shlex.quote(ray_address)}" if ray_address else "")
+    return command
+
+
+def _calls_line(calls: list[dict[str, Any]], this_call_s: float) -> str:
+    """The report's wall clock: every recorded call of ``jaxmec reproduce`` and their sum (or this call's)."""
+    if not calls:
+        return f"this call {_fmt_s(this_call_s)}"
+    total = sum(c["wall_s"] for c in calls)
+    return (
+        f"{len(calls)} call{'s' if len(calls) > 1 else ''} of `jaxmec reproduce` "
+        f"({', '.join(_fmt_s(c['wall_s']) for c in calls)}): **{_fmt_s(total)}** wall clock in all"
+    )
 
 
 def reproduce(
@@ -88,8 +110,8 @@ def reproduce(
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     t0 = time.perf_counter()
     if report_only:
-        if not (out / "jobs.json").exists():
-            raise ConfigError(f"--report-only: {out} holds no reproduction (no jobs.json)")
+        if not (out / TABLE_FILE).exists():
+            raise ConfigError(f"--report-only: {out} holds no reproduction (no {TABLE_FILE})")
         status: dict[str, Any] = {"interrupted": False}
     else:
         status = run_all(
@@ -102,17 +124,11 @@ def reproduce(
             ray_address=ray_address,
             logger=logger,
         )
-    table = json.loads((out / "jobs.json").read_text())["jobs"]
+    table = read_table(out)
     train_s = sum(e.get("train_s") or 0.0 for e in table.values())
     eval_s = sum(e.get("eval_s") or 0.0 for e in table.values())
     done = sum(1 for e in table.values() if e.get("status") == "done")
-    command = f"jaxmec reproduce --profile {profile.name} --out {shlex.quote(str(out))}"
-    if information is not None:
-        command += f" --information {','.join(profile.information)}"
-    if workers > 1:
-        command += f" --workers {workers}"
-    if backend != "local":
-        command += f" --backend {backend}" + (f" --ray-address {shlex.quote(ray_address)}" if ray_address else "")
+    command = _command(profile, out, information is not None, workers, backend, ray_address)
     if not report_only:
         calls = record_call(
             out,
@@ -129,16 +145,8 @@ def reproduce(
         calls = read_calls(out)
     wall = (
         f"{_fmt_s(train_s + eval_s)} of job time over {done} of {len(job_list)} jobs "
-        f"(training {_fmt_s(train_s)}, evaluation {_fmt_s(eval_s)})"
+        f"(training {_fmt_s(train_s)}, evaluation {_fmt_s(eval_s)}); {_calls_line(calls, time.perf_counter() - t0)}"
     )
-    if calls:
-        total = sum(c["wall_s"] for c in calls)
-        wall += (
-            f"; {len(calls)} call{'s' if len(calls) > 1 else ''} of `jaxmec reproduce` "
-            f"({', '.join(_fmt_s(c['wall_s']) for c in calls)}): **{_fmt_s(total)}** wall clock in all"
-        )
-    else:
-        wall += f"; this call {_fmt_s(time.perf_counter() - t0)}"
     curves, evals = collect(out, profile, job_list)
     meta = {
         "command": calls[0]["command"] if calls else command,

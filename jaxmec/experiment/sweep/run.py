@@ -6,79 +6,54 @@ import csv
 import io
 import json
 import math
-import shutil
 import signal
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from jaxmec.errors import ConfigError, JaxmecError
-from jaxmec.experiment import ray_backend, rundir, trackers
+from jaxmec.experiment import orchestration, rundir, trackers
 from jaxmec.experiment.files import atomic_write_text
-from jaxmec.experiment.sweep.evaluate import RESULT_METRICS, evaluate_group
-from jaxmec.experiment.sweep.remote import keep_status, run_group
+from jaxmec.experiment.orchestration import FINISHED, JobTable, keep_status
+from jaxmec.experiment.ray_backend import Task
+from jaxmec.experiment.sweep.evaluate import RESULT_METRICS
+from jaxmec.experiment.sweep.remote import run_group
 from jaxmec.experiment.sweep.spec import SweepSpec, format_plan, load_spec, warnings
-from jaxmec.experiment.sweep.train import train_group, validate
+from jaxmec.experiment.sweep.train import validate
 
 #: The job file: the spec, and the status of every group and cell.
 JOB_FILE: str = "sweep.json"
-#: Cell statuses: ``pending`` -> ``trained`` -> ``done`` (evaluated); or ``failed`` / ``interrupted``.
-FINISHED: tuple[str, ...] = ("trained", "done", "failed")
 
 
-def _clean(x: Any) -> Any:
-    """JSON-safe: non-finite floats -> None (recursively)."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    return x
-
-
-class JobFile:
-    """``OUT/sweep.json``, rewritten atomically after every change."""
-
-    def __init__(self, path: Path, data: dict[str, Any]) -> None:
-        self.path = path
-        self.data = data
+class JobFile(JobTable):
+    """``OUT/sweep.json``, the sweep's job table (`jaxmec.experiment.orchestration.JobTable`): the spec, the groups
+    and the cells, each cell with a status of `jaxmec.experiment.orchestration.STATUSES`."""
 
     @classmethod
     def new(cls, path: Path, spec: SweepSpec) -> JobFile:
-        data = {
-            "version": 1,
-            "config_file": str(spec.path),
-            "spec": spec.to_json(),
-            "groups": [
-                {"id": g.id, "cells": [c.id for c in g.cells], "status": "pending", "varied": g.varying()}
-                for g in spec.groups
-            ],
-            "cells": [
-                {"id": c.id, "dir": c.dirname, "group": g.id, "values": c.values, "status": "pending"}
-                for g in spec.groups
-                for c in g.cells
-            ],
-        }
-        data["cells"].sort(key=lambda c: c["id"])
-        return cls(path, data)
+        """A new job file for ``spec``, every group and cell pending (written at once)."""
+        groups = [
+            {"id": g.id, "cells": [c.id for c in g.cells], "status": "pending", "varied": g.varying()}
+            for g in spec.groups
+        ]
+        cells: list[dict[str, Any]] = [
+            {"id": c.id, "dir": c.dirname, "group": g.id, "values": c.values, "status": "pending"}
+            for g in spec.groups
+            for c in g.cells
+        ]
+        cells.sort(key=lambda c: c["id"])
+        table = cls(path, {"version": cls.VERSION, "config_file": str(spec.path), "spec": spec.to_json()})
+        table.data.update(groups=groups, cells=cells)
+        table.save()
+        return table
 
     @classmethod
-    def load(cls, path: Path) -> JobFile:
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError as exc:
-            raise ConfigError(f"--resume: {path} not found (is {path.parent} a jaxmec sweep folder?)") from exc
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise JaxmecError(f"{path}: invalid JSON: {exc}") from exc
-        if not isinstance(data, dict) or not {"spec", "groups", "cells"} <= set(data):
-            raise JaxmecError(f"{path}: not a jaxmec sweep job file")
-        return cls(path, data)
-
-    def save(self) -> None:
-        atomic_write_text(self.path, json.dumps(_clean(self.data), indent=2) + "\n")
+    def of(cls, table: JobTable) -> JobFile:
+        """``table`` as a sweep's job file; JaxmecError if it lacks the groups and cells."""
+        if not {"groups", "cells"} <= set(table.data):
+            raise JaxmecError(f"{table.path}: not a jaxmec sweep job file")
+        return cls(table.path, table.data)
 
     def cell(self, cell_id: str) -> dict[str, Any]:
         return next(c for c in self.data["cells"] if c["id"] == cell_id)
@@ -179,35 +154,6 @@ def write_results(out: Path, jobs: JobFile) -> tuple[Path, Path]:
 
 
 # ----------------------------------------------------------------------------- driver
-def _prepare_out(out: Path, spec: SweepSpec, overwrite: bool, resume: bool) -> JobFile | None:
-    """The existing job file (``--resume``), or None for a new sweep; refuses to clobber."""
-    if out.exists() and not out.is_dir():
-        raise JaxmecError(f"{out}: exists and is not a directory")
-    if resume:
-        if not out.is_dir():
-            raise ConfigError(f"--resume: {out} is not a sweep folder (it does not exist)")
-        jobs = JobFile.load(out / JOB_FILE)
-        saved, now = jobs.data["spec"], spec.to_json()
-        if saved != now:
-            diff = sorted(
-                f"{t}.{k}"
-                for t in ("base", "grid", "sweep")
-                for k in set(saved.get(t, {})) | set(now.get(t, {}))
-                if saved.get(t, {}).get(k) != now.get(t, {}).get(k)
-            )
-            raise ConfigError(
-                f"--resume: {spec.path} differs from the sweep saved in {out / JOB_FILE} in "
-                f"{', '.join(diff) or 'its layout'}; resume continues the saved sweep unchanged "
-                f"(use a new --out, or --overwrite to start over)"
-            )
-        return jobs
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise JaxmecError(
-            f"{out}: sweep folder exists and is not empty; pass --overwrite to replace it or --resume to continue it"
-        )
-    return None
-
-
 def run_sweep(
     config: str | Path,
     out: str | Path,
@@ -221,38 +167,36 @@ def run_sweep(
     backend: str = "local",
     ray_address: str | None = None,
     logger: str = "none",
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Run (or continue) a sweep; returns ``{"out", "cells", "trained", "skipped", "failed", ...}``.
 
     Everything is validated (every cell's config, env parameters, model and memory estimate)
     before anything is written or compiled. ``dry_run``: validate, print the plan, write nothing.
-    ``backend="ray"``: every group with work left is one Ray task (:func:`run_on_ray`).
-    ``logger``: every cell's experiment tracker, in its run folder (:mod:`jaxmec.experiment.trackers`).
+    Every group with work left is one task of the executor (:mod:`jaxmec.experiment.orchestration`): in this
+    process; with ``workers > 1`` in that many worker processes on one CPU device each, the groups with the most
+    env slots first; with ``backend="ray"`` one Ray task each (:func:`~jaxmec.experiment.sweep.remote.run_group`
+    every way). ``logger``: every cell's experiment tracker, in its run folder (:mod:`jaxmec.experiment.trackers`).
     """
     log = log or (lambda s: print(s, file=sys.stderr))
     out = Path(out)
     if overwrite and resume:
         raise ConfigError("--overwrite and --resume: give at most one of them")
-    ray_backend.check_backend(backend, ray_address)
+    if not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"--workers: expected a positive integer, got {workers!r}")
+    executor = orchestration.make_executor(backend, workers, ray_address, what="group", log=log)
     trackers.check_logger(logger)
     spec = load_spec(config)
     for w in warnings(spec):
         log(f"jaxmec sweep: warning: {w}")
-    jobs = None if dry_run else _prepare_out(out, spec, overwrite, resume)  # refuses to clobber; writes nothing
+    table = None
+    if not dry_run:  # refuses to clobber; writes nothing
+        table = orchestration.open_folder(out, spec.to_json(), JOB_FILE, "sweep folder", overwrite, resume)
     validate(spec, memory_limit)
     if dry_run:
         print(format_plan(spec))
         return {"out": str(out), "cells": len(spec.cells), "groups": len(spec.groups), "dry_run": True}
-    if jobs is None:
-        if out.exists() and any(out.iterdir()):
-            if (out / rundir.LOCK_NAME).exists():
-                with rundir.run_lock(out):  # refuses if a sweep is running there
-                    pass
-            shutil.rmtree(out)
-        out.mkdir(parents=True, exist_ok=True)
-        jobs = JobFile.new(out / JOB_FILE, spec)
-        jobs.save()
-        atomic_write_text(out / "sweep.toml", Path(config).read_text())
+    jobs = JobFile.of(table) if table is not None else _start_fresh(out, spec, Path(config))
     summary: dict[str, Any] = {
         "out": str(out),
         "cells": len(spec.cells),
@@ -262,82 +206,36 @@ def run_sweep(
         "evaluated": [],
         "failed": [],
     }
-    if backend == "ray":
-        with rundir.run_lock(out):
-            return run_on_ray(spec, out, jobs, summary, evaluate, ray_address, log, logger)
-    banks: dict[str, Any] = {}
+    live = {"progress": progress, "log": log, "banks": {}} if isinstance(executor, orchestration.InlineExecutor) else {}
     with rundir.run_lock(out):
-        for g in spec.groups:
-            gj = jobs.group(g.id)
-            if all(jobs.cell(c.id)["status"] in FINISHED for c in g.cells):
-                log(f"jaxmec sweep: group {g.id}: skipped (finished: {', '.join(c.id for c in g.cells)})")
-                summary["skipped"] += [c.id for c in g.cells]
-                continue
-            log(
-                f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program"
-                + (f" (varied: {', '.join(g.varying())})" if g.varying() else "")
-            )
-            gj["status"] = "running"
-            jobs.save()
-
-            def on_cell(cell: Any, info: dict[str, Any]) -> None:
-                cj = jobs.cell(cell.id)
-                if cj["status"] in FINISHED and info["status"] == "trained":
-                    return  # finished before (its checkpoint was final): keep its results
-                cj.update(info)
-                jobs.save()
-
-            res = train_group(spec, g, out, on_cell, banks, progress=progress, log=log, logger=logger)
-            gj.update(
-                status=res["status"], wall_time_s=res["wall_time_s"], updates=res["updates"], chunk_traces=res["traces"]
-            )
-            jobs.save()
-            if res["status"] == "interrupted":
-                for c in g.cells:
-                    if jobs.cell(c.id)["status"] not in FINISHED:
-                        jobs.cell(c.id)["status"] = "interrupted"
-                jobs.save()
-                write_results(out, jobs)
-                summary.update(interrupted=res["signal_name"], signal=res["signal"])
-                return summary
-            summary["trained"] += [c.id for c in g.cells]
-        if evaluate:
-            episodes, seed = spec.options["eval_episodes"], spec.options["eval_seed"]
-            for g in spec.groups:
-                todo = {c.id for c in g.cells if jobs.cell(c.id)["status"] == "trained"}
-                if not todo:
-                    continue
-                t0 = time.perf_counter()
-                sums = evaluate_group(spec, g, out, banks, episodes, seed, todo)
-                dt = time.perf_counter() - t0
-                for cid, ev in sums.items():
-                    jobs.cell(cid).update(eval=ev, eval_time_s=dt, status="done")
-                    summary["evaluated"].append(cid)
-                jobs.save()
-                log(
-                    f"jaxmec sweep: group {g.id}: evaluated {len(sums)} cell(s) in {dt:.1f} s: eval MOS "
-                    + ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(sums.items()))
-                )
-        summary["failed"] = [c["id"] for c in jobs.data["cells"] if c["status"] == "failed"]
-        csv_path, md_path = write_results(out, jobs)
-    log(f"jaxmec sweep: wrote {csv_path} and {md_path}")
-    return summary
+        return _run_groups(spec, out, jobs, summary, evaluate, executor, log, logger, live)
 
 
-def run_on_ray(
+def _start_fresh(out: Path, spec: SweepSpec, config: Path) -> JobFile:
+    """An empty sweep folder (a finished or stale one removed; refused while a sweep runs there) with a new
+    job file and a copy of the sweep spec."""
+    orchestration.empty_folder(out)
+    jobs = JobFile.new(out / JOB_FILE, spec)
+    atomic_write_text(out / "sweep.toml", config.read_text())
+    return jobs
+
+
+def _group_tasks(
     spec: SweepSpec,
     out: Path,
     jobs: JobFile,
     summary: dict[str, Any],
     evaluate: bool,
-    ray_address: str | None,
     log: Callable[[str], None],
-    logger: str = "none",
-) -> dict[str, Any]:
-    """``--backend ray``: each group with work left is one Ray task (:func:`~jaxmec.experiment.sweep.remote.run_group`:
-    ``train_group``, then ``evaluate_group`` unless ``--no-eval``), all queued at once; each task's cell updates,
-    group result and evaluations are applied to ``sweep.json`` as it returns, with the local driver's rules."""
-    tasks, groups, queued = [], {}, {}
+    logger: str,
+    live: dict[str, Any],
+) -> tuple[list[Task], dict[str, Any], dict[str, str]]:
+    """``(tasks, group by task name, previous status of each queued group)``: one task per group with work left
+    (training, or only the evaluation of trained cells); the queued groups are marked running. ``live``: the
+    inline executor's progress bar, log and trace-bank cache for `run_group` (empty for the other executors)."""
+    tasks: list[Task] = []
+    groups: dict[str, Any] = {}
+    queued: dict[str, str] = {}
     for g in spec.groups:
         statuses = {c.id: jobs.cell(c.id)["status"] for c in g.cells}
         if all(s in FINISHED for s in statuses.values()):
@@ -347,57 +245,96 @@ def run_on_ray(
                 continue
         else:
             log(
-                f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program, one Ray task"
+                f"jaxmec sweep: group {g.id}: training {len(g.cells)} cell(s) in one program"
                 + (f" (varied: {', '.join(g.varying())})" if g.varying() else "")
             )
             queued[g.id] = jobs.group(g.id)["status"]
             jobs.group(g.id)["status"] = "running"
         groups[f"group {g.id}"] = g
         args = (spec, g.id, out.absolute(), statuses, FINISHED, evaluate, {"logger": logger})  # absolute: for any cwd
-        tasks.append(ray_backend.Task(f"group {g.id}", run_group, args))
+        tasks.append(Task(f"group {g.id}", run_group, args, kwargs=live))
     jobs.save()
+    if not live:  # several at once: the groups with the most work first, so that none is left alone at the end
+        tasks.sort(key=lambda t: -group_cost(groups[t.name]))
+    return tasks, groups, queued
+
+
+def group_cost(g: Any) -> float:
+    """Relative training cost of group ``g`` (for scheduling only): its cells' seeds x env slots x (N + 2.5), the
+    per-slot cost of a PPO learner (the per-agent network plus the env; `jaxmec.experiment.reproduce.jobs.job_cost`)."""
+    return float(sum(c.cfg.num_seeds * c.cfg.total_steps * (c.cfg.num_uavs + 2.5) for c in g.cells))
+
+
+def _record_group(
+    jobs: JobFile, g: Any, res: dict[str, Any], summary: dict[str, Any], log: Callable[[str], None]
+) -> bool:
+    """Apply a group task's result to the job file (the cells' updates in order, the group's training result, its
+    evaluations) and save it; False when the group was interrupted."""
+    for line in res["log"]:
+        log(line)
+    for cid, info in res["cells"]:
+        if not keep_status(jobs.cell(cid)["status"], info["status"]):
+            jobs.cell(cid).update(info)
+    r = res["train"]
+    go_on = True
+    if r is not None:
+        jobs.group(g.id).update(
+            status=r["status"], wall_time_s=r["wall_time_s"], updates=r["updates"], chunk_traces=r["traces"]
+        )
+        if r["status"] == "interrupted":
+            go_on = False
+            for c in g.cells:
+                if jobs.cell(c.id)["status"] not in FINISHED:
+                    jobs.cell(c.id)["status"] = "interrupted"
+        else:
+            summary["trained"] += [c.id for c in g.cells]
+    for cid, ev in res["eval"].items():
+        jobs.cell(cid).update(eval=ev, eval_time_s=res["eval_time_s"], status="done")
+        summary["evaluated"].append(cid)
+    jobs.save()
+    if res["eval"]:
+        mos = ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(res["eval"].items()))
+        log(
+            f"jaxmec sweep: group {g.id}: evaluated {len(res['eval'])} cell(s) in {res['eval_time_s']:.1f} s: "
+            f"eval MOS {mos}"
+        )
+    return go_on
+
+
+def _run_groups(
+    spec: SweepSpec,
+    out: Path,
+    jobs: JobFile,
+    summary: dict[str, Any],
+    evaluate: bool,
+    executor: orchestration.Executor,
+    log: Callable[[str], None],
+    logger: str,
+    live: dict[str, Any],
+) -> dict[str, Any]:
+    """Every group with work left as one task of ``executor``; each result is applied to ``sweep.json`` as it
+    returns (`_record_group`), then the results tables are written."""
+    tasks, groups, queued = _group_tasks(spec, out, jobs, summary, evaluate, log, logger, live)
     stopped: list[dict[str, Any]] = []
 
-    def record(task: ray_backend.Task, res: dict[str, Any]) -> None:
+    def record(task: Task, res: dict[str, Any]) -> bool:
         g = groups[task.name]
-        for line in res["log"]:
-            log(line)
-        for cid, info in res["cells"]:  # the local on_cell, in the same order
-            if not keep_status(jobs.cell(cid)["status"], info, FINISHED):
-                jobs.cell(cid).update(info)
-        r = res["train"]
-        if r is not None:
+        if res["train"] is not None:
             queued.pop(g.id, None)
-            jobs.group(g.id).update(
-                status=r["status"], wall_time_s=r["wall_time_s"], updates=r["updates"], chunk_traces=r["traces"]
-            )
-            if r["status"] == "interrupted":
-                stopped.append(r)
-                for c in g.cells:
-                    if jobs.cell(c.id)["status"] not in FINISHED:
-                        jobs.cell(c.id)["status"] = "interrupted"
-            else:
-                summary["trained"] += [c.id for c in g.cells]
-        for cid, ev in res["eval"].items():
-            jobs.cell(cid).update(eval=ev, eval_time_s=res["eval_time_s"], status="done")
-            summary["evaluated"].append(cid)
-        jobs.save()
-        if res["eval"]:
-            mos = ", ".join(f"{cid} {ev['mean_mos']['mean']:.3f}" for cid, ev in sorted(res["eval"].items()))
-            log(
-                f"jaxmec sweep: group {g.id}: evaluated {len(res['eval'])} cell(s) in {res['eval_time_s']:.1f} s: "
-                f"eval MOS {mos}"
-            )
+        go_on = _record_group(jobs, g, res, summary, log)
+        if not go_on:
+            stopped.append(res["train"])
+        return go_on
 
     try:
-        outcome = ray_backend.run_tasks(tasks, record, ray_address, what="group", log=log)
+        interrupted = executor.run(tasks, record)
     finally:
         for gid, status in queued.items():  # never came back (Ctrl-C before it started, or it failed)
             jobs.group(gid)["status"] = status
         summary["failed"] = [c["id"] for c in jobs.data["cells"] if c["status"] == "failed"]
         jobs.save()
         csv_path, md_path = write_results(out, jobs)
-    if outcome.interrupted or stopped:
+    if interrupted:
         first = stopped[0] if stopped else {"signal_name": "SIGINT", "signal": int(signal.SIGINT)}
         summary.update(interrupted=first["signal_name"], signal=first["signal"])
         return summary

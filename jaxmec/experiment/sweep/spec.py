@@ -16,9 +16,7 @@ from typing import Any
 
 from jaxmec.errors import ConfigError
 from jaxmec.experiment.config import TrainConfig, config_dict, train_config
-from jaxmec.sim.config import EnvConfig
-from jaxmec.sim.params import PHYSICAL_NAMES
-from jaxmec.validation import field_names, load_toml, merge, nest_dotted
+from jaxmec.validation import load_toml, merge, nest_dotted
 
 #: Top-level tables of a sweep file.
 TABLES: tuple[str, ...] = ("base", "grid", "sweep")
@@ -34,16 +32,6 @@ OPTIONS: dict[str, tuple[int, int]] = {
 DYNAMIC_FIELDS: tuple[str, ...] = ("seed",)
 #: TrainConfig dict fields whose entries live in the ``EnvParams`` pytree (dynamic).
 DYNAMIC_TABLES: tuple[str, ...] = ("env_params",)
-
-
-def env_param_names() -> tuple[str, ...]:
-    """Keys accepted under ``env_params`` (:class:`jaxmec.sim.params.PhysicalParams` fields)."""
-    return PHYSICAL_NAMES
-
-
-def env_config_names() -> tuple[str, ...]:
-    """Keys accepted under ``env`` (:class:`jaxmec.sim.config.EnvConfig` fields)."""
-    return field_names(EnvConfig)
 
 
 def is_dynamic_key(key: str) -> bool:

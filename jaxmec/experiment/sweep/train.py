@@ -188,11 +188,25 @@ def train_group(
         label=group.id,
     )
     n_traces = sum(v for key, v in loop.TRACE_COUNTS.items() if key.startswith(prefix)) - traces_before
+    return _group_result(group, result, seeds, n_traces, on_cell, log)
+
+
+def _group_result(
+    group: Group,
+    result: loop.LoopResult,
+    seeds: int,
+    n_traces: int,
+    on_cell: Callable[[Any, dict[str, Any]], None],
+    log: Callable[[str], None],
+) -> dict[str, Any]:
+    """:func:`train_group`'s result; ``on_cell`` hears of each failed cell, and (unless interrupted) of each
+    trained one with its final training MOS."""
+    cells = group.cells
     for cell, run in zip(cells, result.runs, strict=True):
         if run.status == "failed":
             log(f"jaxmec sweep: cell {cell.id}: {run.error}; the other cells of group {group.id} continue")
             on_cell(cell, {"status": "failed", "error": run.error})
-    if result.interrupted:
+    if result.interrupted and result.signum is not None:
         return {
             "status": "interrupted",
             "signal": int(result.signum),
