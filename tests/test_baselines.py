@@ -25,6 +25,21 @@ from jaxmec.sim import lattice
 
 
 # ------------------------------------------------------------------------ helpers
+def deterministic_path(env, q, cell, steps):
+    """Cells ``[steps + 1, N, 3]`` visited by the deterministic policy of ``q`` (the argmax move, ties to ``stay``)
+    from ``cell [N, 3]``."""
+    ecfg = env.config
+    rows = jnp.arange(env.num_agents, dtype=jnp.int32)
+
+    def body(c, _):
+        a = lattice.first_max_index(q[rows, lattice.cell_to_state(c, ecfg.lattice)], lattice.action_mask(ecfg, c))
+        nxt = lattice.move(ecfg, c, a)
+        return nxt, nxt
+
+    _, path = jax.lax.scan(body, jnp.asarray(cell, jnp.int32), None, length=steps)
+    return jnp.concatenate([jnp.asarray(cell, jnp.int32)[None], path], axis=0)
+
+
 def test_state_index_roundtrip_and_decode(scene1):
     env, params = scene1
     lat = (5, 3, 4)
@@ -176,7 +191,7 @@ def test_qlearning_converges_to_brute_force_best(scene1, brute1):
     assert float(m["td_error"][-1]) < float(m["td_error"][0])
     assert float(m["mean_mos"][-1]) > float(m["mean_mos"][0])
     # From every start cell the deterministic policy walks to the best cell and stays there.
-    paths = jax.jit(jax.vmap(lambda c: ql.deterministic_path(env, state.q, c[None], 8)))(jnp.asarray(cand))
+    paths = jax.jit(jax.vmap(lambda c: deterministic_path(env, state.q, c[None], 8)))(jnp.asarray(cand))
     paths = np.asarray(paths)[:, :, 0]  # [starts, steps + 1, 3]
     for start, path in zip(cand, paths, strict=True):
         assert np.array_equal(path[-1], best) and np.array_equal(path[-2], best), (start, path)

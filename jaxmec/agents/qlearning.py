@@ -30,8 +30,10 @@ from jaxmec.agents import tabular
 from jaxmec.agents.base import MOVE_RATE, TRAINING_METRICS, Algorithm, chunk_of, synchronised_episode
 from jaxmec.errors import ConfigError
 from jaxmec.sim import lattice
-from jaxmec.sim.params import map_view
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams, map_view
 from jaxmec.sim.rollout import Policy, Step
+from jaxmec.sim.types import EnvState, Observation
 from jaxmec.validation import Validated, setting
 
 Array = jax.Array
@@ -110,12 +112,12 @@ def q_values(q: Array, rows: Array, s: Array) -> Array:
     return q[rows, s]
 
 
-def make_init(env: Any, cfg: QLearningConfig) -> Any:
+def make_init(env: UAVMecEnv, cfg: QLearningConfig) -> Any:
     """``init(key, env_params) -> QLearningState`` for one seed."""
     n_tables = 1 if cfg.shared_table else env.num_agents
     shape = (n_tables, lattice.num_states(env.config), env.num_actions)
 
-    def init(key: Array, env_params: Any) -> QLearningState:
+    def init(key: Array, env_params: EnvParams) -> QLearningState:
         return QLearningState(
             q=jnp.full(shape, cfg.q_init, jnp.float32),
             area=jnp.asarray(env_params.trace.area, jnp.float32),
@@ -127,7 +129,7 @@ def make_init(env: Any, cfg: QLearningConfig) -> Any:
     return init
 
 
-def make_iteration(env: Any, cfg: QLearningConfig) -> Any:
+def make_iteration(env: UAVMecEnv, cfg: QLearningConfig) -> Any:
     """One iteration ``(state, env_params) -> (state, metrics scalars)``: an episode in B envs, learning every slot."""
     ecfg = env.config
     lat = ecfg.lattice
@@ -136,11 +138,11 @@ def make_iteration(env: Any, cfg: QLearningConfig) -> Any:
     s_dim = lattice.num_states(ecfg)
     b = _num_envs(cfg)
 
-    def iteration(state: QLearningState, env_params: Any) -> tuple[QLearningState, dict[str, Array]]:
+    def iteration(state: QLearningState, env_params: EnvParams) -> tuple[QLearningState, dict[str, Array]]:
         rng, k_ep = jax.random.split(state.rng)
         eps = cfg.epsilon_at(state.update)
 
-        def act(q: Array, obs: Any, es: Any, key: Array) -> tuple[Array, None]:
+        def act(q: Array, obs: Observation, es: Any, key: Array) -> tuple[Array, None]:
             s = lattice.cell_to_state(es.uav_cell, lat)  # [B, N]
             return tabular.epsilon_greedy(key, q_values(q, rows, s), obs.action_mask, eps), None
 
@@ -158,12 +160,12 @@ def make_iteration(env: Any, cfg: QLearningConfig) -> Any:
 
         q, metrics = synchronised_episode(env, env_params, k_ep, b, state.q, act, learn)
         metrics["epsilon"] = eps
-        return state.replace(q=q, rng=rng, update=state.update + 1), metrics
+        return dataclasses.replace(state, q=q, rng=rng, update=state.update + 1), metrics
 
     return iteration
 
 
-def policy_area(state_area: Array, env_state: Any, env_params: Any) -> Array:
+def policy_area(state_area: Array, env_state: EnvState, env_params: EnvParams) -> Array:
     """``[2]`` area (m) that decodes the UAVs' cells from ``obs.uav_positions_m``: that of the env the
     policy plays in (``env_params``; several maps: ``env_state``'s trace seed's map), else ``state_area``
     (the training env's, stored at init), so a table trained on one map plays on another."""
@@ -176,7 +178,7 @@ def policy_area(state_area: Array, env_state: Any, env_params: Any) -> Array:
     return map_view(env_params, env_state.trace_seed).trace.area
 
 
-def make_policy(env: Any, cfg: QLearningConfig, deterministic: bool = True) -> Policy:
+def make_policy(env: UAVMecEnv, cfg: QLearningConfig, deterministic: bool = True) -> Policy:
     """The learned policy (a :data:`~jaxmec.sim.rollout.Policy`): deterministic, the argmax of the tables (ties
     to ``stay``), or epsilon-greedy exploration with ``cfg.epsilon`` (``deterministic=False``). Reads only the
     observation: the cell is decoded from ``obs.uav_positions_m`` (with the map's area, :func:`policy_area`), the
@@ -184,7 +186,9 @@ def make_policy(env: Any, cfg: QLearningConfig, deterministic: bool = True) -> P
     lat = env.config.lattice
     rows = _agent_rows(env.num_agents, cfg)
 
-    def policy(state: QLearningState, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+    def policy(
+        state: QLearningState, obs: Observation, env_state: EnvState, env_params: EnvParams, key: Array
+    ) -> Array:
         area = policy_area(state.area, env_state, env_params)
         cell = lattice.cells_from_positions(obs.uav_positions_m, area, state.altitudes, lat)
         s = lattice.cell_to_state(cell, lat)
@@ -193,7 +197,7 @@ def make_policy(env: Any, cfg: QLearningConfig, deterministic: bool = True) -> P
     return policy
 
 
-def build(env: Any, env_params: Any, total_steps: int, cfg: QLearningConfig) -> Algorithm:
+def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: QLearningConfig) -> Algorithm:
     """The ``qlearning`` :class:`~jaxmec.agents.base.Algorithm` for ``total_steps`` env slots per seed."""
     steps = _num_envs(cfg) * env.config.episode_slots
     it = make_iteration(env, cfg)
@@ -210,18 +214,3 @@ def build(env: Any, env_params: Any, total_steps: int, cfg: QLearningConfig) -> 
         loss_names=("td_error",),
         describe={"config": dataclasses.asdict(cfg)},
     )
-
-
-def deterministic_path(env: Any, q: Array, cell: Array, steps: int, shared_table: bool = False) -> Array:
-    """Cells ``[steps + 1, N, 3]`` visited by the deterministic policy of ``q`` (the argmax move, ties to
-    ``stay``) from ``cell [N, 3]`` (no env needed)."""
-    ecfg = env.config
-    rows = jnp.zeros((env.num_agents,), jnp.int32) if shared_table else jnp.arange(env.num_agents, dtype=jnp.int32)
-
-    def body(c: Array, _: None) -> tuple[Array, Array]:
-        a = lattice.first_max_index(q[rows, lattice.cell_to_state(c, ecfg.lattice)], lattice.action_mask(ecfg, c))
-        nxt = lattice.move(ecfg, c, a)
-        return nxt, nxt
-
-    _, path = jax.lax.scan(body, jnp.asarray(cell, jnp.int32), None, length=steps)
-    return jnp.concatenate([jnp.asarray(cell, jnp.int32)[None], path], axis=0)

@@ -12,6 +12,6 @@ imports the agents and the simulator, never the command line.
   :mod:`~jaxmec.experiment.memory`, :mod:`~jaxmec.experiment.devices` (sharding, multi-host),
   :mod:`~jaxmec.experiment.machine` (the host's CPU kind, recorded in ``run.json`` and the reports);
 * :mod:`~jaxmec.experiment.evaluate` (through the one rollout), :mod:`~jaxmec.experiment.stats`,
-  :mod:`~jaxmec.experiment.render`, :mod:`~jaxmec.experiment.compare`, and the paper's
+  :mod:`~jaxmec.experiment.render`, and the paper's
   reproduction, :mod:`~jaxmec.experiment.reproduce`.
 """

@@ -40,14 +40,16 @@ def write_json(path: Path, data: Any) -> None:
     atomic_write_text(Path(path), json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-def read_json(path: Path, what: str = "file") -> Any:
-    """JSON of ``path``; ConfigError naming the file (``what`` says what it should be) if unreadable."""
+def read_json(path: Path, what: str = "file", fix: str | None = None) -> Any:
+    """JSON of ``path``; ConfigError naming the file (``what`` says what it should be) if unreadable, ending in
+    ``fix`` (what to do about a damaged file) when given."""
     p = Path(path)
+    tail = f"; {fix}" if fix else ""
     try:
         return json.loads(p.read_text())
     except FileNotFoundError as exc:
         raise ConfigError(f"{p}: not found (is this a jaxmec {what}?)") from exc
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: invalid JSON: {exc}") from exc
+        raise ConfigError(f"{p}: invalid JSON: {exc}{tail}") from exc
     except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}{tail}") from exc

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from jaxmec.errors import ConfigError
+from jaxmec.experiment import rundir
 from jaxmec.experiment.evaluate import format_table
 from jaxmec.experiment.files import atomic_write_text, read_json
 from jaxmec.extras import require
@@ -145,23 +146,16 @@ def eval_scalars(result: Mapping[str, Any]) -> tuple[dict[str, float], list[dict
 
 def eval_step(run_dir: Path, result: Mapping[str, Any]) -> int:
     """The env step of the evaluated checkpoint (its update times the run's ``steps_per_update``)."""
-    info = read_run_info(run_dir)
+    info = rundir.read_run_info(run_dir)
     update = result.get("checkpoint_update")
     if update is None:
         update = info.get("updates_done") or info.get("num_updates") or 0
     return int(update) * int(info.get("steps_per_update") or 1)
 
 
-def read_run_info(run_dir: Path) -> dict[str, Any]:
-    """``RUN/run.json`` ({} if absent or not an object)."""
-    p = Path(run_dir) / "run.json"
-    info = read_json(p, "run directory") if p.is_file() else {}
-    return info if isinstance(info, dict) else {}
-
-
 def recorded_loggers(run_dir: str | Path) -> list[str]:
     """The trackers a run has logged its training to (``run.json``'s ``loggers``; [] if none)."""
-    got = read_run_info(Path(run_dir)).get("loggers") or []
+    got = rundir.read_run_info(Path(run_dir)).get("loggers") or []
     return [x for x in got if x in PACKAGES] if isinstance(got, list) else []
 
 
@@ -169,7 +163,7 @@ def resolve_logger(logger: str | None, run_dir: str | Path, resume: bool) -> str
     """``logger``, or when it is None the run's last logger on ``resume`` (``run.json``'s ``logger``) else ``none``."""
     if logger is not None:
         return logger
-    last = read_run_info(Path(run_dir)).get("logger") if resume else None
+    last = rundir.read_run_info(Path(run_dir)).get("logger") if resume else None
     return last if last in LOGGERS else "none"
 
 

@@ -1,6 +1,6 @@
 """Train the tabular baselines briefly and compare every method on the same evaluation episodes.
 
-``python -m jaxmec.experiment.compare [--trace grid10] [--uavs 5] [--episodes 5000] [--num-envs 1024]``
+``python examples/compare_baselines.py [--trace grid10] [--uavs 5] [--episodes 5000] [--num-envs 1024]``
 
 Trains ``qlearning`` and ``om-qlearning`` for ``--episodes`` episodes of experience
 (``ceil(episodes / num_envs)`` iterations of ``num_envs`` synchronised episodes, paper
