@@ -23,7 +23,7 @@ import math
 import tomllib
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -79,63 +79,91 @@ def check_type(name: str, value: Any, tp: Any) -> None:
             raise ConfigError(f"{name}: expected one of {', '.join(map(repr, typing.get_args(tp)))}; got {value!r}")
         return
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        others = [a for a in args if a is not type(None)]
-        if value is not None and len(others) == 1:  # X | None: X's own (more specific) message
-            check_type(name, value, others[0])
-            return
-        for arg in args:
-            try:
-                check_type(name, value, arg)
-                return
-            except ConfigError:
-                continue
-        raise ConfigError(f"{name}: expected {_type_name(tp)}, got {value!r}")
-    if tp is type(None):
-        if value is not None:
-            raise ConfigError(f"{name}: expected nothing, got {value!r}")
+        _check_union(name, value, tp)
         return
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name}: expected true/false, got {value!r} ({type(value).__name__})")
-        return
-    if tp is int:
-        kind = getattr(getattr(value, "dtype", None), "kind", None)
-        if isinstance(value, bool) or not (isinstance(value, int) or kind in ("i", "u")):
-            raise ConfigError(f"{name}: expected an integer, got {value!r} ({type(value).__name__})")
-        return
-    if tp is float:
-        if not _is_number(value):
-            raise ConfigError(f"{name}: expected a number, got {value!r} ({type(value).__name__})")
-        if not math.isfinite(float(value)):
-            raise ConfigError(f"{name}: expected a finite number, got {value!r}")
-        return
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{name}: expected a string, got {value!r} ({type(value).__name__})")
+    if tp in _SCALAR_CHECKS:
+        _SCALAR_CHECKS[tp](name, value)
         return
     if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, tuple):
-            raise ConfigError(f"{name}: expected a list, got {value!r} ({type(value).__name__})")
-        if len(args) == 2 and args[1] is Ellipsis:
-            for i, v in enumerate(value):
-                check_type(f"{name}[{i}]", v, args[0])
-            return
-        if len(value) != len(args):
-            raise ConfigError(f"{name}: expected {len(args)} values, got {len(value)}")
-        for i, (v, a) in enumerate(zip(value, args, strict=True)):
-            check_type(f"{name}[{i}]", v, a)
+        _check_tuple(name, value, typing.get_args(tp))
         return
     if origin is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{name}: expected a table, got {value!r} ({type(value).__name__})")
         return
-    if dataclasses.is_dataclass(tp):
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if not isinstance(value, tp):
             raise ConfigError(f"{name}: expected a {tp.__name__} table, got {value!r}")
         return
     raise ConfigError(f"{name}: unsupported type {_type_name(tp)}")  # pragma: no cover
+
+
+def _check_union(name: str, value: Any, tp: Any) -> None:
+    """``X | Y | ...``: the first member ``value`` fits; with ``X | None`` and a value, ``X``'s own message."""
+    args = typing.get_args(tp)
+    others = [a for a in args if a is not type(None)]
+    if value is not None and len(others) == 1:  # X | None: X's own (more specific) message
+        check_type(name, value, others[0])
+        return
+    for arg in args:
+        try:
+            check_type(name, value, arg)
+            return
+        except ConfigError:
+            continue
+    raise ConfigError(f"{name}: expected {_type_name(tp)}, got {value!r}")
+
+
+def _check_none(name: str, value: Any) -> None:
+    if value is not None:
+        raise ConfigError(f"{name}: expected nothing, got {value!r}")
+
+
+def _check_bool(name: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name}: expected true/false, got {value!r} ({type(value).__name__})")
+
+
+def _check_int(name: str, value: Any) -> None:
+    kind = getattr(getattr(value, "dtype", None), "kind", None)
+    if isinstance(value, bool) or not (isinstance(value, int) or kind in ("i", "u")):
+        raise ConfigError(f"{name}: expected an integer, got {value!r} ({type(value).__name__})")
+
+
+def _check_float(name: str, value: Any) -> None:
+    if not _is_number(value):
+        raise ConfigError(f"{name}: expected a number, got {value!r} ({type(value).__name__})")
+    if not math.isfinite(float(value)):
+        raise ConfigError(f"{name}: expected a finite number, got {value!r}")
+
+
+def _check_str(name: str, value: Any) -> None:
+    if not isinstance(value, str):
+        raise ConfigError(f"{name}: expected a string, got {value!r} ({type(value).__name__})")
+
+
+#: The checks of the scalar annotations, by type.
+_SCALAR_CHECKS: dict[Any, Callable[[str, Any], None]] = {
+    type(None): _check_none,
+    bool: _check_bool,
+    int: _check_int,
+    float: _check_float,
+    str: _check_str,
+}
+
+
+def _check_tuple(name: str, value: Any, args: tuple[Any, ...]) -> None:
+    """``tuple[X, ...]`` (any length) or ``tuple[X, Y]`` (fixed), element by element."""
+    if not isinstance(value, tuple):
+        raise ConfigError(f"{name}: expected a list, got {value!r} ({type(value).__name__})")
+    if len(args) == 2 and args[1] is Ellipsis:
+        for i, v in enumerate(value):
+            check_type(f"{name}[{i}]", v, args[0])
+        return
+    if len(value) != len(args):
+        raise ConfigError(f"{name}: expected {len(args)} values, got {len(value)}")
+    for i, (v, a) in enumerate(zip(value, args, strict=True)):
+        check_type(f"{name}[{i}]", v, a)
 
 
 def _check_meta(name: str, value: Any, meta: dict[str, Any]) -> None:

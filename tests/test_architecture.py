@@ -16,8 +16,9 @@ PACKAGE = ROOT / "jaxmec"
 LAZY_IMPORTS_OK = ("commands",)
 #: Public API of ``NamedTuple`` (underscored so as not to clash with field names).
 NAMEDTUPLE_API = {"_fields", "_asdict", "_replace", "_make", "_field_defaults"}
-#: Lines per module, counted on ruff-formatted code (``ruff format --check`` runs in CI).
-MAX_LINES = 500
+#: Lines per function body, its docstring excluded, counted on ruff-formatted code (``ruff format --check`` runs
+#: in CI); a nested function counts in its parent too.
+MAX_FUNCTION_LINES = 60
 
 
 def _modules() -> list[Path]:
@@ -100,8 +101,37 @@ def test_no_module_uses_another_modules_private_names(where: str) -> None:
     assert not found, found
 
 
-def test_no_module_over_max_lines() -> None:
-    long = {str(p.relative_to(ROOT)): n for p in _modules() if (n := len(p.read_text().splitlines())) > MAX_LINES}
+def _body_lines(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """Lines from the first statement after the docstring to the function's end."""
+    body = fn.body
+    has_doc = isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+    if has_doc and isinstance(body[0].value.value, str):
+        if len(body) == 1:
+            return 0
+        body = body[1:]
+    return (fn.end_lineno or fn.lineno) - body[0].lineno + 1
+
+
+def _long_functions(tree: ast.Module, limit: int) -> list[tuple[str, int]]:
+    return [
+        (f"{n.name}:{n.lineno}", k)
+        for n in ast.walk(tree)
+        if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef) and (k := _body_lines(n)) > limit
+    ]
+
+
+def test_function_length_counter() -> None:
+    src = 'def f():\n    """Doc\n    more."""\n    a = 1\n    return a\n\n\ndef g():\n    return [\n        1,\n    ]\n'
+    assert _long_functions(ast.parse(src), 2) == [("g:8", 3)]  # f's docstring is not counted
+    assert _long_functions(ast.parse(src), 3) == []
+
+
+def test_no_function_over_max_lines() -> None:
+    long = {
+        f"{p.relative_to(ROOT)}:{where}": n
+        for p in _modules()
+        for where, n in _long_functions(ast.parse(p.read_text()), MAX_FUNCTION_LINES)
+    }
     assert not long, long
 
 

@@ -7,6 +7,7 @@ inside the command functions (see :mod:`jaxmec.commands`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from typing import Any
 
 from jaxmec.commands import HelpFormatter
@@ -23,7 +24,13 @@ def register(subparsers: Any) -> None:
         formatter_class=_FMT,
     )
     sub = p.add_subparsers(dest="traces_command", required=True, metavar="SUBCOMMAND")
+    _add_build(sub)
+    _add_info(sub)
+    _add_plot(sub)
 
+
+def _add_build(sub: Any) -> None:
+    """``traces build``: the network source, the recording and the traffic."""
     b = sub.add_parser(
         "build",
         help="simulate a scenario with SUMO and write a trace bank (.npz)",
@@ -38,6 +45,19 @@ def register(subparsers: Any) -> None:
         ),
         formatter_class=_FMT,
     )
+    _add_source_flags(b)
+    _add_recording_flags(b)
+    _add_traffic_flags(b)
+    b.add_argument(
+        "--keep-work", default=None, metavar="DIR", help="keep intermediate files (network, weights, trips) in DIR"
+    )
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_stuck_flags(b)
+    b.set_defaults(func=cmd_build)
+
+
+def _add_source_flags(b: argparse.ArgumentParser) -> None:
+    """``traces build``'s network source (exactly one) and output."""
     src = b.add_argument_group("network source (exactly one)")
     src.add_argument(
         "--scenario",
@@ -60,6 +80,10 @@ def register(subparsers: Any) -> None:
         "netconvert (passenger roads, largest connected component)",
     )
     b.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="trace bank to write")
+
+
+def _add_recording_flags(b: argparse.ArgumentParser) -> None:
+    """``traces build``'s seeds, time span, frame spacing and frame size."""
     b.add_argument(
         "--seeds",
         type=int,
@@ -94,6 +118,10 @@ def register(subparsers: Any) -> None:
     b.add_argument(
         "--margin", type=float, default=50.0, metavar="METRES", help="margin around the network's bounding box (m)"
     )
+
+
+def _add_traffic_flags(b: argparse.ArgumentParser) -> None:
+    """``traces build``'s demand, gridlock measures, health refusal and blocks."""
     b.add_argument(
         "--period",
         type=float,
@@ -143,13 +171,10 @@ def register(subparsers: Any) -> None:
         help="junctions with less incident lane length (m) are not blocks (one vehicle "
         "on a 50 m block is already 0.02 veh/m)",
     )
-    b.add_argument(
-        "--keep-work", default=None, metavar="DIR", help="keep intermediate files (network, weights, trips) in DIR"
-    )
-    b.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _add_stuck_flags(b)
-    b.set_defaults(func=cmd_build)
 
+
+def _add_info(sub: Any) -> None:
+    """``traces info``: a bank's summary and health."""
     i = sub.add_parser(
         "info",
         help="summarise a trace bank",
@@ -170,6 +195,9 @@ def register(subparsers: Any) -> None:
     _add_stuck_flags(i)
     i.set_defaults(func=cmd_info)
 
+
+def _add_plot(sub: Any) -> None:
+    """``traces plot``: roads, density heat map and BS."""
     pl = sub.add_parser(
         "plot",
         help="draw roads, vehicle density and the BS",
@@ -298,7 +326,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     report = health.assess(bank, args.stuck_speed, args.stuck_time)
     meta = bank.meta
     meta["health"] = report
-    bank = bank.replace(meta_json=json.dumps(meta, sort_keys=True))
+    bank = dataclasses.replace(bank, meta_json=json.dumps(meta, sort_keys=True))
     problems = health.problems(report, cfg.target_vehicles, cfg.gridlock_measures)
     if problems and args.strict:
         raise TraceError(

@@ -244,6 +244,13 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add ``train``, ``eval`` and ``render`` to the ``jaxmec`` CLI."""
+    _add_train(subparsers)
+    _add_eval(subparsers)
+    _add_render(subparsers)
+
+
+def _add_train(subparsers: Any) -> None:
+    """``jaxmec train``: what to train, its budget and its run folder; the device flags."""
     p = subparsers.add_parser(
         "train",
         help="train M-AGCDRL or a baseline (end-to-end jitted, seeds vmapped)",
@@ -275,6 +282,13 @@ def register(subparsers: Any) -> None:
         "with --resume, a larger value extends the run, finished or not (docs/training.md)",
     )
     p.add_argument("--seed", type=int, help="master PRNG seed (default 0)")
+    _add_run_folder_flags(p)
+    _add_device_flags(p)
+    p.set_defaults(func=_cmd_train)
+
+
+def _add_run_folder_flags(p: Any) -> None:
+    """``train``'s run folder, config sources, resume and limits."""
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--config", help="a TOML file of TrainConfig keys (see jaxmec.experiment.config)")
     p.add_argument(
@@ -305,6 +319,10 @@ def register(subparsers: Any) -> None:
         "this run (not part of the config; --resume keeps the run's last logger unless given; default none)",
         default=None,
     )
+
+
+def _add_device_flags(p: Any) -> None:
+    """``train``'s devices and hosts."""
     g = p.add_argument_group("devices and hosts (docs/scaling.md)")
     g.add_argument(
         "--devices",
@@ -341,8 +359,10 @@ def register(subparsers: Any) -> None:
         metavar="I",
         help="multi-host: this process's index, 0..P-1 (default $JAXMEC_PROCESS_ID)",
     )
-    p.set_defaults(func=_cmd_train)
 
+
+def _add_eval(subparsers: Any) -> None:
+    """``jaxmec eval``: what to evaluate, on which episodes, and where the table goes."""
     e = subparsers.add_parser(
         "eval",
         help="evaluate a run (or an exported policy) against the reference policies and the oracle (95%% CIs)",
@@ -371,6 +391,13 @@ def register(subparsers: Any) -> None:
         "synthetic[:SEED] (default: the run's own map); the table names both maps; not logged to "
         "the run's trackers",
     )
+    _add_episode_flags(e)
+    _add_eval_output_flags(e)
+    e.set_defaults(func=_cmd_eval)
+
+
+def _add_episode_flags(e: Any) -> None:
+    """``eval``'s episodes, replicates, checkpoint, fleet and failures."""
     e.add_argument("--episodes", type=int, default=32, help="episodes per replicate")
     e.add_argument(
         "--replicates",
@@ -398,6 +425,10 @@ def register(subparsers: Any) -> None:
         help="evaluate with UAV failures (env.failures: slot:K or rate:P; default: the run's, none); with slot:K "
         "every row also reports the MOS of the slots after the failure and its share of the oracle gain there",
     )
+
+
+def _add_eval_output_flags(e: Any) -> None:
+    """``eval``'s rows and outputs."""
     e.add_argument("--no-references", action="store_true", help="skip the random/static/greedy references")
     e.add_argument(
         "--no-oracle",
@@ -416,8 +447,10 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="do not log the evaluation to the run's experiment trackers (run.json's loggers)",
     )
-    e.set_defaults(func=_cmd_eval)
 
+
+def _add_render(subparsers: Any) -> None:
+    """``jaxmec render``: one episode of a run as a GIF or PNG."""
     r = subparsers.add_parser(
         "render", help="draw one episode of a run (GIF animation or PNG summary)", formatter_class=HelpFormatter
     )

@@ -7,6 +7,7 @@ arrays; :func:`save` writes them byte-for-byte identically as well.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import tempfile
@@ -232,100 +233,17 @@ def build(
             shutil.rmtree(tmp, ignore_errors=True)
     meta = bank.meta
     meta["health"] = health.assess(bank)
-    return bank.replace(meta_json=json.dumps(meta, sort_keys=True))
+    return dataclasses.replace(bank, meta_json=json.dumps(meta, sort_keys=True))
 
 
 def _build(cfg: BuildConfig, work: Path, progress: bool, prepared: PreparedNetwork) -> TraceBank:
-    net_meta, net = prepared.meta, prepared.net
+    net = prepared.net
     x0, y0, x1, y1 = net.bbox
     origin = np.array([x0 - cfg.margin_m, y0 - cfg.margin_m])
     area = np.array([x1 - x0 + 2 * cfg.margin_m, y1 - y0 + 2 * cfg.margin_m])
-    T = cfg.num_frames
-    plan = cfg.plan if not cfg.routes else demand.UNIFORM_PLAN
-    per_seed: list[SeedArrays] = []
-    demand_stats = []
     measures = gridlock.measures(cfg.gridlock_measures, net, cfg.max_slots)
-    for seed in cfg.seeds:
-        if cfg.routes:
-            route_file = Path(cfg.routes).resolve()
-            if not route_file.is_file():
-                raise TraceError(f"routes file {cfg.routes} does not exist")
-        else:
-            route_file = work / f"trips_s{seed}.rou.xml"
-            demand_stats.append(
-                demand.generate_trips(
-                    net,
-                    work,
-                    route_file,
-                    plan,
-                    seed,
-                    cfg.period_s,
-                    cfg.warmup_s,
-                    cfg.duration_s,
-                    measures.randomtrips,
-                )
-            )
-        per_seed.append(
-            simulate_seed(
-                net,
-                route_file,
-                seed,
-                origin,
-                area,
-                T,
-                cfg.dt_s,
-                cfg.warmup_s,
-                cfg.max_slots,
-                progress=progress,
-                sumo_extra=measures.sumo,
-            )
-        )
-    sumo_args = sumo_command(Path("NET"), Path("ROUTES"), 0, cfg.warmup_s + (T - 1) * cfg.dt_s + 1, measures.sumo)
-    meta: dict[str, Any] = {
-        "schema_version": SCHEMA_VERSION,
-        "scenario": cfg.scenario or ("osm" if cfg.osm else "net"),
-        "sumo_version": sumo_version(),
-        "jaxmec_version": jaxmec.__version__,
-        "network": net_meta,
-        "seeds": list(cfg.seeds),
-        "dt_s": float(cfg.dt_s),
-        "warmup_s": float(cfg.warmup_s),
-        "duration_s": float(cfg.duration_s),
-        "simulated_s": float(cfg.warmup_s + (T - 1) * cfg.dt_s),
-        "max_slots": int(cfg.max_slots),
-        "margin_m": float(cfg.margin_m),
-        "area_origin_net_coords_m": [round(float(v), 4) for v in origin],
-        "min_block_length_m": float(cfg.min_block_length_m),
-        "block_junction_ids": net.block_ids,
-        "insertion": (
-            {"routes_file": Path(cfg.routes).name, "routes_sha256": sha256_file(Path(cfg.routes))}
-            if cfg.routes
-            else {
-                "tool": "randomTrips.py",
-                "period_s": cfg.period_s,
-                "seed_rule": "randomTrips --seed 1000*seed + period; sumo --seed seed",
-                "trip_attributes": demand.TRIP_ATTRIBUTES,
-                "per_seed": demand_stats,
-                **({"randomtrips_options": list(measures.randomtrips)} if measures.randomtrips else {}),
-                **(
-                    {"target_vehicles": cfg.target_vehicles, "calibration": [list(pn) for pn in cfg.calibration]}
-                    if cfg.target_vehicles is not None
-                    else {}
-                ),
-            }
-        ),
-        "anti_gridlock": {
-            "setting": cfg.anti_gridlock,
-            "enabled": cfg.gridlock_measures,
-            "sumo_options": list(measures.sumo),
-            "randomtrips_options": list(measures.randomtrips),
-        },
-        "hotspots": demand.resolved_plan(net, plan, origin, demand.period_bounds(plan, cfg.warmup_s, cfg.duration_s)),
-        "sumo_options": sumo_args[1:],
-        "teleports_per_seed": [a.teleports for a in per_seed],
-        "config": {k: v for k, v in asdict(cfg).items() if k not in ("command", "calibration")},
-        "command": list(cfg.command),
-    }
+    per_seed, demand_stats = _simulate_seeds(cfg, work, progress, net, origin, area, measures)
+    meta = _bank_meta(cfg, prepared, origin, measures, per_seed, demand_stats)
     stack = lambda name: np.stack([getattr(a, name) for a in per_seed])
     return TraceBank(
         positions=stack("positions"),
@@ -342,6 +260,116 @@ def _build(cfg: BuildConfig, work: Path, progress: bool, prepared: PreparedNetwo
         dt_s=float(cfg.dt_s),
         meta_json=json.dumps(meta, sort_keys=True),
     )
+
+
+def _plan(cfg: BuildConfig) -> demand.HotspotPlan:
+    """The demand's hotspot plan: the config's, or uniform when the routes are given."""
+    return cfg.plan if not cfg.routes else demand.UNIFORM_PLAN
+
+
+def _simulate_seeds(
+    cfg: BuildConfig,
+    work: Path,
+    progress: bool,
+    net: Any,
+    origin: np.ndarray,
+    area: np.ndarray,
+    measures: Any,
+) -> tuple[list[SeedArrays], list[Any]]:
+    """One SUMO run per seed (its random trips first, unless the routes are given): the per-seed arrays and
+    the trips' statistics."""
+    per_seed: list[SeedArrays] = []
+    demand_stats = []
+    for seed in cfg.seeds:
+        if cfg.routes:
+            route_file = Path(cfg.routes).resolve()
+            if not route_file.is_file():
+                raise TraceError(f"routes file {cfg.routes} does not exist")
+        else:
+            route_file = work / f"trips_s{seed}.rou.xml"
+            plan, extra = _plan(cfg), measures.randomtrips
+            trips = demand.generate_trips(
+                net, work, route_file, plan, seed, cfg.period_s, cfg.warmup_s, cfg.duration_s, extra
+            )
+            demand_stats.append(trips)
+        arrays = simulate_seed(
+            net,
+            route_file,
+            seed,
+            origin,
+            area,
+            cfg.num_frames,
+            cfg.dt_s,
+            cfg.warmup_s,
+            cfg.max_slots,
+            progress=progress,
+            sumo_extra=measures.sumo,
+        )
+        per_seed.append(arrays)
+    return per_seed, demand_stats
+
+
+def _insertion_meta(cfg: BuildConfig, demand_stats: list[Any], measures: Any) -> dict[str, Any]:
+    """How the vehicles were inserted: the routes file, or randomTrips' period, seeds, statistics and calibration."""
+    if cfg.routes:
+        return {"routes_file": Path(cfg.routes).name, "routes_sha256": sha256_file(Path(cfg.routes))}
+    return {
+        "tool": "randomTrips.py",
+        "period_s": cfg.period_s,
+        "seed_rule": "randomTrips --seed 1000*seed + period; sumo --seed seed",
+        "trip_attributes": demand.TRIP_ATTRIBUTES,
+        "per_seed": demand_stats,
+        **({"randomtrips_options": list(measures.randomtrips)} if measures.randomtrips else {}),
+        **(
+            {"target_vehicles": cfg.target_vehicles, "calibration": [list(pn) for pn in cfg.calibration]}
+            if cfg.target_vehicles is not None
+            else {}
+        ),
+    }
+
+
+def _bank_meta(
+    cfg: BuildConfig,
+    prepared: PreparedNetwork,
+    origin: np.ndarray,
+    measures: Any,
+    per_seed: list[SeedArrays],
+    demand_stats: list[Any],
+) -> dict[str, Any]:
+    """The bank's ``meta_json``: versions, network, recording, insertion, gridlock measures and the command."""
+    T = cfg.num_frames
+    net = prepared.net
+    sumo_args = sumo_command(Path("NET"), Path("ROUTES"), 0, cfg.warmup_s + (T - 1) * cfg.dt_s + 1, measures.sumo)
+    plan = _plan(cfg)
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "scenario": cfg.scenario or ("osm" if cfg.osm else "net"),
+        "sumo_version": sumo_version(),
+        "jaxmec_version": jaxmec.__version__,
+        "network": prepared.meta,
+        "seeds": list(cfg.seeds),
+        "dt_s": float(cfg.dt_s),
+        "warmup_s": float(cfg.warmup_s),
+        "duration_s": float(cfg.duration_s),
+        "simulated_s": float(cfg.warmup_s + (T - 1) * cfg.dt_s),
+        "max_slots": int(cfg.max_slots),
+        "margin_m": float(cfg.margin_m),
+        "area_origin_net_coords_m": [round(float(v), 4) for v in origin],
+        "min_block_length_m": float(cfg.min_block_length_m),
+        "block_junction_ids": net.block_ids,
+        "insertion": _insertion_meta(cfg, demand_stats, measures),
+        "anti_gridlock": {
+            "setting": cfg.anti_gridlock,
+            "enabled": cfg.gridlock_measures,
+            "sumo_options": list(measures.sumo),
+            "randomtrips_options": list(measures.randomtrips),
+        },
+        "hotspots": demand.resolved_plan(net, plan, origin, demand.period_bounds(plan, cfg.warmup_s, cfg.duration_s)),
+        "sumo_options": sumo_args[1:],
+        "teleports_per_seed": [a.teleports for a in per_seed],
+        "config": {k: v for k, v in asdict(cfg).items() if k not in ("command", "calibration")},
+        "command": list(cfg.command),
+    }
 
 
 def config_from_meta(meta: dict[str, Any], seeds: tuple[int, ...] | None = None) -> BuildConfig:

@@ -90,7 +90,7 @@ def next_period(tried: list[tuple[float, float]], target: float) -> float:
     hi = min(too_few) if too_few else None
     bracketed = lo is not None and hi is not None and lo[0] < hi[0]
     # secant through the bracket's ends once there is one, else through the last two pilots
-    if bracketed:
+    if lo is not None and hi is not None and bracketed:
         (p0, n0), (p1, n1) = lo, hi
     else:
         (p0, n0), (p1, n1) = tried[-2] if len(tried) > 1 else tried[-1], tried[-1]
@@ -102,7 +102,7 @@ def next_period(tried: list[tuple[float, float]], target: float) -> float:
     step = (ln(target) - ln(n1)) / slope
     step = min(max(step, -math.log(4.0)), math.log(4.0))
     p = p1 * math.exp(step)
-    if bracketed and not lo[0] * 1.0001 < p < hi[0] / 1.0001:
+    if lo is not None and hi is not None and bracketed and not lo[0] * 1.0001 < p < hi[0] / 1.0001:
         p = math.sqrt(lo[0] * hi[0])
     for digits in (4, 6):  # 4 significant digits, more if that lands on a tried period
         rounded = max(float(f"{p:.{digits}g}"), 0.001)

@@ -154,38 +154,56 @@ def generate_trips(
     for p, (begin, end) in enumerate(bounds):
         prefix = workdir / f"weights_s{seed}_p{p}"
         _write_weights(prefix, net, edge_weights(net, plan, p), begin, end)
-        trip_file = trip_files[p]
-        calls.append(
-            [
-                "-n",
-                str(net.path),
-                "-o",
-                str(trip_file),
-                # --validate routes through duarouter; give every call its own route file
-                # (the default, ./routes.rou.xml, would be shared by the concurrent calls)
-                "-r",
-                str(trip_file.with_suffix(".rou.xml")),
-                "--weights-prefix",
-                str(prefix),
-                "-b",
-                f"{begin:g}",
-                "-e",
-                f"{end:g}",
-                "-p",
-                f"{insertion_period_s:g}",
-                "--seed",
-                str(1000 * seed + p),
-                "--prefix",
-                f"p{p}_",
-                "--trip-attributes",
-                TRIP_ATTRIBUTES,
-                "--validate",
-                *extra,
-            ]
-        )
+        calls.append(_randomtrips_args(net, trip_files[p], prefix, begin, end, insertion_period_s, seed, p, extra))
     # the periods are independent: run them concurrently (outputs do not depend on order)
     with ThreadPoolExecutor(max_workers=min(len(calls), os.cpu_count() or 1)) as pool:
         list(pool.map(lambda a: run_tool("randomTrips.py", a, cwd=workdir), calls))
+    return _merge_trips(trip_files, out)
+
+
+def _randomtrips_args(
+    net: NetInfo,
+    trip_file: Path,
+    prefix: Path,
+    begin: float,
+    end: float,
+    insertion_period_s: float,
+    seed: int,
+    p: int,
+    extra: tuple[str, ...],
+) -> list[str]:
+    """randomTrips' arguments for period ``p`` of ``seed``: its weight files, time span and seed."""
+    return [
+        "-n",
+        str(net.path),
+        "-o",
+        str(trip_file),
+        # --validate routes through duarouter; give every call its own route file
+        # (the default, ./routes.rou.xml, would be shared by the concurrent calls)
+        "-r",
+        str(trip_file.with_suffix(".rou.xml")),
+        "--weights-prefix",
+        str(prefix),
+        "-b",
+        f"{begin:g}",
+        "-e",
+        f"{end:g}",
+        "-p",
+        f"{insertion_period_s:g}",
+        "--seed",
+        str(1000 * seed + p),
+        "--prefix",
+        f"p{p}_",
+        "--trip-attributes",
+        TRIP_ATTRIBUTES,
+        "--validate",
+        *extra,
+    ]
+
+
+def _merge_trips(trip_files: list[Path], out: Path) -> dict[str, Any]:
+    """Write the periods' trips to ``out``, sorted by depart (ties by period, then file order), with their
+    vehicle types once; the statistics."""
     vtypes: dict[str, ET.Element] = {}
     trips: list[tuple[float, int, ET.Element]] = []
     per_period = []

@@ -39,7 +39,7 @@ def compression(path: Path) -> str:
     return "plain"
 
 
-def open_input(path: Path) -> IO[bytes]:
+def open_input(path: Path) -> IO[bytes] | gzip.GzipFile:
     """Open a plain, gzip or bzip2 file for reading its decompressed bytes."""
     kind = compression(path)
     if kind == "gzip":

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -80,18 +81,14 @@ class MapSet:
         return int(self.seed_map[int(seed)])
 
 
-def _pad(a: np.ndarray, axis: int, size: int, value: object) -> np.ndarray:
+def _pad(a: np.ndarray, axis: int, size: int, value: Any) -> np.ndarray:
     widths = [(0, 0)] * a.ndim
     widths[axis] = (0, size - a.shape[axis])
     return np.pad(a, widths, constant_values=value)
 
 
-def combine_banks(banks: Sequence[TraceBank], names: Sequence[str]) -> MapSet:
-    """The :class:`MapSet` of ``banks`` (one per name in ``names``); see the module docstring.
-
-    Raises TraceError for no banks, a name count that differs, or frame spacings that differ.
-    """
-    banks, names = tuple(banks), tuple(str(n) for n in names)
+def _check_combinable(banks: tuple[TraceBank, ...], names: tuple[str, ...]) -> None:
+    """TraceError unless there is one name per bank, at least one, and every bank has the first one's ``dt_s``."""
     if not banks or len(banks) != len(names):
         raise TraceError(f"combine_banks: expected one name per bank, got {len(banks)} bank(s), {len(names)} name(s)")
     for name, b in zip(names[1:], banks[1:], strict=True):
@@ -100,9 +97,10 @@ def combine_banks(banks: Sequence[TraceBank], names: Sequence[str]) -> MapSet:
                 f"scenario maps {names[0]!r} (dt_s = {banks[0].dt_s} s) and {name!r} (dt_s = {b.dt_s} s): "
                 "their frame spacings differ; every map of a multi-map scenario needs the same dt_s"
             )
-    t = min(b.num_frames for b in banks)
-    m = max(b.num_slots for b in banks)
-    k = max(b.num_blocks for b in banks)
+
+
+def _seed_axis_fields(banks: tuple[TraceBank, ...], t: int, m: int, k: int) -> dict[str, list[np.ndarray]]:
+    """Each bank's per-seed arrays, truncated to ``t`` frames and padded to ``m`` vehicle slots and ``k`` blocks."""
     fields: dict[str, list[np.ndarray]] = {f: [] for f in SEED_AXIS_FIELDS}
     for b in banks:
         for f in SEED_AXIS_FIELDS:
@@ -111,6 +109,19 @@ def combine_banks(banks: Sequence[TraceBank], names: Sequence[str]) -> MapSet:
                 a = a[:, :t]
                 a = _pad(a, 2, k if f == "block_density" else m, PAD_VALUES[f])
             fields[f].append(a)
+    return fields
+
+
+def combine_banks(banks: Sequence[TraceBank], names: Sequence[str]) -> MapSet:
+    """The :class:`MapSet` of ``banks`` (one per name in ``names``); see the module docstring.
+
+    Raises TraceError for no banks, a name count that differs, or frame spacings that differ.
+    """
+    banks, names = tuple(banks), tuple(str(n) for n in names)
+    _check_combinable(banks, names)
+    t = min(b.num_frames for b in banks)
+    k = max(b.num_blocks for b in banks)
+    fields = _seed_axis_fields(banks, t, max(b.num_slots for b in banks), k)
     counts = np.array([b.num_seeds for b in banks], np.int32)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
     centres = np.stack([_pad(np.asarray(b.block_centres, np.float32), 0, k, 0.0) for b in banks])

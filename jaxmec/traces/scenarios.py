@@ -7,6 +7,9 @@ splits it, :func:`load_scenario` loads one map only, :mod:`jaxmec.traces.multima
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import numpy as np
 
 from jaxmec.errors import ConfigError, TraceError
@@ -69,7 +72,8 @@ def split_trace(bank: TraceBank, held_out: int) -> tuple[TraceBank, TraceBank]:
         return bank, bank
 
     def sub(idx: slice) -> TraceBank:
-        return bank.replace(**{f: np.asarray(getattr(bank, f))[idx] for f in SEED_AXIS_FIELDS})
+        fields: dict[str, Any] = {f: np.asarray(getattr(bank, f))[idx] for f in SEED_AXIS_FIELDS}
+        return dataclasses.replace(bank, **fields)
 
     return sub(slice(0, s - held_out)), sub(slice(s - held_out, s))
 

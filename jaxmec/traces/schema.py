@@ -30,7 +30,7 @@ SCHEMA_VERSION: int = 1
 
 #: name -> (dtype, shape in symbols). ``S`` seeds, ``T`` frames, ``M`` slots, ``K`` blocks,
 #: ``E`` road segments (for drawing only).
-ARRAY_SCHEMA: dict[str, tuple[str, tuple[str, ...]]] = {
+ARRAY_SCHEMA: dict[str, tuple[str, tuple[str | int, ...]]] = {
     "positions": ("float32", ("S", "T", "M", 2)),  # m, area coordinates; 0 where absent
     "present": ("bool", ("S", "T", "M")),  # slot holds a vehicle in this frame
     "speeds": ("float32", ("S", "T", "M")),  # m/s; 0 where absent

@@ -146,7 +146,7 @@ def plot_bank(bank: TraceBank, out: Path, title: str | None = None, cell_m: floa
         interpolation="nearest",
         alpha=0.9,
     )
-    ax.add_collection(LineCollection(np.asarray(bank.road_segments), colors="0.55", linewidths=0.6, zorder=2))
+    ax.add_collection(LineCollection(list(np.asarray(bank.road_segments)), colors="0.55", linewidths=0.6, zorder=2))
     bs = np.asarray(bank.bs_position)
     ax.plot(
         bs[0],

@@ -16,6 +16,39 @@ import numpy as np
 from jaxmec.traces.schema import SCHEMA_VERSION, TraceBank
 
 
+def _grid_positions(
+    rng: np.random.Generator,
+    shape: tuple[int, int, int],
+    area_m: tuple[float, float],
+    block_m: float,
+    speed_m_s: float,
+    dt_s: float,
+) -> np.ndarray:
+    """``[S, T, M, 2]`` positions (m) of vehicles driving at ``speed_m_s`` along the grid lines (wrapping at
+    the edges), from hotspot-biased starts snapped onto the nearest line; ``shape = (S, T, M)``."""
+    s, t, m = shape
+    x_m, y_m = area_m
+    n_hot = 3
+    hot = rng.uniform(0.2, 0.8, size=(s, n_hot, 2)) * np.array([x_m, y_m])
+    which = rng.integers(0, n_hot, size=(s, m))
+    start = hot[np.arange(s)[:, None], which] + rng.normal(0.0, 0.12 * x_m, size=(s, m, 2))
+    start = np.clip(start, 0.0, [x_m, y_m])
+    horizontal = rng.random((s, m)) < 0.5
+    # Snap the cross coordinate onto the nearest grid line.
+    snapped = start.copy()
+    snapped[..., 1] = np.where(horizontal, np.round(start[..., 1] / block_m) * block_m, start[..., 1])
+    snapped[..., 0] = np.where(horizontal, start[..., 0], np.round(start[..., 0] / block_m) * block_m)
+    direction = rng.choice([-1.0, 1.0], size=(s, m))
+    steps = np.arange(t, dtype=np.float64)[None, :, None] * speed_m_s * dt_s
+    along = np.where(horizontal, snapped[..., 0], snapped[..., 1])[:, None, :] + direction[:, None, :] * steps
+    length = np.where(horizontal, x_m, y_m)[:, None, :]
+    along = np.mod(along, length)
+    pos = np.empty((s, t, m, 2), np.float64)
+    pos[..., 0] = np.where(horizontal[:, None, :], along, snapped[:, None, :, 0])
+    pos[..., 1] = np.where(horizontal[:, None, :], snapped[:, None, :, 1], along)
+    return pos
+
+
 def make_synthetic_trace(
     seed: int = 0,
     num_seeds: int = 2,
@@ -35,25 +68,7 @@ def make_synthetic_trace(
     rng = np.random.default_rng(seed)
     s, t, m = num_seeds, num_frames, num_slots
     x_m, y_m = float(area_m[0]), float(area_m[1])
-    # Hotspot-biased start points on grid lines.
-    n_hot = 3
-    hot = rng.uniform(0.2, 0.8, size=(s, n_hot, 2)) * np.array([x_m, y_m])
-    which = rng.integers(0, n_hot, size=(s, m))
-    start = hot[np.arange(s)[:, None], which] + rng.normal(0.0, 0.12 * x_m, size=(s, m, 2))
-    start = np.clip(start, 0.0, [x_m, y_m])
-    horizontal = rng.random((s, m)) < 0.5
-    # Snap the cross coordinate onto the nearest grid line.
-    snapped = start.copy()
-    snapped[..., 1] = np.where(horizontal, np.round(start[..., 1] / block_m) * block_m, start[..., 1])
-    snapped[..., 0] = np.where(horizontal, start[..., 0], np.round(start[..., 0] / block_m) * block_m)
-    direction = rng.choice([-1.0, 1.0], size=(s, m))
-    steps = np.arange(t, dtype=np.float64)[None, :, None] * speed_m_s * dt_s
-    along = np.where(horizontal, snapped[..., 0], snapped[..., 1])[:, None, :] + direction[:, None, :] * steps
-    length = np.where(horizontal, x_m, y_m)[:, None, :]
-    along = np.mod(along, length)
-    pos = np.empty((s, t, m, 2), np.float64)
-    pos[..., 0] = np.where(horizontal[:, None, :], along, snapped[:, None, :, 0])
-    pos[..., 1] = np.where(horizontal[:, None, :], snapped[:, None, :, 1], along)
+    pos = _grid_positions(rng, (s, t, m), (x_m, y_m), block_m, speed_m_s, dt_s)
     # Time-varying presence: a slow wave of the present share.
     phase = rng.uniform(0, 2 * np.pi, size=(s, 1, 1))
     share = np.clip(mean_present + 0.15 * np.sin(2 * np.pi * np.arange(t)[None, :, None] / t + phase), 0.05, 1.0)
