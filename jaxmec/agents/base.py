@@ -29,6 +29,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxmec.sim import rollout
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams
 from jaxmec.sim.types import EPISODE_METRICS
 
 Array = jax.Array
@@ -54,8 +56,8 @@ class Algorithm:
     """What the experiment needs from an algorithm (all functions are for one seed); see the module doc."""
 
     name: str
-    init: Callable[[Any, Any], Any]
-    make_chunk: Callable[[int], Callable[[Any, Any], tuple[Any, dict[str, Any]]]]
+    init: Callable[[Array, EnvParams], Any]
+    make_chunk: Callable[[int], Callable[[Any, EnvParams], tuple[Any, dict[str, Array]]]]
     policy: rollout.Policy
     policy_params: Callable[[Any], Any]
     num_updates: int
@@ -72,20 +74,22 @@ class Algorithm:
             raise ValueError(f"{self.name}: loss_names must be among metric_names")
 
 
-def chunk_of(iteration: Callable[[Any, Any], tuple[Any, dict[str, Array]]], k: int) -> Callable[[Any, Any], Any]:
+def chunk_of(
+    iteration: Callable[[Any, EnvParams], tuple[Any, dict[str, Array]]], k: int
+) -> Callable[[Any, EnvParams], tuple[Any, dict[str, Array]]]:
     """``k`` calls of ``iteration(state, env_params) -> (state, metrics)`` in one ``lax.scan`` (metrics ``[k]``)."""
     if k < 1:
         raise ValueError(f"chunk: expected a positive number of updates, got {k}")
 
-    def run(state: Any, env_params: Any) -> tuple[Any, dict[str, Array]]:
+    def run(state: Any, env_params: EnvParams) -> tuple[Any, dict[str, Array]]:
         return jax.lax.scan(lambda s, _: iteration(s, env_params), state, None, length=k)
 
     return run
 
 
 def synchronised_episode(
-    env: Any,
-    env_params: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
     key: Array,
     num_envs: int,
     carry: Any,

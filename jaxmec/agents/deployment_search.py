@@ -49,7 +49,8 @@ from jaxmec.agents import tabular
 from jaxmec.errors import ConfigError
 from jaxmec.sim import deployment, lattice, physics
 from jaxmec.sim.config import ACTION_SETS, CELL_DEPLOYMENTS
-from jaxmec.sim.params import map_view
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams, map_view
 from jaxmec.validation import Validated, setting
 
 Array = jax.Array
@@ -113,8 +114,8 @@ class DeploymentResult:
 
 
 def deployment_search(
-    env: Any,
-    env_params: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
     key: Array,
     seed: int | Array = 0,
     frame: int | Array = 0,
@@ -131,8 +132,8 @@ def deployment_search(
 
 
 def qlearning_deployment(
-    env: Any,
-    env_params: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
     key: Array,
     seed: int | Array = 0,
     frame: int | Array = 0,
@@ -146,8 +147,8 @@ def qlearning_deployment(
 
 
 def fill_deployment_cells(
-    env: Any,
-    env_params: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
     key: Array,
     cfg: DeploymentConfig | None = None,
 ) -> tuple[Any, DeploymentResult]:
@@ -164,10 +165,10 @@ def fill_deployment_cells(
     seeds = jnp.arange(num_frames, dtype=jnp.int32) % s_dim
     frames = jnp.round(jnp.linspace(0.0, float(last), num_frames)).astype(jnp.int32)
     result = deployment_search(env, env_params, key, seeds, frames, cfg)
-    return env_params.replace(deployment_cells=result.cells), result
+    return dataclasses.replace(env_params, deployment_cells=result.cells), result
 
 
-def _start_cells(env: Any, key: Array, seed: Array, frame: Array, params: Any) -> Array:
+def _start_cells(env: UAVMecEnv, key: Array, seed: Array, frame: Array, params: Any) -> Array:
     """The env's initial deployment (on ``seed``'s map), or ``margin`` when it is the one being searched for."""
     params = map_view(params, seed)
     if env.config.deployment in CELL_DEPLOYMENTS and tuple(np.shape(params.deployment_cells)) != (env.num_agents, 3):
@@ -178,38 +179,96 @@ def _start_cells(env: Any, key: Array, seed: Array, frame: Array, params: Any) -
 _CACHE: weakref.WeakKeyDictionary[Any, dict[DeploymentConfig, Any]] = weakref.WeakKeyDictionary()
 
 
-def _search_fn(env: Any, cfg: DeploymentConfig) -> Any:
+def _search_fn(env: UAVMecEnv, cfg: DeploymentConfig) -> Any:
     per_env = _CACHE.setdefault(env, {})
     if cfg not in per_env:
         per_env[cfg] = jax.jit(_make_search(env, cfg))
     return per_env[cfg]
 
 
-def _make_search(env: Any, cfg: DeploymentConfig) -> Any:
-    lat = env.config.lattice
+@dataclasses.dataclass(frozen=True)
+class _Moves:
+    """The searched lattice's static facts: its moves ``deltas [A, 3]``, bounds and sizes."""
+
+    lat: Any
+    deltas: Array
+    lmax: Array
+    agent: Array
+    s_dim: int
+    a_dim: int
+
+    def mask(self, cell: Array) -> Array:
+        """``[..., N, 3] -> [..., N, A]``: the moves that stay on the lattice."""
+        nxt = cell[..., None, :] + self.deltas
+        return ((nxt >= 0) & (nxt <= self.lmax)).all(-1)
+
+    def state(self, cells: Array) -> Array:
+        """``[..., N, 3] -> [..., N]`` the tabular state of each UAV's cell."""
+        return lattice.cell_to_state(cells, self.lat)
+
+
+def _total_mos_fn(env: UAVMecEnv, seeds: Array, frames: Array, params: Any) -> Any:
+    """``cells [B, N, 3] -> [B]``: the total MOS of each deployment, averaged over the ``(seeds, frames)``."""
+    k_eval = jax.random.PRNGKey(0)
+
+    def total_one(c: Array) -> Array:
+        def one_frame(s: Array, f: Array) -> Array:
+            return physics.simulate_slot(env.config, k_eval, c, s, f, params).metrics["total_mos"]
+
+        return jax.vmap(one_frame)(seeds, frames).mean()
+
+    return jax.vmap(total_one)
+
+
+def _td_slot(mv: _Moves, cfg: DeploymentConfig, total: Any, n_present: Array, c: tuple, k: Array) -> tuple:
+    """One slot of the ``B`` search envs: epsilon-greedy moves, the total-MOS change per present vehicle as the
+    reward, one batched TD step of the shared Q-table, and the best deployment seen so far."""
+    q, cells, tot, best_tot, best_cells = c
+    agent = mv.agent
+    s = mv.state(cells)  # [B, N]
+    a = tabular.epsilon_greedy(k, q[agent, s], mv.mask(cells), cfg.epsilon)
+    cells2 = jnp.clip(cells + mv.deltas[a], 0, mv.lmax)
+    tot2 = total(cells2)  # [B]
+    r = (tot2 - tot) / n_present
+    s2 = mv.state(cells2)
+    v2 = jnp.where(mv.mask(cells2), q[agent, s2], -jnp.inf).max(-1)
+    q_sa = jnp.take_along_axis(q[agent, s], a[..., None], axis=-1)[..., 0]
+    td = r[:, None] + cfg.gamma * v2 - q_sa
+    idx = (agent[None, :] * mv.s_dim + s) * mv.a_dim + a
+    q = tabular.batched_td_step(q, idx.reshape(-1), td.reshape(-1), cfg.lr, cfg.batch_rule)
+    i = lattice.first_max_index(tot2, jnp.ones(tot2.shape, bool))
+    better = tot2[i] > best_tot
+    best_tot = jnp.where(better, tot2[i], best_tot)
+    best_cells = jnp.where(better, cells2[i], best_cells)
+    return q, cells2, tot2, best_tot, best_cells
+
+
+def _greedy_cells(mv: _Moves, q: Array, cells0: Array, slots: int) -> Array:
+    """Where the Q-table's greedy moves lead from ``cells0`` in ``slots`` slots."""
+
+    def move(c: Array, _: None) -> tuple[Array, None]:
+        a = lattice.first_max_index(q[mv.agent, mv.state(c)], mv.mask(c))
+        return jnp.clip(c + mv.deltas[a], 0, mv.lmax), None
+
+    return jax.lax.scan(move, cells0, None, length=slots)[0]
+
+
+def _make_search(env: UAVMecEnv, cfg: DeploymentConfig) -> Any:
     n = env.num_agents
     deltas = jnp.asarray(ACTION_SETS[cfg.action_set])
-    a_dim = int(deltas.shape[0])
-    s_dim = lattice.num_states(env.config)
-    lmax = lattice.lattice_max(env.config)
-    agent = jnp.arange(n, dtype=jnp.int32)
+    mv = _Moves(
+        lat=env.config.lattice,
+        deltas=deltas,
+        lmax=lattice.lattice_max(env.config),
+        agent=jnp.arange(n, dtype=jnp.int32),
+        s_dim=lattice.num_states(env.config),
+        a_dim=int(deltas.shape[0]),
+    )
     b = cfg.num_envs
-
-    def mask_fn(cell: Array) -> Array:  # [..., N, 3] -> [..., N, A]
-        nxt = cell[..., None, :] + deltas
-        return ((nxt >= 0) & (nxt <= lmax)).all(-1)
 
     def search(key: Array, seeds: Array, frames: Array, params: Any) -> DeploymentResult:
         # seeds, frames: [F]; the objective is the total MOS averaged over the F frames.
-        k_eval = jax.random.PRNGKey(0)
-
-        def total_one(c: Array) -> Array:
-            per_frame = jax.vmap(
-                lambda s, f: physics.simulate_slot(env.config, k_eval, c, s, f, params).metrics["total_mos"]
-            )
-            return per_frame(seeds, frames).mean()
-
-        total = jax.vmap(total_one)
+        total = _total_mos_fn(env, seeds, frames, params)
         present = params.trace.present[seeds, frames].sum(-1).astype(jnp.float32)  # [F]
         n_present = jnp.maximum(present.mean(), 1.0)
         k_init, k_loop = jax.random.split(key)
@@ -218,42 +277,19 @@ def _make_search(env: Any, cfg: DeploymentConfig) -> Any:
 
         def iteration(carry: tuple, k: Array) -> tuple[tuple, Array]:
             q, best_tot, best_cells = carry
-
-            def slot(c: tuple, k: Array) -> tuple[tuple, None]:
-                q, cells, tot, best_tot, best_cells = c
-                s = lattice.cell_to_state(cells, lat)  # [B, N]
-                a = tabular.epsilon_greedy(k, q[agent, s], mask_fn(cells), cfg.epsilon)
-                cells2 = jnp.clip(cells + deltas[a], 0, lmax)
-                tot2 = total(cells2)  # [B]
-                r = (tot2 - tot) / n_present
-                s2 = lattice.cell_to_state(cells2, lat)
-                v2 = jnp.where(mask_fn(cells2), q[agent, s2], -jnp.inf).max(-1)
-                q_sa = jnp.take_along_axis(q[agent, s], a[..., None], axis=-1)[..., 0]
-                td = r[:, None] + cfg.gamma * v2 - q_sa
-                idx = (agent[None, :] * s_dim + s) * a_dim + a
-                q = tabular.batched_td_step(q, idx.reshape(-1), td.reshape(-1), cfg.lr, cfg.batch_rule)
-                i = lattice.first_max_index(tot2, jnp.ones(tot2.shape, bool))
-                better = tot2[i] > best_tot
-                best_tot = jnp.where(better, tot2[i], best_tot)
-                best_cells = jnp.where(better, cells2[i], best_cells)
-                return (q, cells2, tot2, best_tot, best_cells), None
-
             cells = jnp.broadcast_to(cells0, (b, n, 3))
             (q, cells, tot, best_tot, best_cells), _ = jax.lax.scan(
-                slot, (q, cells, jnp.full((b,), tot0), best_tot, best_cells), jax.random.split(k, cfg.episode_slots)
+                lambda c, kk: (_td_slot(mv, cfg, total, n_present, c, kk), None),
+                (q, cells, jnp.full((b,), tot0), best_tot, best_cells),
+                jax.random.split(k, cfg.episode_slots),
             )
             return (q, best_tot, best_cells), jnp.mean(tot)
 
-        q0 = jnp.zeros((n, s_dim, a_dim), jnp.float32)
+        q0 = jnp.zeros((n, mv.s_dim, mv.a_dim), jnp.float32)
         (q, best_tot, best_cells), curve = jax.lax.scan(
             iteration, (q0, tot0, cells0), jax.random.split(k_loop, cfg.num_iterations)
         )
-
-        def deterministic_move(c: Array, _: None) -> tuple[Array, None]:
-            a = lattice.first_max_index(q[agent, lattice.cell_to_state(c, lat)], mask_fn(c))
-            return jnp.clip(c + deltas[a], 0, lmax), None
-
-        g_cells, _ = jax.lax.scan(deterministic_move, cells0, None, length=cfg.episode_slots)
+        g_cells = _greedy_cells(mv, q, cells0, cfg.episode_slots)
         g_tot = total(g_cells[None])[0]
         use_g = g_tot >= best_tot
         return DeploymentResult(

@@ -26,7 +26,9 @@ import jax.numpy as jnp
 from jaxmec.agents.oracle import make_lookahead_policy
 from jaxmec.agents.reference import make_greedy_policy
 from jaxmec.errors import ConfigError
+from jaxmec.sim.params import EnvParams
 from jaxmec.sim.rollout import Policy
+from jaxmec.sim.types import EnvState, Observation
 
 Array = jax.Array
 
@@ -74,9 +76,9 @@ def imitation_weight_at(cfg: Any, update: Array, num_updates: int) -> Array:
 
 def label_states(
     expert: Policy,
-    obs: Any,
-    env_state: Any,
-    env_params: Any,
+    obs: Observation,
+    env_state: EnvState,
+    env_params: EnvParams,
     key: Array,
     every: int,
     num_agents: int,

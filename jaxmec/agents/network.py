@@ -34,6 +34,7 @@ The module is Flax *linen*. Inputs may carry any leading batch axes:
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -44,6 +45,8 @@ import numpy as np
 
 from jaxmec.agents.attention import GATLayer, IntentionLayer, adjacency_matrix
 from jaxmec.agents.base import MASK_LOGIT
+from jaxmec.errors import ConfigError
+from jaxmec.sim.types import Observation
 from jaxmec.validation import Validated, setting
 
 Array = jax.Array
@@ -130,6 +133,19 @@ def _conv_stack(x: Array, channels: Sequence[int], stride: int, prefix: str) -> 
         x = nn.Conv(c, (3, 3), strides=(stride, stride), padding="VALID", name=f"{prefix}{k}")(x)
         x = nn.relu(x)
     return x.reshape(x.shape[:-3] + (-1,))
+
+
+def _key(key: Array | None) -> Array:
+    """``key``; ConfigError when it is missing (sampled moves need a PRNG key)."""
+    if key is None:
+        raise ConfigError("sampling moves needs a PRNG key (got None); pass a key or decode deterministically")
+    return key
+
+
+def _pick(logits: Array, decode: str, key: Array | None) -> Array:
+    """int32 moves from ``logits``: their argmax (``decode="argmax"``) or a draw with ``key`` (``"sample"``)."""
+    action = jnp.argmax(logits, axis=-1) if decode == "argmax" else jax.random.categorical(_key(key), logits)
+    return action.astype(jnp.int32)
 
 
 def _pooled(hc: Array, present: Array) -> Array:
@@ -226,8 +242,7 @@ class ActorCritic(nn.Module):
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_out")(v)
         if decode is None:
             return logits, value[..., 0]
-        action = jnp.argmax(logits, axis=-1) if decode == "argmax" else jax.random.categorical(key, logits)
-        return logits, value[..., 0], action.astype(jnp.int32)
+        return logits, value[..., 0], _pick(logits, decode, key)
 
     def _message_passing(self, cfg: NetworkConfig, hc: Array, adj: Array, positions_m: Array) -> Array:
         """``h^{(K)}`` of ``K = gat_rounds`` GAT layers: ``h^{(1)} = GAT_1(hc)``, ``h^{(k)} = GAT_k([hc, h^{(k-1)}])``
@@ -277,26 +292,28 @@ class ActorCritic(nn.Module):
             acts = jnp.zeros(hc.shape[:-1], jnp.int32) if actions is None else actions
             return actor(z, intent(hc, adj, acts), action_mask), value
         n = hc.shape[-2]
-        keys = jax.random.split(key, n) if decode == "sample" else None
+        keys: list[Array | None] = [None] * n if decode == "argmax" else list(jax.random.split(_key(key), n))
         acts = jnp.zeros(hc.shape[:-1], jnp.int32)
         rows = []
         for i in range(n):  # N is static: unrolled, agent i reads the moves of agents 0..i-1
             lg = actor(z[..., i, :], intent(hc, adj, acts)[..., i, :], action_mask[..., i, :])
-            a_i = jnp.argmax(lg, axis=-1) if decode == "argmax" else jax.random.categorical(keys[i], lg)
-            acts = acts.at[..., i].set(a_i.astype(jnp.int32))
+            acts = acts.at[..., i].set(_pick(lg, decode, keys[i]))
             rows.append(lg)
         return jnp.stack(rows, -2), value, acts
 
-    def apply_obs(self, params: Any, obs: Any, actions: Array | None = None) -> tuple[Array, Array]:
+    def apply_obs(self, params: Any, obs: Observation, actions: Array | None = None) -> tuple[Array, Array]:
         """``self.apply`` on an ``Observation`` (any leading axes); ``actions`` condition sequential decoding."""
         if self.config.decoding == "parallel":
             actions = None
-        return self.apply(params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m, actions)
+        out = self.apply(params, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m, actions)
+        return typing.cast(tuple[Array, Array], out)
 
-    def decode_obs(self, params: Any, obs: Any, key: Array, deterministic: bool) -> tuple[Array, Array, Array]:
+    def decode_obs(
+        self, params: Any, obs: Observation, key: Array | None, deterministic: bool
+    ) -> tuple[Array, Array, Array]:
         """``(logits, value, actions)``: the moves picked (argmax if ``deterministic``, else sampled with ``key``),
         agent after agent under ``decoding="sequential"``; ``logits`` are those the moves were picked from."""
-        return self.apply(
+        out = self.apply(
             params,
             obs.local,
             obs.global_map,
@@ -307,9 +324,10 @@ class ActorCritic(nn.Module):
             "argmax" if deterministic else "sample",
             key,
         )
+        return typing.cast(tuple[Array, Array, Array], out)
 
 
-def init_params(net: ActorCritic, key: Array, obs: Any) -> Any:
+def init_params(net: ActorCritic, key: Array, obs: Observation) -> Any:
     """Initialise ``net`` from one example observation (any leading axes)."""
     return net.init(key, obs.local, obs.global_map, obs.vector, obs.action_mask, obs.uav_positions_m)
 

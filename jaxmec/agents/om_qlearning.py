@@ -40,7 +40,10 @@ from jaxmec.agents.base import MOVE_RATE, TRAINING_METRICS, Algorithm, chunk_of,
 from jaxmec.agents.qlearning import QLearningConfig, agent_rewards, policy_area
 from jaxmec.errors import ConfigError
 from jaxmec.sim import lattice
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams
 from jaxmec.sim.rollout import Policy, Step
+from jaxmec.sim.types import EnvState, Observation
 from jaxmec.validation import setting
 
 Array = jax.Array
@@ -101,13 +104,13 @@ def expected_values(state_q: Array, counts: Array) -> Array:
     return jnp.einsum("nksab,nksb->nsa", state_q, frequencies(counts))
 
 
-def make_init(env: Any, cfg: OMQLearningConfig) -> Any:
+def make_init(env: UAVMecEnv, cfg: OMQLearningConfig) -> Any:
     """``init(key, env_params) -> OMQLearningState`` for one seed."""
     n, a = env.num_agents, env.num_actions
     k = max(n - 1, 1)
     s = lattice.num_states(env.config)
 
-    def init(key: Array, env_params: Any) -> OMQLearningState:
+    def init(key: Array, env_params: EnvParams) -> OMQLearningState:
         return OMQLearningState(
             q=jnp.full((n, k, s, a, a), cfg.q_init, jnp.float32),
             counts=jnp.full((n, k, s, a), cfg.freq_prior, jnp.float32),
@@ -127,7 +130,14 @@ def _opponent_actions(actions: Array, opp: Array, n: int) -> Array:
     return actions[..., opp]
 
 
-def make_iteration(env: Any, cfg: OMQLearningConfig) -> Any:
+def check_num_envs(cfg: OMQLearningConfig) -> int:
+    """``cfg.num_envs``; ConfigError when it is unset."""
+    if cfg.num_envs is None:
+        raise ConfigError("num_envs: set OMQLearningConfig.num_envs (the experiment fills it from ppo.num_envs)")
+    return cfg.num_envs
+
+
+def make_iteration(env: UAVMecEnv, cfg: OMQLearningConfig) -> Any:
     """One iteration ``(state, env_params) -> (state, metrics scalars)``: an episode in B envs, learning every slot."""
     ecfg = env.config
     lat = ecfg.lattice
@@ -136,15 +146,13 @@ def make_iteration(env: Any, cfg: OMQLearningConfig) -> Any:
     s_dim = lattice.num_states(ecfg)
     opp = jnp.asarray(opponents(n))
     agent = jnp.arange(n, dtype=jnp.int32)
-    if cfg.num_envs is None:
-        raise ConfigError("num_envs: set OMQLearningConfig.num_envs (the experiment fills it from ppo.num_envs)")
-    b = cfg.num_envs
+    b = check_num_envs(cfg)
 
-    def iteration(state: OMQLearningState, env_params: Any) -> tuple[OMQLearningState, dict[str, Array]]:
+    def iteration(state: OMQLearningState, env_params: EnvParams) -> tuple[OMQLearningState, dict[str, Array]]:
         rng, k_ep = jax.random.split(state.rng)
         eps = cfg.epsilon_at(state.update)
 
-        def act(carry: tuple, obs: Any, es: Any, key: Array) -> tuple[Array, None]:
+        def act(carry: tuple, obs: Observation, es: Any, key: Array) -> tuple[Array, None]:
             q, counts = carry
             ev = expected_values(q, counts)  # [N, S, A]
             s = lattice.cell_to_state(es.uav_cell, lat)  # [B, N]
@@ -180,18 +188,20 @@ def make_iteration(env: Any, cfg: OMQLearningConfig) -> Any:
         f = frequencies(counts)
         metrics["epsilon"] = eps
         metrics["model_entropy"] = jnp.mean(-(f * jnp.log(f)).sum(-1))
-        return state.replace(q=q, counts=counts, rng=rng, update=state.update + 1), metrics
+        return dataclasses.replace(state, q=q, counts=counts, rng=rng, update=state.update + 1), metrics
 
     return iteration
 
 
-def make_policy(env: Any, cfg: OMQLearningConfig, deterministic: bool = True) -> Policy:
+def make_policy(env: UAVMecEnv, cfg: OMQLearningConfig, deterministic: bool = True) -> Policy:
     """The learned policy: deterministic, the argmax of ``EV_i`` (ties to ``stay``), or epsilon-greedy exploration
     with ``cfg.epsilon`` (``deterministic=False``); the cell is decoded from ``obs.uav_positions_m``."""
     lat = env.config.lattice
     agent = jnp.arange(env.num_agents, dtype=jnp.int32)
 
-    def policy(state: OMQLearningState, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+    def policy(
+        state: OMQLearningState, obs: Observation, env_state: EnvState, env_params: EnvParams, key: Array
+    ) -> Array:
         area = policy_area(state.area, env_state, env_params)
         cell = lattice.cells_from_positions(obs.uav_positions_m, area, state.altitudes, lat)
         s = lattice.cell_to_state(cell, lat)
@@ -201,10 +211,10 @@ def make_policy(env: Any, cfg: OMQLearningConfig, deterministic: bool = True) ->
     return policy
 
 
-def build(env: Any, env_params: Any, total_steps: int, cfg: OMQLearningConfig) -> Algorithm:
+def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: OMQLearningConfig) -> Algorithm:
     """The ``om-qlearning`` :class:`~jaxmec.agents.base.Algorithm` for ``total_steps`` env slots per seed."""
     it = make_iteration(env, cfg)
-    steps = int(cfg.num_envs) * env.config.episode_slots
+    steps = check_num_envs(cfg) * env.config.episode_slots
     return Algorithm(
         name="om-qlearning",
         init=make_init(env, cfg),

@@ -31,8 +31,10 @@ from jaxmec.agents.base import MASK_LOGIT, MOVE_RATE, TRAINING_METRICS, Algorith
 from jaxmec.errors import ConfigError
 from jaxmec.sim import lattice
 from jaxmec.sim.config import EnvConfig
-from jaxmec.sim.params import coverage_radius_sq_m2, map_view
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams, coverage_radius_sq_m2, map_view
 from jaxmec.sim.rollout import Policy, batch_policy
+from jaxmec.sim.types import EnvState, Observation
 from jaxmec.validation import Validated, setting
 
 Array = jax.Array
@@ -43,13 +45,17 @@ POLICIES: tuple[str, ...] = ("random", "static", "greedy")
 METRIC_NAMES: tuple[str, ...] = (*TRAINING_METRICS, MOVE_RATE)
 
 
-def random_policy(policy_params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+def random_policy(
+    policy_params: Any, obs: Observation, env_state: EnvState, env_params: EnvParams, key: Array
+) -> Array:
     """Uniform over legal moves: ``obs.action_mask [N, A]`` -> actions ``[N]``."""
     logits = jnp.where(obs.action_mask, 0.0, MASK_LOGIT)
     return jax.random.categorical(key, logits).astype(jnp.int32)
 
 
-def static_policy(policy_params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+def static_policy(
+    policy_params: Any, obs: Observation, env_state: EnvState, env_params: EnvParams, key: Array
+) -> Array:
     """Always action 0 ("stay"): the UAVs keep their initial deployment."""
     return jnp.zeros(obs.action_mask.shape[:-1], jnp.int32)
 
@@ -64,7 +70,7 @@ def within_coverage(positions: Array, centre: Array, r2: Array) -> Array:
 
 
 def greedy_targets(
-    cfg: EnvConfig, uav_cell: Array, positions: Array, present: Array, env_params: Any, alive: Array | None = None
+    cfg: EnvConfig, uav_cell: Array, positions: Array, present: Array, env_params: EnvParams, alive: Array | None = None
 ) -> Array:
     """Greedy targets ``[N, 2]`` int32 (horizontal lattice cells) for one env.
 
@@ -126,7 +132,7 @@ def greedy_actions(cfg: EnvConfig, uav_cell: Array, target: Array) -> Array:
 def make_greedy_policy(cfg: EnvConfig) -> Policy:
     """The ``greedy`` heuristic as a :data:`~jaxmec.sim.rollout.Policy` (reads ``env_state`` and ``env_params``)."""
 
-    def greedy(policy_params: Any, obs: Any, env_state: Any, env_params: Any, key: Array) -> Array:
+    def greedy(policy_params: Any, obs: Observation, env_state: EnvState, env_params: EnvParams, key: Array) -> Array:
         if env_state is None or env_params is None:
             raise ConfigError("the greedy heuristic reads the true vehicle positions: pass env_state and env_params")
         frame = env_state.start_frame + env_state.t
@@ -163,20 +169,20 @@ class ReferenceState:
     update: Array
 
 
-def build(env: Any, env_params: Any, total_steps: int, cfg: ReferenceConfig, name: str) -> Algorithm:
+def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: ReferenceConfig, name: str) -> Algorithm:
     """Reference policy ``name`` as an :class:`~jaxmec.agents.base.Algorithm` that does not learn."""
     if cfg.num_envs is None:
         raise ConfigError("num_envs: set ReferenceConfig.num_envs (the experiment fills it from ppo.num_envs)")
     policy = make_policy(env.config, name)
     b = cfg.num_envs
 
-    def init(key: Array, env_params: Any) -> ReferenceState:
+    def init(key: Array, env_params: EnvParams) -> ReferenceState:
         return ReferenceState(rng=jnp.asarray(key), update=jnp.zeros((), jnp.int32))
 
-    def iteration(state: ReferenceState, env_params: Any) -> tuple[ReferenceState, dict[str, Array]]:
+    def iteration(state: ReferenceState, env_params: EnvParams) -> tuple[ReferenceState, dict[str, Array]]:
         rng, k = jax.random.split(state.rng)
         _, metrics = synchronised_episode(env, env_params, k, b, None, batch_policy(policy, None, env_params))
-        return state.replace(rng=rng, update=state.update + 1), metrics
+        return dataclasses.replace(state, rng=rng, update=state.update + 1), metrics
 
     steps = b * env.config.episode_slots
     return Algorithm(

@@ -16,11 +16,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable
-from typing import Any
 
 from jaxmec.agents import om_qlearning, ppo, qlearning, reference
 from jaxmec.agents.base import Algorithm
+from jaxmec.agents.network import NetworkConfig
 from jaxmec.errors import ConfigError
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +65,9 @@ def get(name: str) -> AlgorithmSpec:
 
 
 def _ppo(use_gat: bool, name: str) -> Callable[..., Algorithm]:
-    def build(env: Any, env_params: Any, total_steps: int, ppo_cfg: Any, net_cfg: Any) -> Algorithm:
+    def build(
+        env: UAVMecEnv, env_params: EnvParams, total_steps: int, ppo_cfg: ppo.PPOConfig, net_cfg: NetworkConfig
+    ) -> Algorithm:
         return ppo.build(env, env_params, total_steps, ppo_cfg, net_cfg, use_gat, name)
 
     return build

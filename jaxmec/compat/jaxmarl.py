@@ -144,7 +144,7 @@ class JaxmecMARLEnv(MultiAgentEnv):
         new_state = JaxmecMARLState(env_state=env_state, obs=flat, done=done, step=env_state.t)
         return self._by_agent(flat), new_state, rewards, dones, infos
 
-    def get_obs(self, state: JaxmecMARLState) -> dict[str, Array]:
+    def get_obs(self, state: JaxmecMARLState) -> dict[str, Array]:  # type: ignore[override]  # JaxMARL types it State
         """The observations of ``state`` (stored in it: a jaxmec observation needs the slot's physics)."""
         return self._by_agent(state.obs)
 

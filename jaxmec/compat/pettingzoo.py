@@ -118,7 +118,9 @@ class JaxmecParallelEnv(ParallelEnv):
         d = observation_size(env.config)
         self.observation_spaces = {a: spaces.Box(0.0, np.inf, (d,), np.float32) for a in self.possible_agents}
         """Agent -> ``Box(0, inf, (D,), float32)``."""
-        self.action_spaces = {a: spaces.Discrete(env.num_actions) for a in self.possible_agents}
+        self.action_spaces: dict[str, spaces.Discrete] = {
+            a: spaces.Discrete(env.num_actions) for a in self.possible_agents
+        }
         """Agent -> ``Discrete(A)``."""
         self._reset_fn, self._step_fn, self._frame_fn = _jitted(env)
         self._root: jax.Array | None = None

@@ -264,13 +264,17 @@ def state_shardings(abstract_state: Any, layout: Layout) -> Any:
             return replicated(layout)
         return seed_env if env_field and x.ndim >= 2 else seed
 
-    if dataclasses.is_dataclass(abstract_state) and env_shardable(abstract_state):
+    if (
+        dataclasses.is_dataclass(abstract_state)
+        and not isinstance(abstract_state, type)
+        and env_shardable(abstract_state)
+    ):
         parts = {}
         for f in dataclasses.fields(abstract_state):
             sub = getattr(abstract_state, f.name)
             is_env = f.name in ENV_BATCH_FIELDS
             parts[f.name] = jax.tree_util.tree_map_with_path(lambda p, x, e=is_env: leaf(p, x, e), sub)
-        return abstract_state.replace(**parts)
+        return dataclasses.replace(abstract_state, **parts)
     return jax.tree_util.tree_map_with_path(lambda p, x: leaf(p, x, False), abstract_state)
 
 

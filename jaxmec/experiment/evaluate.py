@@ -331,7 +331,7 @@ def evaluate_run(
     bank = None if scenario is None else scenario_bank(scenario)
     exp, state = load_run(run_dir, step)
     cfg = eval_config(exp.cfg, uavs, failures)
-    if scenario is None:
+    if scenario is None or bank is None:
         env, env_params = exp.eval_env if cfg is exp.cfg else exp.eval_env_of(cfg)
         held_out = exp.held_out_trace_seeds
     else:
@@ -431,7 +431,7 @@ def evaluate_policy_file(
 def format_table(result: dict[str, Any]) -> str:
     """A plain-text table of mean +- 95% CI per policy and metric."""
     cols: tuple[str, ...] = ("mean_mos", "offloading_rate", "uavs_offloading", "share_of_oracle_gain")
-    first = next(iter(result["policies"].values()), {})
+    first: dict[str, Any] = next(iter(result["policies"].values()), {})
     if AFTER_FAILURE in first:  # failures: the slots after it replace the offloading columns
         cols = ("mean_mos", "share_of_oracle_gain", AFTER_FAILURE, "share_of_oracle_gain_after_failure")
     where = (

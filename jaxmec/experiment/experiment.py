@@ -73,7 +73,7 @@ def make_env(cfg: TrainConfig, bank: TraceBank | MapSet) -> tuple[UAVMecEnv, Env
     return env, params
 
 
-def qlearning_cells(cfg: TrainConfig, train_bank: TraceBank) -> np.ndarray:
+def qlearning_cells(cfg: TrainConfig, train_bank: TraceBank | MapSet) -> np.ndarray:
     """``[N, 3]`` cells of ``deployment="qlearning"``, searched on the *training* trace seeds.
 
     Deterministic in ``cfg.seed``; settings from ``cfg.baselines.deployment``. Cached per process.
@@ -98,11 +98,11 @@ def qlearning_cells(cfg: TrainConfig, train_bank: TraceBank) -> np.ndarray:
     return _DEPLOYMENT_CACHE[key]
 
 
-def resolve_deployment(cfg: TrainConfig, train_bank: TraceBank) -> TrainConfig:
+def resolve_deployment(cfg: TrainConfig, train_bank: TraceBank | MapSet) -> TrainConfig:
     """``cfg`` with ``env_params.deployment_cells`` searched when ``env.deployment = "qlearning"`` needs them."""
     if cfg.env.deployment != "qlearning" or cfg.env_params.deployment_cells is not None:
         return cfg
-    cells = tuple(tuple(int(v) for v in row) for row in qlearning_cells(cfg, train_bank))
+    cells = tuple((int(row[0]), int(row[1]), int(row[2])) for row in qlearning_cells(cfg, train_bank))
     return dataclasses.replace(cfg, env_params=dataclasses.replace(cfg.env_params, deployment_cells=cells))
 
 
@@ -152,8 +152,9 @@ class Experiment:
                 f"network.*, ppo.* and env.*): {first_line(exc)}"
             ) from exc
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, shapes)
-        maps = bank if isinstance(bank, MapSet) else None
-        return cls(cfg, bank if maps is None else maps.bank, env, jax.device_put(params), algo, abstract, maps)
+        if isinstance(bank, MapSet):
+            return cls(cfg, bank.bank, env, jax.device_put(params), algo, abstract, bank)
+        return cls(cfg, bank, env, jax.device_put(params), algo, abstract, None)
 
     @functools.cached_property
     def eval_env(self) -> tuple[UAVMecEnv, EnvParams]:

@@ -171,7 +171,8 @@ def check_param_leaves(expected: Mapping[str, Any], arrays: Mapping[str, np.ndar
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     """``arrays`` as an uncompressed ``.npz`` (no pickle)."""
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    named: dict[str, Any] = dict(arrays)
+    np.savez(buf, **named)
     return buf.getvalue()
 
 
@@ -288,8 +289,11 @@ class ExportedPolicy:
     @functools.cached_property
     def jitted(self) -> tuple[Any, Any]:
         """``(deterministic(params, obs), sampled(params, obs, key))``, jitted."""
-        det, samp = self.policy, self.sampled_policy
-        return (jax.jit(lambda p, o: det(p, o, None, None, None)), jax.jit(lambda p, o, k: samp(p, o, None, None, k)))
+        net = self.network
+        return (
+            jax.jit(lambda p, o: net.decode_obs(p, o, None, True)[2]),
+            jax.jit(lambda p, o, k: net.decode_obs(p, o, k, False)[2]),
+        )
 
     def observation(self, obs: Any) -> Observation:
         """``obs`` (an Observation or a dict of its fields; NumPy or JAX) checked against the spec and cast.
@@ -316,7 +320,7 @@ class ExportedPolicy:
                 )
             lead = here
             out[k] = jnp.asarray(x, np.dtype(self.spec["fields"][k]["dtype"]))
-        if lead[-1] > self.max_agents:
+        if lead is not None and lead[-1] > self.max_agents:
             raise ConfigError(f"obs: N = {lead[-1]} agents; this policy tells at most {self.max_agents} agents apart")
         return Observation(**out)
 

@@ -19,7 +19,7 @@ caller's thread does not (those are thread-local), and jaxmec sets none.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
@@ -27,7 +27,8 @@ from typing import Any, NamedTuple
 class Program(NamedTuple):
     """A jitted function and the arguments to compile it for (arrays or ``jax.ShapeDtypeStruct``)."""
 
-    fn: Callable[..., Any]
+    fn: Any
+    """A ``jax.jit``-wrapped function (it has ``.lower``)."""
     args: tuple[Any, ...]
 
 

@@ -63,7 +63,7 @@ def rollout_episode(
         return carry, jax.vmap(frame_of)(step.next_env_state)
 
     @jax.jit
-    def play(key: Any) -> tuple[Any, Any]:
+    def play(key: Any) -> tuple[dict[str, Any], Any, Any]:
         k_reset, k_run = jax.random.split(key)
         obs, es = rollout.reset_batch(env, params, k_reset, 1)
         first = jax.vmap(frame_of)(es)
@@ -79,7 +79,7 @@ def rollout_episode(
         return first, outs, es.trace_seed[0]
 
     first, outs, seed = jax.device_get(play(jax.random.PRNGKey(episode_seed)))
-    out = {k: np.concatenate([np.asarray(first[k]), np.asarray(outs[k])[:, 0]], axis=0) for k in first}
+    out: dict[str, Any] = {k: np.concatenate([np.asarray(first[k]), np.asarray(outs[k])[:, 0]], axis=0) for k in first}
     out.update(drawing.scene(env, params, int(seed)))
     name = out.pop("map")
     where = cfg.scenario if name is None else f"{name} (of {cfg.scenario})"

@@ -28,6 +28,7 @@ shapes do not depend on the map (the raster and the lattice cover each map's own
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -107,7 +108,7 @@ class UAVMecEnv:
         maps_p = None if params.maps is None else int(np.shape(params.maps.area)[-2])
         maps_env = None if self.maps is None else self.maps.num_maps
         if maps_p != maps_env:
-            desc = {None: "one map"}
+            desc: dict[int | None, str] = {None: "one map"}
             raise ConfigError(
                 f"params.maps: the params are of {desc.get(maps_p, f'{maps_p} maps')}, the env of "
                 f"{desc.get(maps_env, f'{maps_env} maps')}"
@@ -199,9 +200,11 @@ class UAVMecEnv:
         rew = team
         if cfg.credit == "difference":
             rew = reward.difference_rewards(cfg, res, team, state.prev_total_mos, state.penalty, params)
-        new_state = state.replace(uav_cell=uav_cell, t=t, prev_total_mos=res.metrics["total_mos"], penalty=penalty)
+        new_state = dataclasses.replace(
+            state, uav_cell=uav_cell, t=t, prev_total_mos=res.metrics["total_mos"], penalty=penalty
+        )
         if alive is not None:
-            new_state = new_state.replace(alive=next_alive)
+            new_state = dataclasses.replace(new_state, alive=next_alive)
         obs = observation.observe(cfg, res, uav_cell, t, params, next_alive)
         truncated = t >= cfg.episode_slots
         terminated = jnp.zeros((), bool)

@@ -15,6 +15,8 @@ the graph-attention messages: the setting in which the paper's claim that the GA
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -83,16 +85,7 @@ def observe(
     word, shift, mask = raster_words(m_slots, n)
     nw = int(word.max()) + 1
     k = r // g
-    present_i = res.present.astype(jnp.int32)
-    poor_i = present_i * (res.mos < params.poor_mos).astype(jnp.int32)
-    if nw == 1:
-        veh = (present_i + jnp.left_shift(poor_i, int(shift[1])))[:, None]  # [M, 1]
-        uav = jnp.full((n, 1), 1 << int(shift[2]), jnp.int32)
-    else:
-        veh = jnp.stack([present_i, poor_i, jnp.zeros_like(present_i)], -1)  # [M, 3]
-        uav = jnp.broadcast_to(jnp.array([0, 0, 1], jnp.int32), (n, 3))
-    if alive is not None:  # an absent UAV adds nothing to the raster
-        uav = uav * alive.astype(jnp.int32)[:, None]
+    veh, uav = _packed_counts(res, params, shift, nw, n, alive)
     vc = raster_cells(cfg, res.vehicle_xy, params)  # [M, 2]
     uc = raster_cells(cfg, res.uav_xyz[:, :2], params)  # [N, 2]
     cells = jnp.concatenate([vc[:, 0] * r + vc[:, 1], uc[:, 0] * r + uc[:, 1]])
@@ -127,14 +120,7 @@ def observe(
     pooled4 = unpack(pooled) * (1.0 / (k * k))  # [G*G, 4]
     global_map = (pooled4[None] + own_g[..., None] * np.array([0.0, 0.0, -others, 1.0], np.float32)).reshape(n, g, g, 4)
     if not cfg.observe_others:
-        pc = (jnp.arange(g, dtype=jnp.float32) + 0.5) / g
-        cx = pc[:, None] * params.trace.area[0]  # [G, 1] pooled-cell centres (m), x index first
-        cy = pc[None, :] * params.trace.area[1]  # [1, G]
-        d2 = (cx[None] - res.uav_xyz[:, None, None, 0]) ** 2 + (cy[None] - res.uav_xyz[:, None, None, 1]) ** 2
-        seen = (d2 <= params.sensing_range_m**2).astype(jnp.float32)[..., None]  # [N, G, G, 1]
-        global_map = global_map * (
-            seen * np.array([1.0, 1.0, 1.0, 0.0], np.float32) + np.array([0.0, 0.0, 0.0, 1.0], np.float32)
-        )
+        global_map = within_sensing_range(global_map, res.uav_xyz, params)
 
     vector = vector_features(cfg, res, t, params)
     obs = Observation(
@@ -145,6 +131,36 @@ def observe(
         uav_positions_m=res.uav_xyz,
     )
     return obs if alive is None else without_absent(obs, alive)
+
+
+def _packed_counts(
+    res: SlotResult, params: EnvParams, shift: np.ndarray, nw: int, n: int, alive: Array | None
+) -> tuple[Array, Array]:
+    """The raster's per-vehicle ``[M, W]`` and per-UAV ``[N, W]`` packed count words (:func:`raster_words`):
+    present, poor QoE (present and MOS below ``poor_mos``), one UAV (0 for an absent one)."""
+    present_i = res.present.astype(jnp.int32)
+    poor_i = present_i * (res.mos < params.poor_mos).astype(jnp.int32)
+    if nw == 1:
+        veh = (present_i + jnp.left_shift(poor_i, int(shift[1])))[:, None]  # [M, 1]
+        uav = jnp.full((n, 1), 1 << int(shift[2]), jnp.int32)
+    else:
+        veh = jnp.stack([present_i, poor_i, jnp.zeros_like(present_i)], -1)  # [M, 3]
+        uav = jnp.broadcast_to(jnp.array([0, 0, 1], jnp.int32), (n, 3))
+    if alive is not None:  # an absent UAV adds nothing to the raster
+        uav = uav * alive.astype(jnp.int32)[:, None]
+    return veh, uav
+
+
+def within_sensing_range(global_map: Array, uav_xyz: Array, params: EnvParams) -> Array:
+    """Partial observation: ``global_map [N, G, G, 4]`` with the map channels of the pooled cells whose centre
+    lies beyond ``params.sensing_range_m`` (horizontal, m) of each UAV zeroed; the own-UAV channel is kept."""
+    g = global_map.shape[1]
+    pc = (jnp.arange(g, dtype=jnp.float32) + 0.5) / g
+    cx = pc[:, None] * params.trace.area[0]  # [G, 1] pooled-cell centres (m), x index first
+    cy = pc[None, :] * params.trace.area[1]  # [1, G]
+    d2 = (cx[None] - uav_xyz[:, None, None, 0]) ** 2 + (cy[None] - uav_xyz[:, None, None, 1]) ** 2
+    seen = (d2 <= params.sensing_range_m**2).astype(jnp.float32)[..., None]  # [N, G, G, 1]
+    return global_map * (seen * np.array([1.0, 1.0, 1.0, 0.0], np.float32) + np.array([0.0, 0.0, 0.0, 1.0], np.float32))
 
 
 def vector_features(cfg: EnvConfig, res: SlotResult, t: Array, params: EnvParams) -> Array:
@@ -173,7 +189,8 @@ def without_absent(obs: Observation, alive: Array) -> Observation:
     """``obs`` with the absent UAVs' rows (``alive [N]`` False, `EnvState.alive`) zeroed and their
     ``action_mask`` rows all False, the mark by which policies, the GAT and the losses leave them out."""
     on = alive.astype(jnp.float32)
-    return obs.replace(
+    return dataclasses.replace(
+        obs,
         local=obs.local * on[:, None, None, None],
         global_map=obs.global_map * on[:, None, None, None],
         vector=obs.vector * on[:, None],

@@ -32,8 +32,8 @@ from jaxmec.traces.multimap import MapSet
 from jaxmec.traces.schema import TraceBank
 from jaxmec.validation import Validated, field_names, setting
 
-_POS = {"lo": 0.0, "lo_open": True}
-_NONNEG = {"lo": 0.0}
+_POS: dict[str, Any] = {"lo": 0.0, "lo_open": True}
+_NONNEG: dict[str, Any] = {"lo": 0.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -308,13 +308,16 @@ def map_view(params: EnvParams, trace_seed: Any) -> EnvParams:
     if maps is None:
         return params
     p = maps.seed_map[trace_seed]
-    trace = params.trace.replace(
+    trace = dataclasses.replace(
+        params.trace,
         area=maps.area[p],
         bs_position=maps.bs_position_m[p],
         block_centres=maps.block_centres[p],
         block_lane_length=maps.block_lane_length[p],
     )
-    return params.replace(trace=trace, bs_position_m=maps.bs_position_m[p], maps=maps.replace(index=p))
+    return dataclasses.replace(
+        params, trace=trace, bs_position_m=maps.bs_position_m[p], maps=dataclasses.replace(maps, index=p)
+    )
 
 
 def _view_index(params: EnvParams) -> Any:
@@ -354,36 +357,32 @@ def draw_trace_seed(key: Any, params: EnvParams, num_seeds: int) -> Any:
     return maps.seed_start[p] + jax.random.randint(k_seed, (), 0, maps.seed_count[p])
 
 
-def make_params(
-    trace: TraceBank | MapSet, physical: PhysicalParams | None = None, num_altitudes: int = 4, **overrides: Any
-) -> EnvParams:
-    """Validated `EnvParams` for ``trace`` from ``physical`` (default: the model's defaults) plus ``overrides``.
-
-    ``overrides`` take `PhysicalParams` field names (e.g. ``uav_power_w=2.0``,
-    ``los_preset="high-rise"``); ``num_altitudes`` is the lattice's level count (checked
-    against ``altitudes_m``). ``trace`` may be a `MapSet` (several
-    maps: ``EnvParams.maps`` is set; ``bs_position_m`` must then be left to each map's default).
-    """
-    maps = trace if isinstance(trace, MapSet) else None
-    trace = maps.bank if maps is not None else trace
+def _with_overrides(p: PhysicalParams, overrides: dict[str, Any]) -> PhysicalParams:
+    """``p`` with ``overrides`` (`PhysicalParams` field names; lists, as TOML gives them, become tuples);
+    ConfigError naming the unknown ones."""
     unknown = sorted(set(overrides) - set(PHYSICAL_NAMES))
     if unknown:
         raise ConfigError(
             f"unknown environment parameter(s) {', '.join(unknown)}; expected some of {', '.join(PHYSICAL_NAMES)}"
         )
-    p = physical or PhysicalParams()
-    if overrides:
-        conv = {
-            k: (
-                tuple(tuple(c) for c in v)
-                if k == "deployment_cells" and v is not None
-                else tuple(v)
-                if isinstance(v, list)
-                else v
-            )
-            for k, v in overrides.items()
-        }
-        p = dataclasses.replace(p, **conv)
+    if not overrides:
+        return p
+    conv: dict[str, Any] = {
+        k: (
+            tuple(tuple(c) for c in v)
+            if k == "deployment_cells" and v is not None
+            else tuple(v)
+            if isinstance(v, list)
+            else v
+        )
+        for k, v in overrides.items()
+    }
+    return dataclasses.replace(p, **conv)
+
+
+def _altitudes(p: PhysicalParams, num_altitudes: int) -> tuple[float, ...]:
+    """The lattice's altitudes (m): ``p.altitudes_m``, or 50 m, 100 m, ...; checked against the level count and
+    the vehicles' height."""
     altitudes = p.altitudes_m if p.altitudes_m is not None else tuple(50.0 * (i + 1) for i in range(num_altitudes))
     if len(altitudes) != num_altitudes:
         raise ConfigError(
@@ -393,6 +392,11 @@ def make_params(
         raise ConfigError(
             f"altitudes_m: every level must be above vehicle_height_m ({p.vehicle_height_m} m), got {min(altitudes)} m"
         )
+    return altitudes
+
+
+def _bs_position(p: PhysicalParams, trace: TraceBank, maps: MapSet | None) -> tuple[float, ...]:
+    """The BS position (m): ``p.bs_position_m`` or the trace's; inside the area, and left unset with several maps."""
     if maps is not None and p.bs_position_m is not None:
         raise ConfigError(
             f"bs_position_m: the scenario has {maps.num_maps} maps ({', '.join(maps.names)}), each with its own "
@@ -403,9 +407,27 @@ def make_params(
     for i, v in enumerate(bs):
         if not 0.0 <= float(v) <= float(area[i]):
             raise ConfigError(f"bs_position_m[{i}]: {v} m lies outside the area [0, {area[i]}] m")
+    return tuple(bs)
+
+
+def make_params(
+    trace: TraceBank | MapSet, physical: PhysicalParams | None = None, num_altitudes: int = 4, **overrides: Any
+) -> EnvParams:
+    """Validated `EnvParams` for ``trace`` from ``physical`` (default: the model's defaults) plus ``overrides``.
+
+    ``overrides`` take `PhysicalParams` field names (e.g. ``uav_power_w=2.0``,
+    ``los_preset="high-rise"``); ``num_altitudes`` is the lattice's level count (checked
+    against ``altitudes_m``). ``trace`` may be a `MapSet` (several
+    maps: ``EnvParams.maps`` is set; ``bs_position_m`` must then be left to each map's default).
+    """
+    maps, bank = (trace, trace.bank) if isinstance(trace, MapSet) else (None, trace)
+    p = _with_overrides(physical or PhysicalParams(), overrides)
+    altitudes = _altitudes(p, num_altitudes)
+    bs = _bs_position(p, bank, maps)
     los = p.resolved_los()
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    trace_dev = trace.replace(**{k: jnp.asarray(v) for k, v in trace.arrays().items()})
+    on_device: dict[str, Any] = {k: jnp.asarray(v) for k, v in bank.arrays().items()}
+    trace_dev = dataclasses.replace(bank, **on_device)
     cells = p.deployment_cells
     return EnvParams(
         trace=trace_dev,

@@ -23,43 +23,46 @@ Keys: slot ``t`` uses ``k_act[t]`` for the policy and ``split(k_env[t], B)`` for
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from jaxmec.sim.types import EPISODE_METRICS
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams
+from jaxmec.sim.types import EPISODE_METRICS, EnvState, Observation
 
 Array = jax.Array
 
 #: A per-env policy: ``(policy_params, obs [N, ...], env_state, env_params, key) -> actions [N]`` int32.
 #: Learned policies read only ``obs``; the greedy heuristic reads the true vehicle positions
 #: through ``env_state`` and ``env_params``. Every policy of jaxmec has this signature.
-Policy = Callable[[Any, Any, Any, Any, Array], Array]
+Policy = Callable[[Any, Observation, EnvState, EnvParams, Array], Array]
 #: A batch policy: ``(carry, obs [B, ...], env_state [B, ...], key) -> (actions [B, N], aux)``.
-BatchPolicy = Callable[[Any, Any, Any, Array], tuple[Array, Any]]
+BatchPolicy = Callable[[Any, Observation, EnvState, Array], tuple[Array, Any]]
 
 
 class Step(NamedTuple):
     """One slot of a rollout, as :func:`play`'s ``observe`` sees it (leaves ``[B, ...]``)."""
 
-    obs: Any  # observation the policy acted on
-    env_state: Any  # state the policy acted in
+    obs: Observation  # observation the policy acted on
+    env_state: EnvState  # state the policy acted in
     actions: Array  # [B, N] (cells [B, N, 3] with place=True)
     aux: Any  # what the policy returned beside the actions
     reward: Array  # [B] (or [B, N] with per-agent rewards)
     terminated: Array  # [B] bool
     truncated: Array  # [B] bool
-    next_obs: Any  # observation after the slot (after the reset where an episode ended, autoreset=True)
-    next_env_state: Any  # state after the slot (likewise)
+    next_obs: Observation  # observation after the slot (after the reset where an episode ended, autoreset=True)
+    next_env_state: EnvState  # state after the slot (likewise)
     info: dict[str, Any]  # the slot's metrics [B] (and final_obs with autoreset=True)
 
 
-def batch_policy(policy: Policy, policy_params: Any, env_params: Any) -> BatchPolicy:
+def batch_policy(policy: Policy, policy_params: Any, env_params: EnvParams) -> BatchPolicy:
     """A per-env :data:`Policy` as a batch policy: env ``b`` acts with ``split(key, B)[b]``."""
 
-    def act(_: Any, obs: Any, env_state: Any, key: Array) -> tuple[Array, None]:
+    def act(_: Any, obs: Observation, env_state: EnvState, key: Array) -> tuple[Array, None]:
         b = env_state.t.shape[0]
         keys = jax.random.split(key, b)
         return jax.vmap(policy, in_axes=(None, 0, 0, None, 0))(policy_params, obs, env_state, env_params, keys), None
@@ -81,10 +84,10 @@ def episode_metrics(carry: Any, step: Step) -> tuple[Any, dict[str, Array]]:
 
 
 def play(
-    env: Any,
-    env_params: Any,
-    obs: Any,
-    env_state: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
+    obs: Observation,
+    env_state: EnvState,
     keys: tuple[Array, Array],
     act: BatchPolicy,
     carry: Any = None,
@@ -92,19 +95,18 @@ def play(
     autoreset: bool = False,
     place: bool = False,
     axis_name: str | None = None,
-) -> tuple[Any, Any, Any, Any]:
+) -> tuple[Any, Observation, EnvState, Any]:
     """Play ``T = len(keys[0])`` slots in ``B`` envs; returns ``(carry, obs, env_state, outs [T, ...])``.
 
     See the module docstring. ``axis_name``: an enclosing vmap's axis (the trainer's seeds), over
     which :meth:`~jaxmec.sim.env.UAVMecEnv.step_batch` reduces its "any env done" test.
     """
     b = env_state.t.shape[0]
+    step_fn: Callable[..., Any]
     if place:
         step_fn = jax.vmap(env.step_cells, in_axes=(0, 0, 0, None))
     elif autoreset:
-
-        def step_fn(k: Array, s: Any, a: Array, p: Any) -> Any:
-            return env.step_batch(k, s, a, p, axis_name=axis_name)
+        step_fn = functools.partial(env.step_batch, axis_name=axis_name)
     else:
         step_fn = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
 
@@ -121,14 +123,14 @@ def play(
     return carry, obs, env_state, outs
 
 
-def reset_batch(env: Any, env_params: Any, key: Array, num_envs: int) -> tuple[Any, Any]:
+def reset_batch(env: UAVMecEnv, env_params: EnvParams, key: Array, num_envs: int) -> tuple[Observation, EnvState]:
     """``(obs, env_state)`` of ``num_envs`` envs reset with ``split(key, num_envs)``."""
     return jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), env_params)
 
 
 def episode_rollout(
-    env: Any,
-    env_params: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
     key: Array,
     num_envs: int,
     act: BatchPolicy,

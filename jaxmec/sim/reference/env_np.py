@@ -26,6 +26,12 @@ from jaxmec.sim.params import EnvParams
 from jaxmec.sim.reference import channel_np as ch
 
 
+def _add_at(raster: np.ndarray, env_idx: np.ndarray, cell: np.ndarray, channel: int, values: np.ndarray) -> None:
+    """``raster[env_idx, cell, channel] += values``, repeated indices adding up (``np.add.at`` on the flat view)."""
+    flat = raster.reshape(-1)  # a view: raster is contiguous
+    np.add.at(flat, (env_idx * raster.shape[1] + cell) * raster.shape[2] + channel, values)
+
+
 class NumpyUAVMecEnv:
     """NumPy twin of :class:`jaxmec.sim.env.UAVMecEnv` for a batch of ``B`` envs.
 
@@ -65,8 +71,7 @@ class NumpyUAVMecEnv:
         """``[N, 3]``: boundary lattice points picked farthest-first from the BS and each other."""
         gx, gy = self.cfg.lattice_xy
         level = int(np.argmin(np.abs(self.p["altitudes_m"] - self.cfg.initial_altitude_m)))
-        cand = [(i, j) for i in range(gx) for j in range(gy) if i in (0, gx - 1) or j in (0, gy - 1)]
-        cand = np.array(cand)
+        cand = np.array([(i, j) for i in range(gx) for j in range(gy) if i in (0, gx - 1) or j in (0, gy - 1)])
         xy = self.lattice_xyz(np.concatenate([cand, np.zeros((len(cand), 1), int)], 1))[:, :2]
         min_d = np.linalg.norm(xy - self.p["bs_position_m"], axis=1)
         chosen = []
@@ -228,9 +233,10 @@ class NumpyUAVMecEnv:
         raster = np.zeros((b, r * r, 3))
         env_idx = np.repeat(np.arange(b), m)
         flat = (vc[..., 0] * r + vc[..., 1]).reshape(-1)
-        np.add.at(raster, (env_idx, flat, 0), present.reshape(-1) * scale)
-        np.add.at(raster, (env_idx, flat, 1), poor.reshape(-1) * scale)
-        np.add.at(raster, (np.repeat(np.arange(b), n), (uc[..., 0] * r + uc[..., 1]).reshape(-1), 2), 1.0)
+        uav_idx, uav_flat = np.repeat(np.arange(b), n), (uc[..., 0] * r + uc[..., 1]).reshape(-1)
+        _add_at(raster, env_idx, flat, 0, present.reshape(-1) * scale)
+        _add_at(raster, env_idx, flat, 1, poor.reshape(-1) * scale)
+        _add_at(raster, uav_idx, uav_flat, 2, np.ones(uav_idx.shape))
         raster = raster.reshape(b, r, r, 3)
         padded = np.pad(raster, ((0, 0), (half, half), (half, half), (0, 0)))
         ox = uc[..., 0, None] + np.arange(w)  # [B, N, w] rows in padded coordinates
