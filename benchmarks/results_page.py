@@ -509,21 +509,27 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 
 def paper_profile() -> Section:
-    """The ``paper`` reproduction profile: each claim's verdict and evidence, and the wall time."""
+    """The ``paper`` reproduction profile: each claim's verdict and evidence per information case, and the wall
+    time."""
     claims = read_csv(PAPER / "claims.csv")
     calls = json.loads((PAPER / "calls.json").read_text())
     wall = sum(float(c["wall_s"]) for c in calls)
-    rows = [[c["claim"], c["map"], c["verdict"], c["evidence"]] for c in claims]
+    cases = sorted({c.get("case") or "global" for c in claims}, key=("global", "local").index)
+    rows = [[c.get("case") or "global", c["claim"], c["map"], c["verdict"], c["evidence"]] for c in claims]
+    which = {
+        ("global",): "with global information only (the `local` case was not part of this run)",
+        ("local",): "with local information only",
+        ("global", "local"): "under global information (every agent sees the whole area and the other UAVs) and "
+        "under local information (an agent's maps show no other UAV and only the cells within `sensing_range_m`; "
+        "the others reach it through the GAT's messages alone)",
+    }[tuple(cases)]
     lead = (
-        "`jaxmec reproduce --profile paper`: the paper's Fig. 6-10 on both maps with global information, 5 seeds "
-        "per job, the paper's 5000 training episodes (Q-learning 20000, its best budget), evaluated on the "
-        f"held-out trace seed. It took **{minutes(wall)}** wall clock with 2 workers on 2 cores. The full report, "
-        "with its figures: [paper profile report](results/paper/report.md). The stored run holds the global case "
-        "only; the profile also runs the local-information case (both cases: about 2 h on 2 cores, "
-        "[budget](reproduce.md)), which has no stored run here; the local case's learners at N = 5 and 10 are in "
-        "[Local information](#local-information)."
+        f"`jaxmec reproduce --profile paper`: the paper's Fig. 6-10 on both maps {which}, 5 seeds per job, the "
+        "paper's 5000 training episodes (Q-learning 20000, its best budget), evaluated on the held-out trace seed. "
+        f"It took **{minutes(wall)}** wall clock with 2 workers on 2 cores ([budget](reproduce.md#budget)). The "
+        "full report, with its figures per case: [paper profile report](results/paper/report.md)."
     )
-    t = table(("claim", "map", "verdict", "evidence (mean ± 95% CI over seeds; differences Welch)"), rows)
+    t = table(("case", "claim", "map", "verdict", "evidence (mean ± 95% CI over seeds; differences Welch)"), rows)
     files = ["docs/results/paper/claims.csv", "docs/results/paper/calls.json", "docs/results/paper/eval.csv"]
     return Section("paper-profile", "The paper profile", lead, [t], [provenance("paper_profile", None, files)])
 
