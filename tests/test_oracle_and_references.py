@@ -451,8 +451,8 @@ def test_every_algorithm_runs_through_train_and_eval_cli(tmp_path, algo):
         "--set",
         "checkpoint_every=1",
     ]
-    if algo == "ac":
-        argv += ["--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2"]
+    if algo == "ac":  # the CLI path of a PPO learner; imitation (its expert's compile) is tested in test_ppo.py
+        argv += ["--set", "ppo.num_steps=5", "--set", "ppo.num_minibatches=2", "--set", "ppo.imitation_coef=0"]
     assert main(argv) == 0, algo
     with (out / "metrics.csv").open() as f:
         header = next(csv.reader(f))

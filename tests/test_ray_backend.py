@@ -347,6 +347,9 @@ def test_sweep_on_ray_equals_local_and_resumes(ray_cluster: Any, tmp_path: Path,
 
 
 # ----------------------------------------------------------------------------- reproduce
+#: Slow: a reproduction runs on the executor a sweep runs on (jaxmec.experiment.orchestration), whose Ray path
+#: the sweep tests above and tests/test_ray_node_loss.py exercise in the default suite.
+@pytest.mark.slow
 def test_reproduce_on_ray_equals_local_and_resumes_from_checkpoints(
     ray_cluster: Any, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -19,8 +19,8 @@ from jaxmec.experiment.rundir import checkpoint_steps
 
 #: No XLA optimisation passes (tiny programs), one host device per task.
 FLAGS = "--xla_backend_optimization_level=0 --xla_force_host_platform_device_count=1"
-UPDATES = 3000
-#: Two groups (two algorithms: two programs), one cell each; long enough (3000 small updates, a checkpoint every
+UPDATES = 2000
+#: Two groups (two algorithms: two programs), one cell each; long enough (2000 small updates, a checkpoint every
 #: 250) that both are still training when the second node is killed.
 SWEEP = f"""\
 [base]
@@ -66,7 +66,12 @@ def two_nodes() -> Any:
         try:
             cluster = Cluster(
                 initialize_head=True,
-                head_node_args={"num_cpus": 1, "include_dashboard": False},
+                head_node_args={
+                    "num_cpus": 1,
+                    "include_dashboard": False,
+                    # A lost node is noticed within ~2 s (the default waits ~30 s of missed health checks).
+                    "_system_config": {"health_check_period_ms": 500, "health_check_failure_threshold": 4},
+                },
             )
             second = cluster.add_node(num_cpus=1)
             cluster.wait_for_nodes()

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -51,15 +51,20 @@ MASK_LOGIT: float = -1e9
 MOVE_RATE: str = "move_rate"
 
 
+#: An algorithm's training state (one seed): PPO's `RunnerState`, Q-learning's `QLearningState`, ...
+S = TypeVar("S")
+
+
 @dataclasses.dataclass(frozen=True)
-class Algorithm:
-    """What the experiment needs from an algorithm (all functions are for one seed); see the module doc."""
+class Algorithm(Generic[S]):
+    """What the experiment needs from an algorithm (all functions are for one seed), over its training state
+    type ``S``; see the module doc."""
 
     name: str
-    init: Callable[[Array, EnvParams], Any]
-    make_chunk: Callable[[int], Callable[[Any, EnvParams], tuple[Any, dict[str, Array]]]]
+    init: Callable[[Array, EnvParams], S]
+    make_chunk: Callable[[int], Callable[[S, EnvParams], tuple[S, dict[str, Array]]]]
     policy: rollout.Policy
-    policy_params: Callable[[Any], Any]
+    policy_params: Callable[[S], Any]
     num_updates: int
     steps_per_update: int
     metric_names: tuple[str, ...]

@@ -211,7 +211,9 @@ def make_policy(env: UAVMecEnv, cfg: OMQLearningConfig, deterministic: bool = Tr
     return policy
 
 
-def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: OMQLearningConfig) -> Algorithm:
+def build(
+    env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: OMQLearningConfig
+) -> Algorithm[OMQLearningState]:
     """The ``om-qlearning`` :class:`~jaxmec.agents.base.Algorithm` for ``total_steps`` env slots per seed."""
     it = make_iteration(env, cfg)
     steps = check_num_envs(cfg) * env.config.episode_slots

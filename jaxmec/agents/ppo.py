@@ -484,7 +484,7 @@ def build(
     network: NetworkConfig,
     use_gat: bool,
     name: str,
-) -> Algorithm:
+) -> Algorithm[RunnerState]:
     """The PPO `Algorithm` (``magcdrl`` with the GAT, ``ac`` without)."""
     net = build_network(env.num_actions, network, use_gat)
     n_up = num_updates_for(total_steps, ppo)

@@ -197,7 +197,7 @@ def make_policy(env: UAVMecEnv, cfg: QLearningConfig, deterministic: bool = True
     return policy
 
 
-def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: QLearningConfig) -> Algorithm:
+def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: QLearningConfig) -> Algorithm[QLearningState]:
     """The ``qlearning`` :class:`~jaxmec.agents.base.Algorithm` for ``total_steps`` env slots per seed."""
     steps = _num_envs(cfg) * env.config.episode_slots
     it = make_iteration(env, cfg)

@@ -169,7 +169,9 @@ class ReferenceState:
     update: Array
 
 
-def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: ReferenceConfig, name: str) -> Algorithm:
+def build(
+    env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: ReferenceConfig, name: str
+) -> Algorithm[ReferenceState]:
     """Reference policy ``name`` as an :class:`~jaxmec.agents.base.Algorithm` that does not learn."""
     if cfg.num_envs is None:
         raise ConfigError("num_envs: set ReferenceConfig.num_envs (the experiment fills it from ppo.num_envs)")

@@ -52,6 +52,8 @@ from jaxmec.experiment.programs import Program, compile_concurrently
 from jaxmec.experiment.stats import mean_ci
 from jaxmec.sim import rollout
 from jaxmec.sim.config import failure_spec
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams
 from jaxmec.sim.types import EPISODE_METRICS
 from jaxmec.traces.scenarios import held_out_seeds, load_scenario, split_trace
 from jaxmec.traces.schema import TraceBank
@@ -68,10 +70,10 @@ AFTER_FAILURE: str = "mean_mos_after_failure"
 ANY_FLEET_ALGOS: tuple[str, ...] = ("magcdrl", "ac")
 
 
-def make_episode_runner(env: Any, policy: rollout.Policy, episodes: int) -> Callable[[Any, Any, Any], Any]:
+def make_episode_runner(env: UAVMecEnv, policy: rollout.Policy, episodes: int) -> Callable[[Any, Any, Any], Any]:
     """``(policy_params, env_params, key) -> per-slot metrics [T, episodes]`` of ``policy`` (not jitted)."""
 
-    def run(policy_params: Any, env_params: Any, key: Any) -> dict[str, Any]:
+    def run(policy_params: Any, env_params: EnvParams, key: Any) -> dict[str, Any]:
         act = rollout.batch_policy(policy, policy_params, env_params)
         return rollout.episode_rollout(env, env_params, key, episodes, act)[1]
 
@@ -89,7 +91,7 @@ def summarise(per_slot: dict[str, Any], failure_slot: int | None = None) -> dict
     return out
 
 
-def failure_slot_of(env: Any) -> int | None:
+def failure_slot_of(env: UAVMecEnv) -> int | None:
     """``K`` of ``env.failures = "slot:K"``, else ``None``."""
     kind, value = failure_spec(env.config.failures, env.config.episode_slots)
     return int(value) if kind == "slot" else None
@@ -130,8 +132,8 @@ def replicate_table(reps: list[dict[str, float]]) -> dict[str, Any]:
 
 
 def evaluate_policies(
-    env: Any,
-    env_params: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
     policies: dict[str, tuple[rollout.Policy, list[Any]]],
     episodes: int,
     seed: int,
@@ -160,7 +162,7 @@ def evaluate_policies(
 
 
 def add_oracle_references(
-    env: Any, env_params: Any, res: dict[str, Any], episodes: int, seed: int, replicates: int
+    env: UAVMecEnv, env_params: EnvParams, res: dict[str, Any], episodes: int, seed: int, replicates: int
 ) -> None:
     """Add ``oracle``, ``lookahead`` and ``bs_only`` rows (same episode draws) and ``share_of_oracle_gain`` to ``res``.
 
@@ -245,7 +247,7 @@ def scenario_bank(scenario: str) -> TraceBank:
     return bank
 
 
-def fleet_fields(trained: TrainConfig, env: Any) -> dict[str, Any]:
+def fleet_fields(trained: TrainConfig, env: UAVMecEnv) -> dict[str, Any]:
     """The result's fleet: ``num_uavs`` evaluated, and where they differ, the fleet trained with
     (``trained_num_uavs`` or ``trained_fleet_sizes``) and the evaluation's ``failures``."""
     out: dict[str, Any] = {"num_uavs": env.config.num_uavs}
@@ -277,8 +279,8 @@ def scenario_env(cfg: TrainConfig, scenario: str, bank: TraceBank, expected: dic
 
 
 def policy_rows(
-    env: Any,
-    env_params: Any,
+    env: UAVMecEnv,
+    env_params: EnvParams,
     policy: rollout.Policy,
     sampled_policy: rollout.Policy | None,
     trained: list[Any],

@@ -184,7 +184,9 @@ class Experiment:
         return init_program(self.cfg, self.algo, self.env_params, out_shardings)
 
 
-def init_program(cfg: TrainConfig, algo: Algorithm, env_params: Any, out_shardings: Any = None) -> tuple[Any, tuple]:
+def init_program(
+    cfg: TrainConfig, algo: Algorithm, env_params: EnvParams, out_shardings: Any = None
+) -> tuple[Any, tuple]:
     """``(jitted function, its arguments)`` whose call gives the initial states of all seeds (see
     :func:`init_states`); split so that ``jaxmec train`` can compile it beside its first chunk."""
 
@@ -198,7 +200,7 @@ def init_program(cfg: TrainConfig, algo: Algorithm, env_params: Any, out_shardin
     return jax.jit(jax.vmap(algo.init, in_axes=(0, None))), (keys, env_params)
 
 
-def init_states(cfg: TrainConfig, algo: Algorithm, env_params: Any, out_shardings: Any = None) -> Any:
+def init_states(cfg: TrainConfig, algo: Algorithm, env_params: EnvParams, out_shardings: Any = None) -> Any:
     """Initial states of all seeds: seed ``s`` starts from ``split(PRNGKey(cfg.seed), num_seeds)[s]``.
 
     ``out_shardings``: place the state so (:func:`jaxmec.experiment.devices.state_shardings`); the

@@ -37,6 +37,7 @@ from jaxmec.agents.base import SEED_AXIS, Algorithm
 from jaxmec.errors import StorageError
 from jaxmec.experiment import devices, guards, rundir, storage, trackers
 from jaxmec.experiment.rundir import csv_columns
+from jaxmec.sim.params import EnvParams
 
 #: ``"<label>:k<chunk>" -> times that chunk function was traced`` in this process (a Python side
 #: effect at trace time): the evidence that a program compiles once per chunk size.
@@ -257,7 +258,7 @@ class _Loop:
                 rundir.remove_stale_temps(r.out_dir)
             raise storage.storage_error(path, cause, self.checkpoint_bytes, self.last_saved) from exc
 
-    def chunk(self, fn: Any, env_params: Any, u: int, k: int, t_start: float) -> float:
+    def chunk(self, fn: Any, env_params: EnvParams, u: int, k: int, t_start: float) -> float:
         """Run the compiled chunk ``fn`` of updates ``u + 1 .. u + k`` and record its rows; its env-steps/s."""
         t0 = time.perf_counter()
         self.state, metrics = fn(self.state, env_params)
@@ -357,7 +358,7 @@ def train_loop(
     algo: Algorithm,
     runs: list[RunState],
     state: Any,
-    env_params: Any,
+    env_params: EnvParams,
     schedule: Schedule,
     num_seeds: int,
     start_update: int,

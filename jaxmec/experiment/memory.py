@@ -17,8 +17,11 @@ from typing import Any
 import jax
 import numpy as np
 
+from jaxmec.agents.base import Algorithm
 from jaxmec.errors import ConfigError
 from jaxmec.experiment.config import TrainConfig
+from jaxmec.sim.env import UAVMecEnv
+from jaxmec.sim.params import EnvParams
 
 #: Environment variable overriding the memory limit (bytes, ``512M``, ``8G``... or ``none``).
 MEMORY_LIMIT_ENV: str = "JAXMEC_MEMORY_LIMIT"
@@ -99,7 +102,9 @@ def _network_floats_per_agent(cfg: TrainConfig, n_agents: int, n_actions: int, o
     return int(floats)
 
 
-def estimate_memory(cfg: TrainConfig, env: Any, env_params: Any, algo: Any, abstract_state: Any) -> dict[str, int]:
+def estimate_memory(
+    cfg: TrainConfig, env: UAVMecEnv, env_params: EnvParams, algo: Algorithm, abstract_state: Any
+) -> dict[str, int]:
     """Bytes a run needs at its peak, by part (``total`` = their sum); see docs/reliability.md.
 
     * ``state``: the training state of all seeds, exact (``jax.eval_shape`` of the init:

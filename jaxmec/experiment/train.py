@@ -22,6 +22,7 @@ from jaxmec.experiment import devices, loop, machine, programs, rundir, storage,
 from jaxmec.experiment.config import TrainConfig, config_dict, save_json
 from jaxmec.experiment.experiment import Experiment
 from jaxmec.experiment.memory import check_memory, estimate_memory
+from jaxmec.sim.params import EnvParams
 
 
 def run_info(exp: Experiment) -> dict[str, Any]:
@@ -102,7 +103,12 @@ def train(
 
 
 def initial_state_and_first_chunk(
-    exp: Experiment, schedule: loop.Schedule, layout: devices.Layout, shardings: Any, abstract: Any, env_params: Any
+    exp: Experiment,
+    schedule: loop.Schedule,
+    layout: devices.Layout,
+    shardings: Any,
+    abstract: Any,
+    env_params: EnvParams,
 ) -> tuple[Any, dict[int, Any]]:
     """A new run's initial state and its first chunk's program (``{chunk size: compiled}``), the two compiled
     at the same time (:func:`jaxmec.experiment.programs.compile_concurrently`): the same programs and results,
