@@ -151,42 +151,8 @@ def _net_info(
     internal: list[str],
 ) -> NetInfo:
     """Blocks, edges and geometry of the parsed junctions and passenger lanes."""
-    # blocks: non-internal junctions with at least one incident passenger lane
-    length_by_junction: dict[str, float] = {}
-    for _, _, frm, to, length, _ in normal:
-        for j in (frm, to):
-            length_by_junction[j] = length_by_junction.get(j, 0.0) + length
-    block_ids = [
-        j for j, (_, _, jtype, _) in junctions.items() if jtype != "internal" and length_by_junction.get(j, 0.0) > 0.0
-    ]
-    index = {j: k for k, j in enumerate(block_ids)}
-    lane_blocks: dict[str, tuple[int, ...]] = {}
-    for lane_id, _, frm, to, _, _ in normal:
-        lane_blocks[lane_id] = tuple(index[j] for j in dict.fromkeys((frm, to)) if j in index)
-    for j in block_ids:
-        for lane_id in junctions[j][3]:
-            lane_blocks[lane_id] = (index[j],)
-    for lane_id in internal:
-        if lane_id not in lane_blocks:
-            j = _internal_lane_junction(lane_id)
-            lane_blocks[lane_id] = (index[j],) if j in index else ()
-
-    edges: dict[str, list[np.ndarray]] = {}
-    segs: list[np.ndarray] = []
-    lane_mid, lane_len = [], []
-    for _, eid, _, _, length, shape in normal:
-        if len(shape) >= 2:
-            segs.append(np.stack([shape[:-1], shape[1:]], axis=1))
-            edges.setdefault(eid, []).append(shape)
-            lane_mid.append(shape.mean(axis=0))
-            lane_len.append(length)
-    edge_ids = sorted(edges)
-    edge_mid = np.asarray([np.concatenate(edges[e]).mean(axis=0) for e in edge_ids])
-    edge_len: dict[str, float] = {}
-    for _, eid, _, _, length, _ in normal:
-        edge_len[eid] = max(edge_len.get(eid, 0.0), length)
-    edge_length = np.asarray([max(edge_len[e], 0.1) for e in edge_ids])
-    segments = np.concatenate(segs) if segs else np.zeros((0, 2, 2))
+    block_ids, length_by_junction, lane_blocks = _blocks(junctions, normal, internal)
+    edge_ids, edge_mid, edge_length, edges, segments, lane_mid, lane_len = _edge_geometry(normal)
     pts = np.concatenate([segments.reshape(-1, 2), np.asarray([junctions[j][:2] for j in block_ids]).reshape(-1, 2)])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     return NetInfo(
@@ -212,6 +178,58 @@ def _net_info(
             "lane_km": float(sum(n[4] for n in normal) / 1000.0),
         },
     )
+
+
+def _blocks(
+    junctions: dict[str, tuple[float, float, str, list[str]]],
+    normal: list[tuple[str, str, str, str, float, np.ndarray]],
+    internal: list[str],
+) -> tuple[list[str], dict[str, float], dict[str, tuple[int, ...]]]:
+    """``(block ids, incident lane length by junction, the blocks of each lane)``: the blocks are the non-internal
+    junctions with at least one incident passenger lane."""
+    length_by_junction: dict[str, float] = {}
+    for _, _, frm, to, length, _ in normal:
+        for j in (frm, to):
+            length_by_junction[j] = length_by_junction.get(j, 0.0) + length
+    block_ids = [
+        j for j, (_, _, jtype, _) in junctions.items() if jtype != "internal" and length_by_junction.get(j, 0.0) > 0.0
+    ]
+    index = {j: k for k, j in enumerate(block_ids)}
+    lane_blocks: dict[str, tuple[int, ...]] = {}
+    for lane_id, _, frm, to, _, _ in normal:
+        lane_blocks[lane_id] = tuple(index[j] for j in dict.fromkeys((frm, to)) if j in index)
+    for j in block_ids:
+        for lane_id in junctions[j][3]:
+            lane_blocks[lane_id] = (index[j],)
+    for lane_id in internal:
+        if lane_id not in lane_blocks:
+            j = _internal_lane_junction(lane_id)
+            lane_blocks[lane_id] = (index[j],) if j in index else ()
+    return block_ids, length_by_junction, lane_blocks
+
+
+def _edge_geometry(
+    normal: list[tuple[str, str, str, str, float, np.ndarray]],
+) -> tuple[list[str], np.ndarray, np.ndarray, dict[str, list[np.ndarray]], np.ndarray, list, list]:
+    """``(edge ids, edge midpoints, edge lengths, lane shapes by edge, lane segments, lane midpoints, lane
+    lengths)`` of the passenger lanes with a shape."""
+    edges: dict[str, list[np.ndarray]] = {}
+    segs: list[np.ndarray] = []
+    lane_mid, lane_len = [], []
+    for _, eid, _, _, length, shape in normal:
+        if len(shape) >= 2:
+            segs.append(np.stack([shape[:-1], shape[1:]], axis=1))
+            edges.setdefault(eid, []).append(shape)
+            lane_mid.append(shape.mean(axis=0))
+            lane_len.append(length)
+    edge_ids = sorted(edges)
+    edge_mid = np.asarray([np.concatenate(edges[e]).mean(axis=0) for e in edge_ids])
+    edge_len: dict[str, float] = {}
+    for _, eid, _, _, length, _ in normal:
+        edge_len[eid] = max(edge_len.get(eid, 0.0), length)
+    edge_length = np.asarray([max(edge_len[e], 0.1) for e in edge_ids])
+    segments = np.concatenate(segs) if segs else np.zeros((0, 2, 2))
+    return edge_ids, edge_mid, edge_length, edges, segments, lane_mid, lane_len
 
 
 def generate_grid(

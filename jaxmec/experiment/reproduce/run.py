@@ -84,6 +84,21 @@ def _calls_line(calls: list[dict[str, Any]], this_call_s: float) -> str:
     )
 
 
+def _record_this_call(
+    out: Path, command: str, started: str, t0: float, load_start: Any, done: int
+) -> list[dict[str, Any]]:
+    """Append this call (that ran jobs) to ``OUT/calls.json``; returns every call."""
+    entry = {
+        "command": command,
+        "started_utc": started,
+        "wall_s": time.perf_counter() - t0,
+        "load_start": load_start,
+        "load_end": load_average(),
+        "jobs_done": done,
+    }
+    return record_call(out, entry)
+
+
 def reproduce(
     profile_name: str,
     out: str | Path,
@@ -129,20 +144,7 @@ def reproduce(
     eval_s = sum(e.get("eval_s") or 0.0 for e in table.values())
     done = sum(1 for e in table.values() if e.get("status") == "done")
     command = _command(profile, out, information is not None, workers, backend, ray_address)
-    if not report_only:
-        calls = record_call(
-            out,
-            {
-                "command": command,
-                "started_utc": started,
-                "wall_s": time.perf_counter() - t0,
-                "load_start": load_start,
-                "load_end": load_average(),
-                "jobs_done": done,
-            },
-        )
-    else:
-        calls = read_calls(out)
+    calls = read_calls(out) if report_only else _record_this_call(out, command, started, t0, load_start, done)
     wall = (
         f"{_fmt_s(train_s + eval_s)} of job time over {done} of {len(job_list)} jobs "
         f"(training {_fmt_s(train_s)}, evaluation {_fmt_s(eval_s)}); {_calls_line(calls, time.perf_counter() - t0)}"
