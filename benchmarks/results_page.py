@@ -526,12 +526,48 @@ def paper_profile() -> Section:
     lead = (
         f"`jaxmec reproduce --profile paper`: the paper's Fig. 6-10 on both maps {which}, 5 seeds per job, the "
         "paper's 5000 training episodes (Q-learning 20000, its best budget), evaluated on the held-out trace seed. "
-        f"It took **{minutes(wall)}** wall clock with 2 workers on 2 cores ([budget](reproduce.md#budget)). The "
-        "full report, with its figures per case: [paper profile report](results/paper/report.md)."
+        f"It took **{minutes(wall)}** wall clock with 2 workers on 2 cores ([budget](reproduce.md#budget)); "
+        f"the load average was {' then '.join(load_range(calls))} (1 / 5 / 15 min, the call's start then its end). "
+        "The full report, with its figures per case: [paper profile report](results/paper/report.md)."
     )
     t = table(("case", "claim", "map", "verdict", "evidence (mean ± 95% CI over seeds; differences Welch)"), rows)
+    jobs = pick(json.loads((PAPER / "jobs.json").read_text()), "jobs", where="docs/results/paper/jobs.json")
     files = ["docs/results/paper/claims.csv", "docs/results/paper/calls.json", "docs/results/paper/eval.csv"]
-    return Section("paper-profile", "The paper profile", lead, [t], [provenance("paper_profile", None, files)])
+    files.append("docs/results/paper/jobs.json")
+    sections = [t, profile_time(jobs, wall)]
+    return Section("paper-profile", "The paper profile", lead, sections, [provenance("paper_profile", None, files)])
+
+
+def load_range(calls: list[dict[str, Any]]) -> list[str]:
+    """The load averages at the first call's start and the last call's end (``calls.json``)."""
+    return [str(calls[0].get("load_start", "?")), str(calls[-1].get("load_end", "?"))]
+
+
+def profile_time(jobs: dict[str, Any], wall_s: float) -> str:
+    """Where the paper profile's time goes: jobs, training and evaluation per group of jobs (``jobs.json``)."""
+    groups: dict[str, list[float]] = {}
+    for name, entry in jobs.items():
+        cases = "+".join(entry.get("cases") or ["global"])
+        if entry.get("kind") == "reward":
+            label = f"M-AGCDRL with the paper's reward (Eq. 12), {cases}"
+        elif "-qlearning-n" in name:
+            label = f"Q-learning (reads no map: one job serves {cases})"
+        else:
+            label = f"M-AGCDRL and AC, {cases}"
+        g = groups.setdefault(label, [0.0, 0.0, 0.0])
+        g[0] += 1
+        g[1] += float(entry.get("train_s") or 0.0)
+        g[2] += float(entry.get("eval_s") or 0.0)
+
+    def row(label: str, g: list[float]) -> list[str]:
+        return [label, f"{g[0]:.0f}", minutes(g[1]), minutes(g[2]), minutes(g[1] + g[2])]
+
+    rows = [row(k, g) for k, g in sorted(groups.items())]
+    total = [sum(g[i] for g in groups.values()) for i in range(3)]
+    rows.append(row("all jobs", total))
+    busy = (total[1] + total[2]) / max(wall_s, 1e-9)
+    rows.append([f"wall clock, 2 workers (on average {busy:.2f} jobs at a time)", "", "", "", minutes(wall_s)])
+    return table(("jobs", "count", "training", "evaluation (references included)", "job time"), rows)
 
 
 ABLATION_VARIANTS = {

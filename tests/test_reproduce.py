@@ -316,24 +316,6 @@ def test_eval_rows_serve_the_cases_of_the_job_and_the_references_every_case():
     assert len(curve_rows(jobs["berlin-qlearning-n1-mos-shared"], metrics, 40, 2)) == 4
 
 
-def test_budget_estimate_charges_each_job_its_measured_counterpart():
-    from jaxmec.experiment.reproduce.jobs import base_name, estimate_seconds
-
-    one = make_jobs(dataclasses.replace(QUICK, information=("global",)))
-    # A reproduction from before the cases: names without the case; references cost 10 s more to evaluate.
-    measured = {base_name(j): {"train_s": 100.0, "eval_s": 20.0 if j.references else 10.0} for j in one}
-    refs = {base_name(j) for j in one if j.references}
-    est = estimate_seconds(one, measured, 1, refs)
-    assert est["missing"] == [] and est["job_s"] == pytest.approx(sum(110.0 + 10.0 * j.references for j in one))
-    both = make_jobs(QUICK)
-    est2 = estimate_seconds(both, measured, 2, refs)
-    extra = [j for j in both if "local" in j.cases and len(j.cases) == 1]  # the local M-AGCDRL and AC jobs
-    assert len(both) == len(one) + len(extra) and not any(j.references for j in extra)
-    assert est2["job_s"] == pytest.approx(est["job_s"] + 110.0 * len(extra))  # charged a no-reference evaluation
-    assert est2["wall_s"] == pytest.approx(est2["job_s"] / 2)
-    assert estimate_seconds(both, {}, 1)["missing"] == [j.name for j in both]
-
-
 def test_profile_validation():
     with pytest.raises(ConfigError, match="num_seeds"):
         Profile(name="x", num_seeds=1)

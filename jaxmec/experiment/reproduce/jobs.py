@@ -27,7 +27,7 @@ from jaxmec.experiment.evaluate import evaluate_run
 from jaxmec.experiment.files import read_json, write_json
 from jaxmec.experiment.orchestration import JobTable
 from jaxmec.experiment.ray_backend import Task
-from jaxmec.experiment.reproduce.profiles import Job, Profile, make_jobs, map_tag
+from jaxmec.experiment.reproduce.profiles import Job, Profile, make_jobs
 from jaxmec.experiment.train import train
 
 #: The job table's file in ``OUT``.
@@ -141,56 +141,6 @@ def job_cost(job: Job) -> float:
     ``paper`` profile's job wall times roughly follow it (docs/results.md)."""
     per_slot = (0.2 if job.algo == "qlearning" else 1.0) * (job.num_uavs + 2.5)
     return per_slot * job.config["total_steps"] / 500_000
-
-
-def base_name(job: Job) -> str:
-    """The job's name without its case (``grid10-magcdrl-n10-mos``): the same training in every case."""
-    return job.name.rsplit("-", 1)[0]
-
-
-def _like_eval(measured: dict[str, Any], refs: set[str], job: Job, fallback: float) -> float:
-    """Mean ``eval_s`` of the measured jobs that match ``job`` in evaluating the references or not: of the same
-    map and algorithm, else of the same algorithm (names ``MAP-ALGO-nN-...``), else ``fallback``."""
-    same_map = f"{map_tag(job.map)}-{job.algo}-n"
-    for keep in (lambda n: n.startswith(same_map), lambda n: f"-{job.algo}-n" in n):
-        like = [e.get("eval_s") or 0.0 for n, e in measured.items() if (n in refs) == job.references and keep(n)]
-        if like:
-            return sum(like) / len(like)
-    return fallback
-
-
-def estimate_seconds(
-    jobs: list[Job], measured: dict[str, Any], workers: int = 1, refs: set[str] | None = None
-) -> dict[str, Any]:
-    """Estimated wall time of ``jobs`` from a finished reproduction's ``jobs.json`` entries ``measured``.
-
-    A job's training costs the measured ``train_s`` of its counterpart: the entry of the same name, else of
-    the same name without its case (:func:`base_name`: the same training in another case, or in a reproduction
-    from before the cases). Its evaluation costs the counterpart's ``eval_s`` when both evaluate the references
-    or neither does, else the mean ``eval_s`` of the measured jobs of the same map and algorithm (else the same
-    algorithm) that match the job in that (the references are most of an evaluation, :func:`_like_eval`).
-    ``refs``: the names of the measured jobs that evaluated the references (default: the entries'
-    ``references`` flag). With ``W`` workers the wall time is ``sum / W`` (longest first, many more jobs than
-    workers). Returns ``{"job_s", "wall_s", "missing"}``.
-    """
-    refs = {n for n, e in measured.items() if e.get("references")} if refs is None else refs
-    keyed: dict[str, str] = {}
-    for name in measured:
-        keyed.setdefault(name, name)
-        keyed.setdefault(name.rsplit("-", 1)[0], name)
-    total, missing = 0.0, []
-    for job in jobs:
-        src = keyed.get(job.name) or keyed.get(base_name(job))
-        if src is None:
-            missing.append(job.name)
-            continue
-        entry = measured[src]
-        total += entry.get("train_s") or 0.0
-        if (src in refs) == job.references:
-            total += entry.get("eval_s") or 0.0
-            continue
-        total += _like_eval(measured, refs, job, entry.get("eval_s") or 0.0)
-    return {"job_s": total, "wall_s": total / workers, "missing": missing}
 
 
 def run_all(
