@@ -170,6 +170,54 @@ def _mesh(devices: Sequence[Any], seed_shards: int, env_shards: int) -> Any:
     return Mesh(arr, (SEED_MESH_AXIS, ENV_MESH_AXIS))
 
 
+def _explicit_split(shard: str, num_seeds: int, num_envs: int, d: int, env_shardable: bool) -> tuple[int, int]:
+    """``(seed shards, env shards)`` of ``--shard env`` / ``--shard seed`` over ``d`` devices (ConfigError unless
+    the axis divides)."""
+    if shard == "env":
+        if not env_shardable:
+            raise ConfigError("--shard env: this algorithm's state has no env-batch axis; use --shard seed")
+        if num_envs % d:
+            raise ConfigError(f"--shard env: ppo.num_envs ({num_envs}) must be divisible by the device count ({d})")
+        return 1, d
+    if num_seeds % d:
+        raise ConfigError(f"--shard seed: num_seeds ({num_seeds}) must be divisible by the device count ({d})")
+    return d, 1
+
+
+def _auto_split(
+    num_seeds: int, num_envs: int, d: int, explicit: bool, env_shardable: bool, quiet: bool
+) -> tuple[int, int]:
+    """``(seed shards, env shards)`` of ``--shard auto``: the seeds over ``gcd(num_seeds, d)`` devices, the envs
+    over the rest where they divide (on CPU hosts, seeds only unless ``--devices`` asks for more)."""
+    avail = jax.devices()
+    multi = jax.process_count() > 1
+    ds = math.gcd(num_seeds, d)
+    de = d // ds
+    if avail[0].platform == "cpu" and not explicit and not multi:
+        # Host devices share the cores: env sharding adds collectives for nothing (measured 0.77x),
+        # seed sharding only adds a second kernel stream (1.4-1.5x): seeds only, on gcd devices.
+        de = 1
+    if de > 1 and (not env_shardable or num_envs % de):
+        why = (
+            f"ppo.num_envs ({num_envs}) is not divisible by {de}"
+            if env_shardable
+            else "this algorithm's state has no env-batch axis"
+        )
+        if explicit or multi:
+            raise ConfigError(
+                f"--devices {d}: cannot split {num_seeds} seed(s) x {num_envs} envs over {d} devices "
+                f"({why}); pick a divisible --devices / --envs / --seeds"
+            )
+        if not quiet:
+            print(
+                f"jaxmec: note: using {ds} of {d} devices ({why}); pass --envs divisible by the "
+                f"device count to use them all",
+                file=sys.stderr,
+            )
+        de = 1
+    return ds, de
+
+
 def make_layout(
     num_seeds: int,
     num_envs: int,
@@ -201,41 +249,10 @@ def make_layout(
                 f"over all {len(avail)} devices), not --shard none or --devices 1"
             )
         return SINGLE
-    if shard == "env":
-        if not env_shardable:
-            raise ConfigError("--shard env: this algorithm's state has no env-batch axis; use --shard seed")
-        if num_envs % d:
-            raise ConfigError(f"--shard env: ppo.num_envs ({num_envs}) must be divisible by the device count ({d})")
-        ds, de = 1, d
-    elif shard == "seed":
-        if num_seeds % d:
-            raise ConfigError(f"--shard seed: num_seeds ({num_seeds}) must be divisible by the device count ({d})")
-        ds, de = d, 1
-    else:  # auto
-        ds = math.gcd(num_seeds, d)
-        de = d // ds
-        if avail[0].platform == "cpu" and not explicit and not multi:
-            # Host devices share the cores: env sharding adds collectives for nothing (measured 0.77x),
-            # seed sharding only adds a second kernel stream (1.4-1.5x): seeds only, on gcd devices.
-            de = 1
-        if de > 1 and (not env_shardable or num_envs % de):
-            why = (
-                f"ppo.num_envs ({num_envs}) is not divisible by {de}"
-                if env_shardable
-                else "this algorithm's state has no env-batch axis"
-            )
-            if explicit or multi:
-                raise ConfigError(
-                    f"--devices {d}: cannot split {num_seeds} seed(s) x {num_envs} envs over {d} devices "
-                    f"({why}); pick a divisible --devices / --envs / --seeds"
-                )
-            if not quiet:
-                print(
-                    f"jaxmec: note: using {ds} of {d} devices ({why}); pass --envs divisible by the "
-                    f"device count to use them all",
-                    file=sys.stderr,
-                )
-            de = 1
+    if shard in ("env", "seed"):
+        ds, de = _explicit_split(shard, num_seeds, num_envs, d, env_shardable)
+    else:
+        ds, de = _auto_split(num_seeds, num_envs, d, explicit, env_shardable, quiet)
         if ds * de == 1:
             return SINGLE
     if multi and ds * de != len(avail):  # pragma: no cover - guarded above

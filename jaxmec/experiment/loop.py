@@ -345,6 +345,19 @@ class _Loop:
         for r in self.runs:
             r.tracker.close()
 
+    def persist(self, u: int, target: int, last_flush: float) -> float:
+        """After the chunk that ends at update ``u``: a checkpoint when one is due (every ``checkpoint_every``
+        updates, and at ``target``), else the metrics flushed once :data:`METRICS_FLUSH_S` have passed since
+        ``last_flush``; returns the time of the last write."""
+        every = self.schedule.checkpoint_every
+        if (every and u % every == 0) or u == target:
+            self.save(u)
+            return time.perf_counter()
+        if time.perf_counter() - last_flush > METRICS_FLUSH_S:
+            self.flush_active()
+            return time.perf_counter()
+        return last_flush
+
     def finish(self, u: int, signum: int | None) -> None:
         """Each active run's final status in its ``run.json``."""
         for r in self.runs:
@@ -352,6 +365,18 @@ class _Loop:
                 total = self.schedule.num_updates
                 r.status = "finished" if u >= total else ("interrupted" if signum is not None else "stopped")
                 self.write_info(r, updates_done=u)
+
+
+def _progress_bar(schedule: Schedule, start_update: int, enabled: bool, desc: str | None) -> tqdm:
+    """The updates' progress bar (off unless ``enabled``)."""
+    return tqdm(
+        total=schedule.num_updates,
+        initial=start_update,
+        disable=not enabled,
+        unit="upd",
+        dynamic_ncols=True,
+        desc=desc,
+    )
 
 
 def train_loop(
@@ -385,14 +410,7 @@ def train_loop(
     lp = _Loop(algo, runs, state, schedule, num_seeds, info, layout, start_update)
     chunks: dict[int, Any] = dict(compiled or {})
     target = target_update(schedule, start_update)
-    bar = tqdm(
-        total=schedule.num_updates,
-        initial=start_update,
-        disable=not (progress and lp.primary),
-        unit="upd",
-        dynamic_ncols=True,
-        desc=desc,
-    )
+    bar = _progress_bar(schedule, start_update, progress and lp.primary, desc)
     t_start = last_flush = time.perf_counter()
     u = start_update
     stopper = guards.StopOnSignal()
@@ -412,12 +430,7 @@ def train_loop(
                 u += k
                 bar.set_postfix(**lp.postfix(sps), refresh=False)
                 bar.update(k)
-                if (schedule.checkpoint_every and u % schedule.checkpoint_every == 0) or u == target:
-                    lp.save(u)
-                    last_flush = time.perf_counter()
-                elif time.perf_counter() - last_flush > METRICS_FLUSH_S:
-                    lp.flush_active()
-                    last_flush = time.perf_counter()
+                last_flush = lp.persist(u, target, last_flush)
                 if multi:  # a signal to any process stops all of them at the same update
                     agreed = devices.any_process(stopper.signum or 0) or None
             if stop_sig() is not None and u != lp.last_saved and any(r.active for r in runs):

@@ -116,6 +116,56 @@ def sumo_command(net_file: Path, route_file: Path, seed: int, end_s: float, extr
     return cmd
 
 
+class _FrameRecorder:
+    """Writes each frame's vehicles (read through libsumo) into one seed's arrays (``T`` frames, ``M`` slots,
+    ``K`` blocks), positions shifted by ``origin`` (m) into area coordinates."""
+
+    def __init__(self, net: NetInfo, num_frames: int, num_slots: int, origin: np.ndarray) -> None:
+        T, M, K = num_frames, num_slots, len(net.block_ids)
+        self.positions = np.zeros((T, M, 2), np.float32)
+        self.present = np.zeros((T, M), bool)
+        self.speeds = np.zeros((T, M), np.float32)
+        self.vehicle_ids = np.full((T, M), -1, np.int32)
+        self.counts = np.zeros((T, K), np.float64)
+        self.running = np.zeros(T, np.int32)
+        self.alloc = SlotAllocator(M)
+        self.net, self.origin = net, origin
+
+    def record(self, t: int) -> None:
+        """Frame ``t``: every vehicle SUMO has now counts in its lane's blocks and, with a slot, is stored."""
+        ids = list(libsumo.vehicle.getIDList())
+        self.running[t] = len(ids)
+        slots, _ = self.alloc.update(ids)
+        vget = libsumo.vehicle
+        for vid in ids:
+            for k in self.net.lane_blocks.get(vget.getLaneID(vid), ()):
+                self.counts[t, k] += 1.0
+            m = slots.get(vid)
+            if m is None:
+                continue
+            x, y = vget.getPosition(vid)
+            self.positions[t, m] = (x - self.origin[0], y - self.origin[1])
+            self.speeds[t, m] = vget.getSpeed(vid)
+            self.present[t, m] = True
+            self.vehicle_ids[t, m] = self.alloc.index_of[vid]
+
+    def arrays(self, area: np.ndarray, teleports: int) -> SeedArrays:
+        """The seed's arrays: positions clipped to ``[0, area]`` (0 where empty), block densities in veh/m."""
+        np.clip(self.positions, 0.0, area.astype(np.float32), out=self.positions)
+        self.positions[~self.present] = 0.0
+        density = (self.counts / self.net.block_lane_length[None, :]).astype(np.float32)
+        return SeedArrays(
+            self.positions,
+            self.present,
+            self.speeds,
+            self.vehicle_ids,
+            density,
+            self.alloc.overflow,
+            self.running,
+            teleports,
+        )
+
+
 def simulate_seed(
     net: NetInfo,
     route_file: Path,
@@ -135,16 +185,8 @@ def simulate_seed(
     are shifted by ``origin`` (m) into area coordinates and clipped to ``[0, area]``.
     ``sumo_extra``: options appended to the SUMO command (:func:`sumo_command`).
     """
-    T, M, K = num_frames, num_slots, len(net.block_ids)
-    positions = np.zeros((T, M, 2), np.float32)
-    present = np.zeros((T, M), bool)
-    speeds = np.zeros((T, M), np.float32)
-    vehicle_ids = np.full((T, M), -1, np.int32)
-    counts = np.zeros((T, K), np.float64)
-    running = np.zeros(T, np.int32)
-    lane_blocks = net.lane_blocks
-    alloc = SlotAllocator(M)
-    end_s = warmup_s + (T - 1) * dt_s
+    frames = _FrameRecorder(net, num_frames, num_slots, origin)
+    end_s = warmup_s + (num_frames - 1) * dt_s
     cmd = sumo_command(net.path, route_file, seed, end_s + 1, sumo_extra)
     teleports = 0
     try:
@@ -154,28 +196,14 @@ def simulate_seed(
     try:
         bar = tqdm(total=int(end_s), desc=f"SUMO seed {seed}", unit="s", disable=not progress, leave=False)
         now = 0.0
-        for t in range(T):
+        for t in range(num_frames):
             target = warmup_s + t * dt_s
             while now < target:
                 libsumo.simulationStep()
                 teleports += libsumo.simulation.getStartingTeleportNumber()
                 now = libsumo.simulation.getTime()
                 bar.update(1)
-            ids = list(libsumo.vehicle.getIDList())
-            running[t] = len(ids)
-            slots, _ = alloc.update(ids)
-            vget = libsumo.vehicle
-            for vid in ids:
-                for k in lane_blocks.get(vget.getLaneID(vid), ()):
-                    counts[t, k] += 1.0
-                m = slots.get(vid)
-                if m is None:
-                    continue
-                x, y = vget.getPosition(vid)
-                positions[t, m] = (x - origin[0], y - origin[1])
-                speeds[t, m] = vget.getSpeed(vid)
-                present[t, m] = True
-                vehicle_ids[t, m] = alloc.index_of[vid]
+            frames.record(t)
         bar.close()
     except SumoError:
         raise
@@ -183,7 +211,4 @@ def simulate_seed(
         raise SumoError(f"SUMO failed during the run of seed {seed}: {exc}\n  command: {' '.join(cmd)}") from exc
     finally:
         libsumo.close()
-    np.clip(positions, 0.0, area.astype(np.float32), out=positions)
-    positions[~present] = 0.0
-    density = (counts / net.block_lane_length[None, :]).astype(np.float32)
-    return SeedArrays(positions, present, speeds, vehicle_ids, density, alloc.overflow, running, teleports)
+    return frames.arrays(area, teleports)
