@@ -1,4 +1,4 @@
-"""``jaxmec traces {build,info,plot}``: build, inspect and draw SUMO trace banks (:mod:`jaxmec.traces`).
+"""``jaxmec traces {build,generate,info,plot}``: build, inspect and draw SUMO trace banks (:mod:`jaxmec.traces`).
 
 Module-level imports stay light (argparse only); SUMO, NumPy work and matplotlib are imported
 inside the command functions (see :mod:`jaxmec.commands`).
@@ -16,7 +16,7 @@ _FMT = HelpFormatter
 
 
 def register(subparsers: Any) -> None:
-    """Add the ``traces`` command with its ``build``, ``info`` and ``plot`` subcommands."""
+    """Add the ``traces`` command with its ``build``, ``generate``, ``info`` and ``plot`` subcommands."""
     p = subparsers.add_parser(
         "traces",
         help="build, inspect and plot SUMO trace banks",
@@ -25,6 +25,7 @@ def register(subparsers: Any) -> None:
     )
     sub = p.add_subparsers(dest="traces_command", required=True, metavar="SUBCOMMAND")
     _add_build(sub)
+    _add_generate(sub)
     _add_info(sub)
     _add_plot(sub)
 
@@ -171,6 +172,40 @@ def _add_traffic_flags(b: argparse.ArgumentParser) -> None:
         help="junctions with less incident lane length (m) are not blocks (one vehicle "
         "on a 50 m block is already 0.02 veh/m)",
     )
+
+
+def _add_generate(sub: Any) -> None:
+    """``traces generate``: many procedural banks and their map-set file."""
+    g = sub.add_parser(
+        "generate",
+        help="build many procedural trace banks (grid, spider, random, corridor, motorway) from a seed",
+        description=(
+            "Draw COUNT road networks, cycling over the families (netgenerate's grid, spider and random "
+            "networks; corridors and motorways written for netconvert), with their sizes, lanes, speeds, "
+            "junction control, traffic density and BS place drawn from --seed; build each like "
+            "'traces build --net' (calibrated, gridlock measures on) and redraw a map that fails its health "
+            "check. Writes OUT/FAMILY-III.npz and the map set OUT/maps.toml (jaxmec train --scenario "
+            "OUT/maps.toml); maps already in OUT with the same seed and recording are kept. See docs/traces.md."
+        ),
+        formatter_class=_FMT,
+    )
+    g.add_argument("-o", "--output", required=True, metavar="DIR", help="folder of the banks and maps.toml")
+    g.add_argument("--count", type=int, default=10, metavar="K", help="maps to generate")
+    g.add_argument("--seed", type=int, default=0, help="the set's seed (map i of a seed never depends on --count)")
+    g.add_argument(
+        "--families",
+        default=None,
+        metavar="F,F,...",
+        help="network families, comma-separated, cycled over the maps: grid, spider, random (netgenerate), "
+        "corridor, motorway (default: all five, in this order)",
+    )
+    g.add_argument("--num-seeds", type=int, default=4, metavar="S", help="trace seeds per map (>= 2)")
+    g.add_argument("--duration", type=float, default=3600.0, metavar="SECONDS", help="recorded time after the warm-up")
+    g.add_argument("--dt", type=float, default=10.0, metavar="SECONDS", help="frame spacing (s)")
+    g.add_argument("--warmup", type=float, default=300.0, metavar="SECONDS", help="simulated, not recorded (s)")
+    g.add_argument("--max-slots", type=int, default=128, metavar="M", help="vehicle slots per frame")
+    g.add_argument("--jobs", type=int, default=1, metavar="J", help="maps built at once (one process each)")
+    g.set_defaults(func=cmd_generate)
 
 
 def _add_info(sub: Any) -> None:
@@ -367,4 +402,39 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise ConfigError(f"--cell: expected > 0 m, got {args.cell}")
     out = plot_bank(load(args.trace), args.output, cell_m=args.cell)
     print(f"wrote {out}")
+    return 0
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    """``jaxmec traces generate``: build the maps, then print one line per map."""
+    import time
+    from pathlib import Path
+
+    from jaxmec.traces.generate import GenerateConfig, generate
+    from jaxmec.traces.io import load
+    from jaxmec.traces.procedural import FAMILIES
+
+    cfg = GenerateConfig(
+        count=args.count,
+        seed=args.seed,
+        families=FAMILIES if args.families is None else tuple(f.strip() for f in args.families.split(",") if f.strip()),
+        num_seeds=args.num_seeds,
+        duration_s=args.duration,
+        dt_s=args.dt,
+        warmup_s=args.warmup,
+        max_slots=args.max_slots,
+        jobs=args.jobs,
+    )
+    t0 = time.perf_counter()
+    entries = generate(cfg, args.output)
+    out = Path(args.output)
+    print(f"{'map':<18} {'area (m)':>13} {'vehicles':>8} {'blocks':>6}  junctions")
+    for e in entries:
+        bank = load(out / str(e.path))
+        rec = bank.meta["generator"]["recipe"]
+        control = rec["junction_type"] + (f" ({rec['tls_type']})" if rec["tls_type"] else "")
+        area = f"{bank.area[0]:.0f} x {bank.area[1]:.0f}"
+        print(f"{e.path:<18} {area:>13} {bank.meta['health']['in_area_mean']:>8.1f} {bank.num_blocks:>6}  {control}")
+    print(f"generated {len(entries)} map(s) in {time.perf_counter() - t0:.0f} s; map set {out / 'maps.toml'}")
+    print(f"train across them: jaxmec train --scenario {out / 'maps.toml'}")
     return 0

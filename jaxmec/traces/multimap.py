@@ -28,7 +28,7 @@ import numpy as np
 
 from jaxmec.errors import TraceError
 from jaxmec.traces.io import default_trace_path
-from jaxmec.traces.scenarios import SEED_AXIS_FIELDS, held_out_seeds, load_scenario, scenario_names, split_trace
+from jaxmec.traces.scenarios import SEED_AXIS_FIELDS, held_out_seeds, load_scenario, prepare_scenario, split_trace
 from jaxmec.traces.schema import ARRAY_SCHEMA, SCHEMA_VERSION, TraceBank
 
 #: Padding value of each seed-axis field (the slot / block axis beyond a map's own ``M`` / ``K``).
@@ -181,7 +181,7 @@ def load_maps(scenario: str) -> MapSet:
     Raises ConfigError for an empty or repeated name, TraceError naming the map for a missing or
     malformed bank, two names of the same file, or frame spacings that differ.
     """
-    names = scenario_names(scenario)
+    names = prepare_scenario(scenario)
     seen: dict[object, str] = {}
     banks = []
     for name in names:
