@@ -67,6 +67,11 @@ def observations(exp, n: int = 6):
 
 
 # ----------------------------------------------------------------------------- the file
+def test_manifest_records_the_training_command(run: dict[str, Path]) -> None:
+    commands = load_policy(run["p0"]).manifest["training"]["commands"]
+    assert commands == [f"jaxmec train --out {run['run']} {' '.join(TINY)}"]
+
+
 def test_file_holds_manifest_and_the_seeds_parameters(run: dict[str, Path]) -> None:
     with zipfile.ZipFile(run["p1"]) as zf:
         assert sorted(zf.namelist()) == ["manifest.json", "params.npz"]

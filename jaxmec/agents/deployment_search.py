@@ -122,6 +122,7 @@ def deployment_search(
     cfg: DeploymentConfig | None = None,
 ) -> DeploymentResult:
     """Run the Q-learning deployment search (jitted internally); see the module docstring."""
+    tabular.require_area_frame(env.config.frame, "the Q-learning deployment search")
     cfg = cfg or DeploymentConfig()
     seeds, frames = jnp.broadcast_arrays(
         jnp.atleast_1d(jnp.asarray(seed, jnp.int32)), jnp.atleast_1d(jnp.asarray(frame, jnp.int32))

@@ -215,6 +215,7 @@ def build(
     env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: OMQLearningConfig
 ) -> Algorithm[OMQLearningState]:
     """The ``om-qlearning`` :class:`~jaxmec.agents.base.Algorithm` for ``total_steps`` env slots per seed."""
+    tabular.require_area_frame(env.config.frame, "om-qlearning")
     it = make_iteration(env, cfg)
     steps = check_num_envs(cfg) * env.config.episode_slots
     return Algorithm(

@@ -8,7 +8,8 @@ the same candidate point: exact duplicates never win a vehicle (max-SNR ties go 
 AP index), so they have no effect and the slot physics keeps its ``N`` UAVs. Candidates: all
 ``G_x G_y`` horizontal cells at the deployment altitude when the action set is ``planar9``
 (the altitude the movers are stuck at), all ``G_x G_y G_h`` lattice points otherwise
-(``all_altitudes`` overrides). Ties go to the lowest candidate index.
+(``all_altitudes`` overrides); with ``frame="metric"``, only those on the map's own cells. Ties go to the
+lowest candidate index.
 
 The oracle is played through the one rollout (:func:`jaxmec.sim.rollout.episode_rollout` with
 ``place=True``): :func:`oracle_placement` is a batch policy that returns, for each env, the
@@ -94,6 +95,7 @@ def oracle_cells(
         view,
     )
     c_val = channel.servable_snr(c_snr, c_ok, view.snr_threshold)  # [P, M], every UAV active
+    on_map = lattice.on_map(cfg, cand[:, :2], view)  # metric: candidates beyond the map's edges never win
     bs_val = channel.servable_snr(res.snr[0], res.eligible[0], view.snr_threshold)
     none_best, none_idx = jnp.full_like(bs_val, -1.0), jnp.full(bs_val.shape, -1, jnp.int32)
 
@@ -107,7 +109,7 @@ def oracle_cells(
             return (mos * present_f).sum()
 
         scores = jax.vmap(score)(idx, sel)  # [P]
-        best = lattice.first_max_index(scores, jnp.ones(scores.shape, bool))
+        best = lattice.first_max_index(scores, on_map)
         return (cells.at[k].set(cand[best]), *channel.join_below(lo_best, lo_idx, val[best], k + 1)), None
 
     lo0 = channel.join_below(none_best, none_idx, bs_val, 0)  # the BS
@@ -163,7 +165,7 @@ def lookahead_actions(
     params = map_view(params, seed)
     res = physics.simulate_slot(cfg, key, uav_cell, seed, frame, params, alive)
     deltas = lattice.action_deltas(cfg)  # [A, 3]
-    legal = lattice.action_mask(cfg, uav_cell)  # [N, A]
+    legal = lattice.action_mask(cfg, uav_cell, params)  # [N, A]
     present_f = res.present.astype(jnp.float32)
     px, py = res.vehicle_xy[:, 0], res.vehicle_xy[:, 1]
     values = channel.servable_snr(res.snr, res.eligible, params.snr_threshold)  # [N+1, M]; -1: cannot serve
@@ -175,7 +177,7 @@ def lookahead_actions(
     def pick(lo: tuple[Array, Array], xs: tuple[Array, Array, Array]) -> tuple[tuple[Array, Array], Array]:
         lo_best, lo_idx = lo
         k, hb, hi = xs
-        cand = jnp.clip(uav_cell[k][None, :] + deltas, 0, lattice.lattice_max(cfg))  # [A, 3]; illegal: masked
+        cand = jnp.clip(uav_cell[k][None, :] + deltas, 0, lattice.lattice_max(cfg, params))  # [A, 3]; illegal: masked
         active = jnp.broadcast_to(res.active[k], (deltas.shape[0],))
         c_snr, c_ok = physics.eligible_uav_snr(
             cfg, lattice.cell_positions_m(cfg, cand, params), active, px, py, res.present, params

@@ -199,6 +199,7 @@ def make_policy(env: UAVMecEnv, cfg: QLearningConfig, deterministic: bool = True
 
 def build(env: UAVMecEnv, env_params: EnvParams, total_steps: int, cfg: QLearningConfig) -> Algorithm[QLearningState]:
     """The ``qlearning`` :class:`~jaxmec.agents.base.Algorithm` for ``total_steps`` env slots per seed."""
+    tabular.require_area_frame(env.config.frame, "qlearning")
     steps = _num_envs(cfg) * env.config.episode_slots
     it = make_iteration(env, cfg)
     return Algorithm(

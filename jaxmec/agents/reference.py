@@ -83,14 +83,7 @@ def greedy_targets(
     """
     gx, gy = cfg.lattice_xy
     n = cfg.num_uavs
-    area = env_params.trace.area
-    col = jnp.stack(
-        [
-            jnp.clip(jnp.floor(positions[:, 0] / area[0] * gx), 0, gx - 1),
-            jnp.clip(jnp.floor(positions[:, 1] / area[1] * gy), 0, gy - 1),
-        ],
-        -1,
-    ).astype(jnp.int32)  # [M, 2]
+    col = lattice.column_of(cfg, positions, env_params)  # [M, 2]
     col_id = col[:, 0] * gy + col[:, 1]  # [M]
     cells = jnp.stack([jnp.arange(gx * gy) // gy, jnp.arange(gx * gy) % gy, jnp.zeros(gx * gy, jnp.int32)], -1)
     centres = lattice.cell_positions_m(cfg, cells, env_params)[:, :2]  # [G, 2]
@@ -120,13 +113,14 @@ def greedy_targets(
     return target
 
 
-def greedy_actions(cfg: EnvConfig, uav_cell: Array, target: Array) -> Array:
-    """``[N]`` int32 legal actions moving each UAV closest to its horizontal ``target [N, 2]``."""
+def greedy_actions(cfg: EnvConfig, uav_cell: Array, target: Array, env_params: EnvParams | None = None) -> Array:
+    """``[N]`` int32 legal actions moving each UAV closest to its horizontal ``target [N, 2]`` (``env_params``:
+    the map's, which ``frame="metric"`` needs for its legal moves)."""
     deltas = lattice.action_deltas(cfg)  # [A, 3]
     nxt = uav_cell[:, None, :] + deltas[None, :, :]  # [N, A, 3] (illegal ones masked below)
     d2 = ((nxt[..., :2] - target[:, None, :]) ** 2).sum(-1).astype(jnp.float32)
     cost = d2 + 1e-3 * jnp.abs(deltas[None, :, 2]).astype(jnp.float32)
-    return lattice.first_max_index(-cost, lattice.action_mask(cfg, uav_cell))
+    return lattice.first_max_index(-cost, lattice.action_mask(cfg, uav_cell, env_params))
 
 
 def make_greedy_policy(cfg: EnvConfig) -> Policy:
@@ -141,7 +135,10 @@ def make_greedy_policy(cfg: EnvConfig) -> Policy:
         present = env_params.trace.present[env_state.trace_seed, frame]
         alive = env_state.alive if cfg.masks_agents else None
         return greedy_actions(
-            cfg, env_state.uav_cell, greedy_targets(cfg, env_state.uav_cell, pos, present, env_params, alive)
+            cfg,
+            env_state.uav_cell,
+            greedy_targets(cfg, env_state.uav_cell, pos, present, env_params, alive),
+            env_params,
         )
 
     return greedy

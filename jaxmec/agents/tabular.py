@@ -22,6 +22,15 @@ Array = jax.Array
 BATCH_RULES: tuple[str, ...] = ("mean", "visits")
 
 
+def require_area_frame(frame: str, learner: str) -> None:
+    """ConfigError unless ``frame`` (``EnvConfig.frame``) is ``area``: a table holds one row per lattice cell
+    of one map, so the tabular learners keep to the area frame (the metric frame's lattice varies by map)."""
+    if frame != "area":
+        raise ConfigError(
+            f"env.frame: {learner} keeps a table per lattice cell of one map and needs frame='area', got {frame!r}"
+        )
+
+
 def epsilon_greedy(
     key: Array, values: Array, mask: Array, epsilon: Array | float, deterministic: bool = False
 ) -> Array:

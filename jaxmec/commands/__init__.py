@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import shlex
 import sys
 
 from jaxmec.errors import JaxmecError
@@ -159,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``jaxmec`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = shlex.join(["jaxmec", *(sys.argv[1:] if argv is None else argv)])
     try:
         configure_cpu_devices(argv)
         configure_compilation_cache()

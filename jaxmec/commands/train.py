@@ -101,6 +101,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         num_devices=args.devices,
         shard=args.shard,
         logger=args.logger,
+        command=getattr(args, "command_line", None),
     )
     if devices.is_primary():
         print(json.dumps(summary))
@@ -117,7 +118,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def eval_output(args: argparse.Namespace) -> Path:
     """``jaxmec eval``'s JSON path: ``-o``, else RUN/eval.json, RUN/eval_<MAP>.json with ``--scenario``, or
-    <POLICY>_eval_<MAP>.json beside an exported ``--policy`` (MAP: the map's name, or its file's stem)."""
+    <POLICY>_eval_<MAP>.json beside an exported ``--policy`` (in the working folder for a shipped policy's name;
+    MAP: the map's name, or its file's stem)."""
     if args.output:
         return Path(args.output)
     tail = ""
@@ -380,9 +382,10 @@ def _add_eval(subparsers: Any) -> None:
     e.add_argument("--run", help="run directory (or --policy)")
     e.add_argument(
         "--policy",
-        metavar="FILE",
-        help="evaluate a policy file written by jaxmec export instead of a run (needs --scenario; "
-        "its replicates all play the exported training seed)",
+        metavar="FILE|NAME",
+        help="evaluate a policy file written by jaxmec export, or a policy shipped with jaxmec by name "
+        "(general: one policy for any map and fleet size), instead of a run (needs --scenario; its "
+        "replicates all play the exported training seed)",
     )
     e.add_argument(
         "--scenario",

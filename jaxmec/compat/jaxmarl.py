@@ -51,7 +51,7 @@ from jaxmec.compat.base import (
 )
 from jaxmec.sim import lattice
 from jaxmec.sim.env import UAVMecEnv
-from jaxmec.sim.params import EnvParams
+from jaxmec.sim.params import EnvParams, map_view
 from jaxmec.sim.types import EnvState
 from jaxmec.traces.scenarios import DEFAULT_HELD_OUT_SEEDS
 from jaxmec.traces.schema import TraceBank
@@ -151,7 +151,8 @@ class JaxmecMARLEnv(MultiAgentEnv):
     @partial(jax.jit, static_argnums=(0,))
     def get_avail_actions(self, state: JaxmecMARLState) -> dict[str, Array]:
         """``{agent: [A] bool}``: False for moves that would leave the lattice (the observation's action mask)."""
-        mask = lattice.action_mask(self.env.config, state.env_state.uav_cell)
+        view = map_view(self.params, state.env_state.trace_seed)
+        mask = lattice.action_mask(self.env.config, state.env_state.uav_cell, view)
         return {a: mask[i] for i, a in enumerate(self.agents)}
 
     @property

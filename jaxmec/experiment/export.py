@@ -28,6 +28,7 @@ from typing import Any
 import jax
 
 from jaxmec.errors import ConfigError
+from jaxmec.experiment import rundir
 from jaxmec.experiment.config import config_dict, load_json
 from jaxmec.experiment.evaluate import load_run, trained_policy_params
 from jaxmec.experiment.policyfile import (
@@ -127,6 +128,7 @@ def policy_manifest(exp: Any, state: Any, train_seed: int, run_dir: str | Path) 
             "seed": cfg.seed,
             "total_steps": cfg.total_steps,
             "checkpoint_update": int(jax.device_get(state.update).reshape(-1)[0]),
+            "commands": list(rundir.read_run_info(Path(run_dir)).get("commands", [])),
             "config": config_dict(cfg),
         },
         "parameters": {

@@ -27,6 +27,8 @@ import io
 import json
 import zipfile
 from collections.abc import Mapping
+from importlib.resources import files
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +44,7 @@ from jaxmec.errors import ConfigError, first_line
 from jaxmec.experiment.config import TrainConfig
 from jaxmec.sim import rollout
 from jaxmec.sim.config import ACTION_SETS, EnvConfig
+from jaxmec.sim.egocentric import METRIC_CHANNELS, METRIC_VECTOR_FEATURES
 from jaxmec.sim.params import PhysicalParams
 from jaxmec.sim.types import OBS_CHANNELS, VECTOR_FEATURES, Observation
 from jaxmec.validation import from_dict
@@ -54,6 +57,8 @@ MANIFEST_NAME: str = "manifest.json"
 PARAMS_NAME: str = "params.npz"
 #: The Observation fields, in order.
 OBSERVATION_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Observation))
+#: The folder of the shipped policies inside ``jaxmec/experiment/`` (`shipped_policies`).
+SHIPPED_POLICY_DIR: str = "policies"
 #: The EnvConfig fields that determine the observation's shapes and meaning (the spec's ``env_fields``).
 SPEC_ENV_FIELDS: tuple[str, ...] = (
     "num_uavs",
@@ -66,6 +71,15 @@ SPEC_ENV_FIELDS: tuple[str, ...] = (
     "observe_others",
     "episode_slots",
 )
+#: The `SPEC_ENV_FIELDS` of ``frame="metric"``: the lattice and raster sizes follow each map there (they shape
+#: no observation), the cell sizes and the frame do.
+METRIC_SPEC_ENV_FIELDS: tuple[str, ...] = (
+    *(f for f in SPEC_ENV_FIELDS if f not in ("lattice_xy", "raster_size")),
+    "frame",
+    "cell_m",
+    "raster_per_cell",
+    "global_pool",
+)
 #: Algorithms whose policy reads nothing but the observation (the exportable ones) -> the network's ``use_gat``.
 EXPORTABLE_ALGOS: dict[str, bool] = {"magcdrl": True, "ac": False}
 
@@ -76,20 +90,29 @@ def observation_spec(env: EnvConfig) -> dict[str, Any]:
     Shapes: ``local [N, L, L, 4]``, ``global_map [N, G, G, 4]``, ``vector [N, 6]``, ``action_mask [N, A]``
     (bool), ``uav_positions_m [N, 3]`` (m); they depend on the EnvConfig only, not on the trace bank.
     """
-    n, c = env.num_uavs, len(OBS_CHANNELS)
+    metric = env.frame == "metric"
+    channels = METRIC_CHANNELS if metric else OBS_CHANNELS
+    features = METRIC_VECTOR_FEATURES if metric else VECTOR_FEATURES
+    n, c = env.num_uavs, len(channels)
     shapes = {
         "local": ([n, env.window_size, env.window_size, c], "float32"),
         "global_map": ([n, env.global_size, env.global_size, c], "float32"),
-        "vector": ([n, len(VECTOR_FEATURES)], "float32"),
+        "vector": ([n, len(features)], "float32"),
         "action_mask": ([n, env.num_actions], "bool"),
         "uav_positions_m": ([n, 3], "float32"),
     }
     return {
         "fields": {k: {"shape": s, "dtype": d} for k, (s, d) in shapes.items()},
-        "channels": list(OBS_CHANNELS),
-        "vector_features": list(VECTOR_FEATURES),
-        "env_fields": {f: json_value(getattr(env, f)) for f in SPEC_ENV_FIELDS},
+        "channels": list(channels),
+        "vector_features": list(features),
+        "env_fields": {f: json_value(getattr(env, f)) for f in spec_env_fields(env)},
     }
+
+
+def spec_env_fields(env: EnvConfig) -> tuple[str, ...]:
+    """The EnvConfig fields that determine ``env``'s observation: `SPEC_ENV_FIELDS`, or
+    `METRIC_SPEC_ENV_FIELDS` for ``frame="metric"``."""
+    return METRIC_SPEC_ENV_FIELDS if env.frame == "metric" else SPEC_ENV_FIELDS
 
 
 def json_value(x: Any) -> Any:
@@ -176,13 +199,42 @@ def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
-def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """``(manifest, parameter arrays)`` of a policy file, checked for presence, integrity and format."""
+def shipped_policies() -> list[str]:
+    """The names of the policies shipped with the package (``jaxmec/experiment/policies/NAME.policy``)."""
+    d = files("jaxmec.experiment") / SHIPPED_POLICY_DIR
+    if not d.is_dir():
+        return []
+    return sorted(f.name.removesuffix(".policy") for f in d.iterdir() if f.name.endswith(".policy"))
+
+
+def policy_source(path: str | Path) -> Path | Traversable:
+    """An existing file, or a shipped policy's name (``general``) to its file in the installed package.
+
+    A bare name (no folder, no such file here) names a shipped policy; ConfigError listing the shipped names
+    when neither exists.
+    """
     p = Path(path)
+    if p.is_file() or p.parent != Path("."):
+        return p
+    shipped = files("jaxmec.experiment") / SHIPPED_POLICY_DIR / f"{p.name.removesuffix('.policy')}.policy"
+    if shipped.is_file():
+        return shipped
+    if p.suffix == ".policy":
+        return p
+    raise ConfigError(
+        f"{p}: not a policy file here and not a shipped policy name; shipped policies: "
+        f"{', '.join(shipped_policies()) or '(none)'} (or a file written by jaxmec export)"
+    )
+
+
+def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``(manifest, parameter arrays)`` of a policy file (or a shipped policy's name, :func:`policy_source`),
+    checked for presence, integrity and format."""
+    p = policy_source(path)
     if not p.is_file():
         raise ConfigError(f"{p}: not found or not a file (expected a policy file written by jaxmec export)")
     try:
-        with zipfile.ZipFile(p) as zf:
+        with p.open("rb") as fh, zipfile.ZipFile(fh) as zf:
             names = set(zf.namelist())
             for member in (MANIFEST_NAME, PARAMS_NAME):
                 if member not in names:
@@ -208,7 +260,7 @@ def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.nda
     return manifest, arrays
 
 
-def check_format(manifest: Any, where: Path) -> None:
+def check_format(manifest: Any, where: Path | Traversable) -> None:
     """ConfigError unless ``manifest`` is a jaxmec policy manifest of `FORMAT_VERSION`."""
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         got = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
@@ -386,7 +438,7 @@ def check_manifest(manifest: dict[str, Any], arrays: Mapping[str, np.ndarray], w
         raise ConfigError(f"{where}: {MANIFEST_NAME}: {exc}") from exc
     spec = observation_spec(env)
     obs = manifest["observation"]
-    for f in SPEC_ENV_FIELDS:
+    for f in spec_env_fields(env):
         if obs.get("env_fields", {}).get(f) != spec["env_fields"][f]:
             raise ConfigError(
                 f"{where}: {MANIFEST_NAME}: the env config does not match the observation spec: "
@@ -416,7 +468,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     """
     manifest, arrays = read_policy_file(path)
     try:
-        return check_manifest(manifest, arrays, Path(path))
+        return check_manifest(manifest, arrays, Path(str(policy_source(path))))
     except ConfigError:
         raise
     except (KeyError, TypeError, AttributeError, ValueError) as exc:  # a hand-edited or damaged manifest

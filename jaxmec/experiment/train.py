@@ -57,8 +57,12 @@ def train(
     num_devices: int | None = None,
     shard: str = "auto",
     logger: str | None = None,
+    command: str | None = None,
 ) -> dict[str, Any]:
     """Train (or continue) a run in ``out_dir``; returns a summary dict.
+
+    ``command``: the command line of this call (``jaxmec train ...``), appended to ``run.json``'s ``commands``
+    (the first is the one that started the run); ``jaxmec export`` copies them into the policy's manifest.
 
     ``num_devices``/``shard``: how many devices (default all of ``jax.devices()``) and which axes to
     shard (``auto``, ``env``, ``seed``, ``none``); see :mod:`jaxmec.experiment.devices`.
@@ -99,7 +103,7 @@ def train(
         _create_run_dir(out_dir, exp, overwrite)
     devices.barrier("jaxmec-run-dir-created")
     with rundir.run_lock(out_dir) if primary else contextlib.nullcontext():
-        return _train_locked(exp, out_dir, resume, progress, stop_after, layout, logger, extension)
+        return _train_locked(exp, out_dir, resume, progress, stop_after, layout, logger, extension, command)
 
 
 def initial_state_and_first_chunk(
@@ -158,10 +162,13 @@ def _train_locked(
     layout: devices.Layout,
     logger: str = "none",
     extension: dict[str, int] | None = None,
+    command: str | None = None,
 ) -> dict[str, Any]:
     cfg, algo = exp.cfg, exp.algo
     primary = devices.is_primary()
-    extensions = list(rundir.read_run_info(out_dir).get("extensions", [])) if resume else []
+    before = rundir.read_run_info(out_dir) if resume else {}
+    extensions = list(before.get("extensions", []))
+    commands = [*before.get("commands", []), *([command] if command else [])]
     if extension is not None:
         # Under the lock, after every check: the run's budget becomes the new one (see :func:`train`).
         if primary:
@@ -180,6 +187,8 @@ def _train_locked(
     if extension is not None:
         extensions.append({**extension, "at_update": done})
     info = _loop_info(exp, out_dir, layout, logger, resume, extensions)
+    if commands:
+        info["commands"] = commands
     tracker = trackers.open_tracker(
         logger if primary else "none",
         out_dir,

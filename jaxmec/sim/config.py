@@ -54,6 +54,10 @@ ACTIVATIONS = ("always", "shortage")
 LOS_MODELS = ("liu", "al-hourani", "3gpp-uma", "3gpp-umi", "3gpp-rma")
 BS_MODELS = ("psd", "paper")
 ASSOCIATIONS = ("max-snr",)
+#: ``area``: the lattice and raster divide each map's area into fixed counts, the positions are fractions of its
+#: sides (the paper's set-up); ``metric``: cells of fixed metres, padded to the largest map, an egocentric
+#: observation (docs/model.md, Observation frames).
+FRAMES = ("area", "metric")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +75,21 @@ class EnvConfig(Validated):
     """``(G_x, G_y)``, the horizontal lattice cells the UAVs move on, spread evenly over the trace's area."""
     num_altitudes: int = setting(4, lo=1, hi=64)
     """``G_h``, the altitude levels of the lattice (their heights are ``EnvParams.altitudes_m``)."""
+    frame: str = setting("area", choices=FRAMES)
+    """What the lattice and the observation are measured in (`FRAMES`). ``area`` (the default, the paper's):
+    the lattice is ``lattice_xy`` cells and the raster ``raster_size`` cells over each map's own area, the
+    global map covers the area, and the position features are fractions of its sides. ``metric``: lattice
+    cells of ``cell_m`` metres (the env derives ``lattice_xy`` from its maps: the largest map's cells, each
+    map's own cells centred on it, moves off a map masked), a raster of ``raster_per_cell`` cells per lattice
+    cell, an egocentric global map and the BS as a vector from the UAV: nothing an agent sees depends on the
+    map's size, shape or place, so one policy runs on any map (docs/model.md, Observation frames)."""
+    cell_m: float = setting(100.0, lo=1.0)
+    """``frame="metric"``: the side of a lattice cell (m)."""
+    raster_per_cell: int = setting(2, lo=1, hi=64)
+    """``frame="metric"``: raster cells per lattice cell side (the raster cell is ``cell_m / raster_per_cell``)."""
+    global_pool: int = setting(4, lo=1, hi=64)
+    """``frame="metric"``: raster cells per side of a global-map cell (the egocentric global map is
+    ``global_size x global_size`` such cells centred on the UAV)."""
     initial_altitude_m: float = setting(100.0, lo=0.0, lo_open=True)
     """Height (m) whose nearest altitude level every deployment starts the UAVs at."""
     action_set: str = setting("planar9", choices=tuple(ACTION_SETS))
@@ -135,6 +154,9 @@ class EnvConfig(Validated):
 
     def check(self) -> None:
         self._check_fleet()
+        if self.frame == "metric":
+            self._check_metric()
+            return
         if self.window_size > 2 * self.raster_size - 1:
             raise ConfigError(
                 f"window_size: {self.window_size} is larger than 2 * raster_size - 1 = "
@@ -151,6 +173,17 @@ class EnvConfig(Validated):
                     f"lattice_xy[{i}]: the lattice ({g} cells) is finer than the raster "
                     f"(raster_size = {self.raster_size}); UAVs would share raster cells ambiguously"
                 )
+
+    def _check_metric(self) -> None:
+        if self.reward == "monitoring":
+            raise ConfigError(
+                "reward: 'monitoring' scores the cells of the area frame's raster; use frame='area' with it"
+            )
+        if self.global_size % 2 == 0:
+            raise ConfigError(
+                f"global_size: frame='metric' centres the global map on the UAV, so it needs an odd size, "
+                f"got {self.global_size}"
+            )
 
     def _check_fleet(self) -> None:
         cells = self.lattice_xy[0] * self.lattice_xy[1]

@@ -7,7 +7,9 @@
 * ``fixed`` / ``qlearning``: the cells in ``EnvParams.deployment_cells`` (``qlearning``'s are
   filled by the Q-learning deployment search when the experiment builds the env).
 
-All start at the altitude level nearest ``EnvConfig.initial_altitude_m``.
+All start at the altitude level nearest ``EnvConfig.initial_altitude_m``. With ``EnvConfig.frame =
+"metric"`` every deployment keeps to the map's own cells (:func:`~jaxmec.sim.lattice.geometry`), and
+``margin``'s boundary is that of the map's own cells.
 """
 
 from __future__ import annotations
@@ -31,7 +33,10 @@ def initial_cells(cfg: EnvConfig, key: Array, seed: Array, frame: Array, params:
     level = lattice.initial_level(cfg, params)
     if cfg.deployment in CELL_DEPLOYMENTS:
         return given_cells(cfg, params)
-    if cfg.deployment == "random":
+    if cfg.deployment == "random" and cfg.frame == "metric":
+        extent = lattice.geometry(cfg, params).extent
+        xy = jnp.floor(jax.random.uniform(key, (n, 2)) * extent).astype(jnp.int32)
+    elif cfg.deployment == "random":
         idx = jax.random.randint(key, (n,), 0, gx * gy)
         xy = jnp.asarray(lattice.horizontal_cells(cfg.lattice_xy))[idx]
     elif cfg.deployment == "margin":
@@ -63,19 +68,18 @@ def given_cells(cfg: EnvConfig, params: EnvParams) -> Array:
             f"env_params.deployment_cells: deployment={cfg.deployment!r} needs [N, 3] = "
             f"[{cfg.num_uavs}, 3] lattice cells, got shape {list(shape) if shape else None}{hint}"
         )
-    return jnp.clip(jnp.asarray(cells, jnp.int32), 0, lattice.lattice_max(cfg))
+    return jnp.clip(jnp.asarray(cells, jnp.int32), 0, lattice.lattice_max(cfg, params))
 
 
 def margin_cells_xy(cfg: EnvConfig, params: EnvParams) -> Array:
     """``[N, 2]`` farthest-point sampling over boundary lattice points, starting farthest from the BS."""
-    gx, gy = cfg.lattice_xy
-    grid = lattice.horizontal_cells(cfg.lattice_xy)
-    boundary = (grid[:, 0] == 0) | (grid[:, 0] == gx - 1) | (grid[:, 1] == 0) | (grid[:, 1] == gy - 1)
-    cand = jnp.asarray(grid[boundary], jnp.int32)
+    cand, valid = boundary_cells(cfg, params)
     cand3 = jnp.concatenate([cand, jnp.zeros((cand.shape[0], 1), jnp.int32)], -1)
     cand_xy = lattice.cell_positions_m(cfg, cand3, params)[:, :2]
     dist = lambda a, b: jnp.sqrt((a[..., 0] - b[..., 0]) ** 2 + (a[..., 1] - b[..., 1]) ** 2)  # noqa: E731
     d_bs = dist(cand_xy, params.bs_position_m)
+    if valid is not None:  # metric: cells off the map's boundary never win
+        d_bs = jnp.where(valid, d_bs, -jnp.inf)
 
     # Points are spread: each next point maximises its distance to the BS and to those chosen.
     # Ties (symmetric layouts) go to the lowest index, so the choice is deterministic.
@@ -85,6 +89,20 @@ def margin_cells_xy(cfg: EnvConfig, params: EnvParams) -> Array:
 
     _, idx = jax.lax.scan(pick, d_bs, None, length=cfg.num_uavs)
     return cand[idx]
+
+
+def boundary_cells(cfg: EnvConfig, params: EnvParams) -> tuple[Array, Array | None]:
+    """The ``margin`` candidates: ``(cells [C, 2] int32, valid [C] bool or None)``. ``area``: the lattice's
+    boundary cells (all valid); ``metric``: every lattice cell, valid on the boundary of the map's own cells."""
+    gx, gy = cfg.lattice_xy
+    grid = lattice.horizontal_cells(cfg.lattice_xy)
+    if cfg.frame == "area":
+        boundary = (grid[:, 0] == 0) | (grid[:, 0] == gx - 1) | (grid[:, 1] == 0) | (grid[:, 1] == gy - 1)
+        return jnp.asarray(grid[boundary], jnp.int32), None
+    last = lattice.geometry(cfg, params).extent - 1
+    cells = jnp.asarray(grid, jnp.int32)
+    edge = (cells[:, 0] == 0) | (cells[:, 0] == last[0]) | (cells[:, 1] == 0) | (cells[:, 1] == last[1])
+    return cells, edge & lattice.on_map(cfg, cells, params)
 
 
 def kmeans_cells_xy(cfg: EnvConfig, key: Array, seed: Array, frame: Array, params: EnvParams) -> Array:
@@ -110,5 +128,7 @@ def kmeans_cells_xy(cfg: EnvConfig, key: Array, seed: Array, frame: Array, param
 
     centres, _ = jax.lax.scan(lloyd, centres, None, length=10)
     centres = jnp.where(present.any(), centres, fallback)
+    if cfg.frame == "metric":
+        return lattice.column_of(cfg, centres, params)
     cell = jnp.floor(centres / params.trace.area * jnp.array([gx, gy])).astype(jnp.int32)
     return jnp.clip(cell, 0, jnp.array([gx - 1, gy - 1]))

@@ -23,7 +23,8 @@ clipped: the UAV stays on the boundary), advances the trace one frame, associate
 Several maps: over a `MapSet` (``UAVMecEnv(config, maps)``) the env
 replays the combined bank; ``reset`` draws a map uniformly, then one of its trace seeds, and every
 slot sees its seed's map (`map_view`: area, BS, blocks). The observation
-shapes do not depend on the map (the raster and the lattice cover each map's own area).
+shapes do not depend on the map (the area frame's raster and lattice cover each map's own area; the metric
+frame's lattice is the largest map's, with the cells beyond a smaller map's edges masked).
 """
 
 from __future__ import annotations
@@ -71,8 +72,11 @@ class UAVMecEnv:
                 )
         if not isinstance(trace, TraceBank):
             raise ConfigError(f"trace: expected a TraceBank (jaxmec.traces.load), got {type(trace).__name__}")
+        if config.frame == "metric":  # the lattice of the largest map, in cells of cell_m
+            areas = np.asarray(trace.area if self.maps is None else self.maps.area, np.float64).reshape(-1, 2)
+            config = dataclasses.replace(config, lattice_xy=lattice.metric_lattice_xy(areas.tolist(), config.cell_m))
         self.config = config
-        """The static configuration."""
+        """The static configuration (``frame="metric"``: with ``lattice_xy`` derived from the maps)."""
         self.num_slots_m = trace.num_slots
         """``M``, the trace's vehicle slots per frame."""
         self.num_frames = trace.num_frames
@@ -213,7 +217,8 @@ class UAVMecEnv:
 
     def step_env(self, key: Array, state: EnvState, actions: Array, params: EnvParams) -> StepResult:
         """One slot (``actions [N]`` int32) without the automatic reset."""
-        return self.step_cells(key, state, lattice.move(self.config, state.uav_cell, actions), params)
+        view = map_view(params, state.trace_seed) if self.config.frame == "metric" else None
+        return self.step_cells(key, state, lattice.move(self.config, state.uav_cell, actions, view), params)
 
     def step(self, key: Array, state: EnvState, actions: Array, params: EnvParams) -> StepResult:
         """One slot with automatic reset (gymnax style).

@@ -1,36 +1,124 @@
 """The UAVs' 3-D lattice (docs/model.md, System and geometry): cell positions, legal moves, flat state indices.
 
 A UAV sits at lattice cell ``(ix, iy, ih)``: the centre of horizontal cell ``(ix, iy)`` of a
-``G_x x G_y`` grid over the area, at altitude level ``ih`` (height ``EnvParams.altitudes_m[ih]``).
-Pure functions of the static :class:`~jaxmec.sim.config.EnvConfig` and arrays.
+``G_x x G_y`` grid, at altitude level ``ih`` (height ``EnvParams.altitudes_m[ih]``). Where the grid lies
+is :func:`geometry`: with ``EnvConfig.frame = "area"`` it spreads evenly over the map's area; with
+``"metric"`` its cells are ``EnvConfig.cell_m`` metres, the map's own ``extent`` of them centred on it, and
+the cells beyond the extent (the padding up to the largest map of a multi-map env) are off the map: no
+move enters them. Pure functions of the static :class:`~jaxmec.sim.config.EnvConfig` and arrays.
 """
 
 from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxmec.errors import ConfigError
 from jaxmec.sim.config import ACTION_SETS, EnvConfig
 from jaxmec.sim.params import EnvParams
 
 Array = jax.Array
 
 
+class Geometry(NamedTuple):
+    """Where the horizontal lattice lies on a map (:func:`geometry`).
+
+    Attributes:
+      origin_m: ``[2]`` float32, the corner of cell ``(0, 0)`` (m; negative when metric cells overhang the map).
+      cell_m: ``[2]`` float32, the cell sides (m).
+      extent: ``[2]`` int32, the map's own cells per axis (``lattice_xy`` in the area frame).
+    """
+
+    origin_m: Array
+    cell_m: Array
+    extent: Array
+
+
+def map_extent(area_m: Array, cell_m: float, lattice_xy: tuple[int, int]) -> Array:
+    """``[2]`` int32, a map's own metric cells per axis: its side over ``cell_m`` rounded to the nearest whole
+    number (halves up), at least 1, at most ``lattice_xy``. Rounding keeps the lattice within half a cell of
+    the map's edges (a UAV's coverage reaches beyond them)."""
+    cells = jnp.floor(jnp.asarray(area_m, jnp.float32) / cell_m + 0.5).astype(jnp.int32)
+    return jnp.clip(cells, 1, jnp.asarray(lattice_xy, jnp.int32))
+
+
+def metric_lattice_xy(areas_m: Sequence[Sequence[float]], cell_m: float) -> tuple[int, int]:
+    """The metric lattice of maps with sides ``areas_m`` (m): per axis the cells of the largest map
+    (:func:`map_extent`)."""
+    cells = [[max(1, math.floor(float(np.float32(a) / np.float32(cell_m)) + 0.5)) for a in side] for side in areas_m]
+    return (max(c[0] for c in cells), max(c[1] for c in cells))
+
+
+def geometry(cfg: EnvConfig, params: EnvParams) -> Geometry:
+    """The lattice's :class:`Geometry` on ``params``'s map (several maps: pass the seed's
+    :func:`~jaxmec.sim.params.map_view`).
+
+    ``area``: ``origin 0``, ``cell = area / lattice_xy``, ``extent = lattice_xy``. ``metric``: ``cell = cell_m``,
+    ``extent`` = :func:`map_extent`, and the extent centred on the map: ``origin = (area - extent cell_m) / 2``.
+    """
+    area = jnp.asarray(params.trace.area, jnp.float32)
+    if cfg.frame == "area":
+        full = jnp.asarray(cfg.lattice_xy, jnp.int32)
+        return Geometry(jnp.zeros(2, jnp.float32), area / jnp.asarray(cfg.lattice_xy, jnp.float32), full)
+    extent = map_extent(area, cfg.cell_m, cfg.lattice_xy)
+    side = jnp.full(2, cfg.cell_m, jnp.float32)
+    return Geometry((area - extent.astype(jnp.float32) * side) / 2, side, extent)
+
+
 def cell_positions_m(cfg: EnvConfig, cell: Array, params: EnvParams) -> Array:
     """Lattice indices ``[..., 3]`` -> positions ``[..., 3]`` (m): cell centres, level heights."""
-    gx, gy = cfg.lattice_xy
-    area = params.trace.area
-    x = (cell[..., 0].astype(jnp.float32) + 0.5) * (area[0] / gx)
-    y = (cell[..., 1].astype(jnp.float32) + 0.5) * (area[1] / gy)
     h = params.altitudes_m[cell[..., 2]]
+    if cfg.frame == "area":
+        gx, gy = cfg.lattice_xy
+        area = params.trace.area
+        x = (cell[..., 0].astype(jnp.float32) + 0.5) * (area[0] / gx)
+        y = (cell[..., 1].astype(jnp.float32) + 0.5) * (area[1] / gy)
+        return jnp.stack([x, y, h], axis=-1)
+    geo = geometry(cfg, params)
+    x = geo.origin_m[0] + (cell[..., 0].astype(jnp.float32) + 0.5) * geo.cell_m[0]
+    y = geo.origin_m[1] + (cell[..., 1].astype(jnp.float32) + 0.5) * geo.cell_m[1]
     return jnp.stack([x, y, h], axis=-1)
 
 
-def lattice_max(cfg: EnvConfig) -> Array:
-    """``[3]`` int32, the largest index on each lattice axis."""
+def lattice_max(cfg: EnvConfig, params: EnvParams | None = None) -> Array:
+    """``[3]`` int32, the largest index on each lattice axis (``metric``: of ``params``'s map, which it needs)."""
     gx, gy = cfg.lattice_xy
-    return jnp.array([gx - 1, gy - 1, cfg.num_altitudes - 1], jnp.int32)
+    if cfg.frame == "area":
+        return jnp.array([gx - 1, gy - 1, cfg.num_altitudes - 1], jnp.int32)
+    if params is None:
+        raise ConfigError("frame='metric': the lattice's extent depends on the map; pass the env params")
+    extent = geometry(cfg, params).extent
+    return jnp.concatenate([extent - 1, jnp.array([cfg.num_altitudes - 1], jnp.int32)])
+
+
+def on_map(cfg: EnvConfig, cell_xy: Array, params: EnvParams) -> Array:
+    """``[...]`` bool: the horizontal cells ``cell_xy [..., 2]`` that lie on ``params``'s map (always in ``area``)."""
+    if cfg.frame == "area":
+        return jnp.ones(cell_xy.shape[:-1], bool)
+    extent = geometry(cfg, params).extent
+    return (cell_xy[..., 0] < extent[0]) & (cell_xy[..., 1] < extent[1])
+
+
+def column_of(cfg: EnvConfig, positions_m: Array, params: EnvParams) -> Array:
+    """``[..., 2]`` int32, the horizontal cell of the map's own lattice under each position ``[..., 2]`` (m)."""
+    if cfg.frame == "area":
+        gx, gy = cfg.lattice_xy
+        area = params.trace.area
+        return jnp.stack(
+            [
+                jnp.clip(jnp.floor(positions_m[..., 0] / area[0] * gx), 0, gx - 1),
+                jnp.clip(jnp.floor(positions_m[..., 1] / area[1] * gy), 0, gy - 1),
+            ],
+            -1,
+        ).astype(jnp.int32)
+    geo = geometry(cfg, params)
+    cell = jnp.floor((positions_m - geo.origin_m) / geo.cell_m).astype(jnp.int32)
+    return jnp.clip(cell, 0, geo.extent - 1)
 
 
 def action_deltas(cfg: EnvConfig) -> Array:
@@ -38,16 +126,17 @@ def action_deltas(cfg: EnvConfig) -> Array:
     return jnp.asarray(ACTION_SETS[cfg.action_set])
 
 
-def action_mask(cfg: EnvConfig, uav_cell: Array) -> Array:
-    """``[..., N, A]`` bool: True where the move keeps the UAV on the lattice."""
+def action_mask(cfg: EnvConfig, uav_cell: Array, params: EnvParams | None = None) -> Array:
+    """``[..., N, A]`` bool: True where the move keeps the UAV on the lattice (``metric``: on ``params``'s map)."""
     nxt = uav_cell[..., :, None, :] + action_deltas(cfg)
-    return ((nxt >= 0) & (nxt <= lattice_max(cfg))).all(-1)
+    return ((nxt >= 0) & (nxt <= lattice_max(cfg, params))).all(-1)
 
 
-def move(cfg: EnvConfig, uav_cell: Array, actions: Array) -> Array:
-    """Apply one lattice step per UAV (``actions [..., N]``); moves off the lattice are clipped."""
+def move(cfg: EnvConfig, uav_cell: Array, actions: Array, params: EnvParams | None = None) -> Array:
+    """Apply one lattice step per UAV (``actions [..., N]``); moves off the lattice (``metric``: off ``params``'s
+    map) are clipped."""
     delta = action_deltas(cfg)[jnp.asarray(actions, jnp.int32)]
-    return jnp.clip(uav_cell + delta, 0, lattice_max(cfg))
+    return jnp.clip(uav_cell + delta, 0, lattice_max(cfg, params))
 
 
 def initial_level(cfg: EnvConfig, params: EnvParams) -> Array:

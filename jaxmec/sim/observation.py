@@ -11,6 +11,9 @@ Partial observation (``EnvConfig.observe_others = False``, beyond the paper, doc
 UAVs appear in neither map, and an agent's global map shows only the pooled cells whose centre lies
 within ``EnvParams.sensing_range_m`` of it. What an agent knows of the others then comes only through
 the graph-attention messages: the setting in which the paper's claim that the GAT helps can be tested.
+
+This is the area frame (``EnvConfig.frame = "area"``); the metric frame's egocentric observation, which
+does not depend on the map's size, shape or place, is :mod:`jaxmec.sim.egocentric`.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmec.sim import lattice
+from jaxmec.sim import egocentric, lattice
 from jaxmec.sim.config import EnvConfig
 from jaxmec.sim.params import EnvParams, coverage_radius_sq_m2, vehicle_slots
 from jaxmec.sim.types import Observation, SlotResult
@@ -74,6 +77,8 @@ def observe(
     vehicle counts are then scaled by that map's own ``M``. ``alive [N]`` bool (`EnvState.alive`;
     ``None``: all fly): absent UAVs appear in no map and get an all-False ``action_mask`` row.
     """
+    if cfg.frame == "metric":
+        return _observe_metric(cfg, res, uav_cell, t, params, alive)
     r, w, g = cfg.raster_size, cfg.window_size, cfg.global_size
     n = cfg.num_uavs
     m_slots = res.present.shape[0]
@@ -127,9 +132,21 @@ def observe(
         local=local,
         global_map=global_map,
         vector=vector,
-        action_mask=lattice.action_mask(cfg, uav_cell),
+        action_mask=lattice.action_mask(cfg, uav_cell, params),
         uav_positions_m=res.uav_xyz,
     )
+    return obs if alive is None else without_absent(obs, alive)
+
+
+def _observe_metric(
+    cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: EnvParams, alive: Array | None
+) -> Observation:
+    """:func:`observe` in the metric frame: the packed counts and vector features of this module, the maps of
+    :func:`jaxmec.sim.egocentric.observe`."""
+    word, shift, mask = raster_words(res.present.shape[0], cfg.num_uavs)
+    veh, uav = _packed_counts(res, params, shift, int(word.max()) + 1, cfg.num_uavs, alive)
+    vector = vector_features(cfg, res, t, params)
+    obs = egocentric.observe(cfg, res, uav_cell, t, params, (veh, uav, word, shift, mask), vector)
     return obs if alive is None else without_absent(obs, alive)
 
 
@@ -165,17 +182,23 @@ def within_sensing_range(global_map: Array, uav_xyz: Array, params: EnvParams) -
 
 def vector_features(cfg: EnvConfig, res: SlotResult, t: Array, params: EnvParams) -> Array:
     """``[N, 6]`` the vector features (``VECTOR_FEATURES``): own ``(x / X, y / Y, h / h_max)``, ``t / T``, the
-    share of the present vehicles the UAV serves, and 1 if a short block's centre lies within its coverage."""
+    share of the present vehicles the UAV serves, and 1 if a short block's centre lies within its coverage.
+    The metric frame gives the BS's offset from the UAV (:func:`~jaxmec.sim.egocentric.bs_offset`) instead of
+    ``(x / X, y / Y)``."""
     served = res.load[1:]  # [N]
     n_present = jnp.maximum(res.present.astype(jnp.float32).sum(), 1.0)
     blocks = params.trace.block_centres  # [K, 2]
     # Explicit components: a reduction over a size-2 axis is very slow on XLA:CPU.
     dk2 = (blocks[None, :, 0] - res.uav_xyz[:, None, 0]) ** 2 + (blocks[None, :, 1] - res.uav_xyz[:, None, 1]) ** 2
     shortage = ((dk2 <= coverage_radius_sq_m2(params)) & res.short[None, :]).any(-1)
+    if cfg.frame == "metric":
+        px, py = egocentric.bs_offset(res, params)
+    else:
+        px, py = res.uav_xyz[:, 0] / params.trace.area[0], res.uav_xyz[:, 1] / params.trace.area[1]
     return jnp.stack(
         [
-            res.uav_xyz[:, 0] / params.trace.area[0],
-            res.uav_xyz[:, 1] / params.trace.area[1],
+            px,
+            py,
             res.uav_xyz[:, 2] / params.altitudes_m[-1],
             jnp.broadcast_to(t.astype(jnp.float32) / cfg.episode_slots, (cfg.num_uavs,)),
             served / n_present,
