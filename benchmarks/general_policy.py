@@ -44,8 +44,10 @@ TRAIN_COUNT: int = 20
 TEST_SEED: int = 99
 #: The recording of every built map: trace seeds and seconds (the last seed is the held-out one).
 RECORDING: tuple[str, ...] = ("--num-seeds", "3", "--duration", "1800")
-#: Vehicles in the area of the SUMO-package maps (about half of the M = 128 slots).
-PACKAGE_VEHICLES: int = 64
+#: Vehicles in the area of the SUMO-package maps (about half of the M = 128 slots), halved for a network whose
+#: bank fails the health check at that density (``traces build --strict``); a network that fails at both is left
+#: out of the held-out maps (the result's ``held_out`` lists the maps that were built).
+PACKAGE_VEHICLES: tuple[int, ...] = (64, 32)
 #: The SUMO-package networks (``sumo/tools/game/...``) -> (the map's name, its family's kind).
 PACKAGE_NETS: dict[str, tuple[str, str]] = {
     "DRT/osm.net.xml": ("osm-city-a", "city"),
@@ -58,9 +60,9 @@ PACKAGE_NETS: dict[str, tuple[str, str]] = {
 FAMILY_KIN: dict[str, tuple[str, ...]] = {
     "grid": ("grid10",),
     "spider": (),
-    "random": ("osm-city-a", "osm-city-b", "berlin"),
+    "random": ("osm-city-a",),
     "corridor": ("ramp",),
-    "motorway": ("osm-motorway", "highway", "ramp"),
+    "motorway": ("highway",),
 }
 #: The general policy's training settings beyond the defaults.
 GENERAL_SET: tuple[str, ...] = ('env.frame="metric"', "env.global_size=9")
@@ -83,10 +85,14 @@ def held_out_maps(work: Path, exe: list[str], log: Path) -> dict[str, str]:
     game = Path(__import__("sumo").__file__).parent / "tools" / "game"
     for net, (name, _) in PACKAGE_NETS.items():
         bank = work / "maps" / "package" / f"{name}.npz"
-        if not bank.is_file():
-            cmd = [*exe, "traces", "build", "--net", str(game / net), "-o", str(bank), *RECORDING]
-            run([*cmd, "--vehicles", str(PACKAGE_VEHICLES), "--no-progress"], log)
-        held_out[name] = str(bank)
+        cmd = [*exe, "traces", "build", "--net", str(game / net), "-o", str(bank), *RECORDING, "--strict"]
+        for vehicles in PACKAGE_VEHICLES:
+            if not bank.is_file():
+                run([*cmd, "--vehicles", str(vehicles), "--no-progress"], log, refused_ok=True)
+        if bank.is_file():
+            held_out[name] = str(bank)
+        else:
+            print(f"{net}: no healthy bank at {PACKAGE_VEHICLES} vehicles (see {log}); left out", flush=True)
     held_out.update({"grid10": "grid10", "berlin": "berlin"})
     return held_out
 
@@ -121,12 +127,14 @@ def train(
     return run_dir
 
 
-def evaluate(run_dir: Path, name: str, scenario: str, args: argparse.Namespace, exe: list[str], log: Path) -> Any:
-    """The evaluation table of ``run_dir`` on held-out map ``name`` at N = ``args.uavs``."""
+def evaluate(
+    run_dir: Path, name: str, scenario: str, episodes: int, args: argparse.Namespace, exe: list[str], log: Path
+) -> Any:
+    """The evaluation table of ``run_dir`` on held-out map ``name`` at N = ``args.uavs``, ``episodes`` per replicate."""
     f = run_dir / f"eval_{name}_n{args.uavs}.json"
     if not f.is_file():
         cmd = [*exe, "eval", "--run", str(run_dir), "--scenario", scenario, "--uavs", str(args.uavs)]
-        run([*cmd, "--episodes", str(args.episodes), "-o", str(f), "--no-log"], log)
+        run([*cmd, "--episodes", str(episodes), "-o", str(f), "--no-log"], log)
     table = json.loads(f.read_text())
     table["trained_minus_greedy_mean_mos"] = versus_greedy(table)
     return table
@@ -155,7 +163,7 @@ def lofo(work: Path, held_out: dict[str, str], args: argparse.Namespace, exe: li
         keep = [str(p) for p in train_maps if not p.stem.startswith(family + "-")]
         run_dir = train(work, f"without-{family}", keep, (args.lofo_seeds, args.lofo_steps), args, exe, log)
         names = [n for n in held_out if n.startswith(family + "-")] + list(kin)
-        out[family] = {n: evaluate(run_dir, n, held_out[n], args, exe, log) for n in names}
+        out[family] = {n: evaluate(run_dir, n, held_out[n], args.lofo_episodes, args, exe, log) for n in names}
     return out
 
 
@@ -168,7 +176,8 @@ def main() -> None:
     ap.add_argument("--total-steps", type=int, default=6_000_000, help="env slots per seed (default 6000000)")
     ap.add_argument("--lofo", action="store_true", help="also the leave-one-family-out runs")
     ap.add_argument("--lofo-seeds", type=int, default=2, help="training seeds of each left-out run (default 2)")
-    ap.add_argument("--lofo-steps", type=int, default=3_000_000, help="env slots per seed of each (default 3000000)")
+    ap.add_argument("--lofo-steps", type=int, default=1_500_000, help="env slots per seed of each (default 1500000)")
+    ap.add_argument("--lofo-episodes", type=int, default=16, help="their evaluation episodes (default 16)")
     ap.add_argument("--uavs", type=int, default=5, help="N of the evaluations (default 5)")
     ap.add_argument("--episodes", type=int, default=32, help="evaluation episodes per replicate (default 32)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="more training overrides")
@@ -183,7 +192,7 @@ def main() -> None:
     if args.export:
         run([*exe, "export", "--run", str(run_dir), "-o", args.export, "--train-seed", "0", "--overwrite"], log)
     held_out = held_out_maps(work, exe, log)
-    unseen = {n: evaluate(run_dir, n, s, args, exe, log) for n, s in held_out.items()}
+    unseen = {n: evaluate(run_dir, n, s, args.episodes, args, exe, log) for n, s in held_out.items()}
     print(table_markdown(unseen))
     result: dict[str, Any] = {
         "benchmark": "general_policy",
@@ -193,7 +202,9 @@ def main() -> None:
         "held_out": held_out,
         "held_out_source": sources(held_out),
         "settings": {"set": [*GENERAL_SET, *args.set], "fleet_sizes": FLEET_SIZES, "seeds": args.seeds},
-        "lofo_budget": {"seeds": args.lofo_seeds, "total_steps": args.lofo_steps} if args.lofo else None,
+        "lofo_budget": {"seeds": args.lofo_seeds, "total_steps": args.lofo_steps, "episodes": args.lofo_episodes}
+        if args.lofo
+        else None,
         "total_steps": args.total_steps,
         "uavs": args.uavs,
         "episodes": args.episodes,

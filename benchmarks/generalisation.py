@@ -65,14 +65,15 @@ def training_sets(maps: dict[str, str], plans: list[str], loo: list[str] | None 
     return runs
 
 
-def run(cmd: list[str], log: Path) -> float:
-    """Run a jaxmec command (stdout/stderr to ``log``); returns its wall time (s); exits on failure."""
+def run(cmd: list[str], log: Path, refused_ok: bool = False) -> float:
+    """Run a jaxmec command (stdout/stderr to ``log``); returns its wall time (s); exits on failure (but not on
+    exit status 2, a refusal such as ``traces build --strict``'s, when ``refused_ok``)."""
     t0 = time.perf_counter()
     with log.open("a") as f:
         f.write(f"$ {' '.join(cmd)}\n")
         f.flush()
         rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
-    if rc != 0:
+    if rc != 0 and not (refused_ok and rc == 2):
         raise SystemExit(f"command failed (rc {rc}), see {log}: {' '.join(cmd)}")
     return time.perf_counter() - t0
 

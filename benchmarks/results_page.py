@@ -721,6 +721,69 @@ def generalisation() -> Section:
     )
 
 
+def general_rows(tables: dict[str, Any], rel: str, label: Callable[[str], list[str]]) -> list[list[str]]:
+    """One row per evaluation table of ``general/general.json``: the policy against the greedy heuristic."""
+    rows = []
+    for name, ev in tables.items():
+        where = f"{rel} ({name})"
+        a, g = row(ev, "trained", "mean_mos", where), row(ev, "greedy", "mean_mos", where)
+        w = welch(replicates(ev, "trained", "mean_mos", where), replicates(ev, "greedy", "mean_mos", where))
+        share = row(ev, "trained", "share_of_oracle_gain", where)
+        greedy_share = row(ev, "greedy", "share_of_oracle_gain", where)
+        planner = row(ev, "lookahead", "share_of_oracle_gain", where)
+        rows.append([*label(name), pm(a), pm(share), pm(greedy_share), pm(planner), signed(w), clear_of_both(a, g)])
+    return rows
+
+
+def reaching(tables: dict[str, Any], rel: str, bar: float = 0.85) -> str:
+    """``"4 of the 11"``: on how many of the evaluations the policy's mean share of the oracle gain reaches ``bar``."""
+    hits = sum(row(t, "trained", "share_of_oracle_gain", rel)["mean"] >= bar for t in tables.values())
+    return f"{hits} of the {len(tables)}"
+
+
+GENERAL_HEADER = (
+    "mean MOS",
+    "share of the oracle gain",
+    "greedy's share",
+    "lookahead planner's share",
+    "policy − greedy (MOS)",
+    "clear of both CIs",
+)
+
+
+def general_policy() -> Section:
+    """The shipped general policy on maps it never saw, and the leave-one-family-out runs."""
+    rel = "general/general.json"
+    d = read_json(rel)
+    where = f"benchmarks/results/{rel}"
+    src = pick(d, "held_out_source", where=where)
+    n, steps, seeds = d.get("uavs"), d.get("total_steps", 0), pick(d, "settings", "seeds", where=where)
+    unseen = general_rows(pick(d, "unseen", where=where), rel, lambda m: [m, src.get(m, "?")])
+    lead = (
+        f"The `general` policy (`jaxmec eval --policy general`) is training seed 0 of a run of {seeds} seeds, "
+        f"{steps:,} env slots per seed, on {len(d.get('train_maps', []))} generated maps (`traces generate --seed "
+        f"0`, every family) in the metric frame, across fleet sizes {pick(d, 'settings', 'fleet_sizes', where=where)}"
+        f". Below, that run on maps it never saw, at N = {n}: held-out trace seed, one replicate per training seed "
+        "(95% CIs across them), the greedy heuristic, the oracle and BS only on the same episodes; *clear of both "
+        "CIs* compares the MOS of the policy and the greedy heuristic. "
+        f"The policy reaches 0.85 of the oracle gain on {reaching(pick(d, 'unseen', where=where), rel)} maps."
+    )
+    tables = [table(("map", "source", *GENERAL_HEADER), unseen)]
+    lofo = d.get("lofo")
+    if lofo:
+        budget = d.get("lofo_budget") or {}
+        rows = [r for fam, t in lofo.items() for r in general_rows(t, rel, lambda m, f=fam: [f, m])]
+        tables.append(
+            f"Leave one family out: {budget.get('seeds', '?')} seeds x {budget.get('total_steps', 0):,} env slots, "
+            "each run trained on the generated maps of the other four families and evaluated on the held-out maps "
+            "of the family it never saw (and of its kind among the maps above).\n\n"
+            + table(("left out", "map", *GENERAL_HEADER), rows)
+        )
+    return Section(
+        "general-policy", "One policy for any map", lead, tables, [provenance("general", d.get("machine"), [rel])]
+    )
+
+
 def planner_information() -> Section:
     """The lookahead planner knowing the next frame, the present frame, or a prediction: share of the oracle gain."""
     rel = "planner_information.json"
@@ -953,6 +1016,7 @@ REQUIRED: tuple[Callable[[], Section], ...] = (
     failures,
     budget,
     generalisation,
+    general_policy,
     planner_information,
     env_throughput,
     torch_reach,
@@ -1010,6 +1074,29 @@ def short_machine(m: dict[str, Any] | None, key: str) -> str:
     return f"{name}, {str(m['date_utc'])[:10]}"
 
 
+def general_readme_row(link: Callable[[str], str]) -> list[str]:
+    """The README's row of the general policy on maps it never saw: its share of the oracle gain (lowest, median
+    over the maps) and on how many maps it beats the greedy heuristic clear of both CIs."""
+    rel = "general/general.json"
+    d = read_json(rel)
+    tables = pick(d, "unseen", where=f"benchmarks/results/{rel}")
+    shares = sorted(row(t, "trained", "share_of_oracle_gain", rel)["mean"] for t in tables.values())
+    clear = sum(
+        clear_of_both(row(t, "trained", "mean_mos", rel), row(t, "greedy", "mean_mos", rel)).startswith("yes")
+        for t in tables.values()
+    )
+    median = (
+        shares[len(shares) // 2] if len(shares) % 2 else sum(shares[len(shares) // 2 - 1 : len(shares) // 2 + 1]) / 2
+    )
+    return [
+        f"the `general` policy on {len(shares)} maps it never saw, N = {d.get('uavs')}",
+        f"share of the oracle gain {shares[0]:.2f} to {shares[-1]:.2f} (median {median:.2f}); "
+        f"above greedy clear of both CIs on {clear} of {len(shares)}",
+        short_machine(d.get("machine"), "general"),
+        link("general-policy"),
+    ]
+
+
 def readme_rows() -> list[list[str]]:
     """At most 8 short rows: the headline figures, each with its machine and date and a link to its section."""
     link = "[details](docs/results.md#{})".format
@@ -1036,19 +1123,22 @@ def readme_rows() -> list[list[str]]:
             link("quickstart"),
         ],
     ]
+    diffs = []
     for m in ("grid10", "berlin"):
         a, q = f"fleet_size_10/{m}_magcdrl.eval.json", f"fleet_size_10/{m}_qlearning_4x.eval.json"
         w = welch(
             replicates(eval_file(a), "trained", "mean_mos", a), replicates(eval_file(q), "trained", "mean_mos", q)
         )
-        rows.append(
-            [
-                f"M-AGCDRL − 4x Q-learning, {m}, N = 10",
-                f"{signed(w)} MOS",
-                short_machine(None, "fleet_size_10"),
-                link("fleet-size-10"),
-            ]
-        )
+        diffs.append(f"{m} {signed(w)}")
+    rows.append(
+        [
+            "M-AGCDRL − 4x Q-learning, N = 10 (MOS)",
+            ", ".join(diffs),
+            short_machine(None, "fleet_size_10"),
+            link("fleet-size-10"),
+        ]
+    )
+    rows.append(general_readme_row(link))
     claims = read_csv(PAPER / "claims.csv")
     verdicts = {v: sum(c["verdict"] == v for c in claims) for v in dict.fromkeys(c["verdict"] for c in claims)}
     held = ", ".join(f"{n} {v}" for v, n in verdicts.items())

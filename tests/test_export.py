@@ -8,6 +8,7 @@ import io
 import json
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -69,7 +70,7 @@ def observations(exp, n: int = 6):
 # ----------------------------------------------------------------------------- the file
 def test_manifest_records_the_training_command(run: dict[str, Path]) -> None:
     commands = load_policy(run["p0"]).manifest["training"]["commands"]
-    assert commands == [f"jaxmec train --out {run['run']} {' '.join(TINY)}"]
+    assert commands == [shlex.join(["jaxmec", "train", "--out", str(run["run"]), *TINY])]
 
 
 def test_file_holds_manifest_and_the_seeds_parameters(run: dict[str, Path]) -> None:

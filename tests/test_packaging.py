@@ -95,6 +95,14 @@ def test_package_data_ships_the_banks_and_py_typed() -> None:
     assert not (ROOT / "traces").exists(), "the shipped banks live in jaxmec/traces/banks/"
 
 
+def test_package_data_ships_the_general_policy() -> None:
+    from jaxmec.experiment.policyfile import SHIPPED_POLICY_DIR, shipped_policies
+
+    assert f"{SHIPPED_POLICY_DIR}/*.policy" in PYPROJECT["tool"]["setuptools"]["package-data"]["jaxmec.experiment"]
+    assert shipped_policies() == ["general"]
+    assert (ROOT / "jaxmec" / "experiment" / SHIPPED_POLICY_DIR / "general.policy").is_file()
+
+
 def test_runtime_dependencies_are_what_jaxmec_imports() -> None:
     runtime = {_name(r) for r in PROJECT["dependencies"]}
     optional = set().union(*(_extra(e) for e in ("jaxmarl", "pettingzoo", "tensorboard", "wandb", "ray", "torchrl")))
