@@ -40,12 +40,13 @@ def test_general_flies_any_map_and_fleet(general, area: tuple[float, float], n: 
     cfg = dataclasses.replace(general.env_config, num_uavs=n, fleet_sizes=(), episode_slots=8)
     env = UAVMecEnv(cfg, bank)
     params = env.default_params(general.physical)
-    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    obs, state = jax.jit(env.reset)(jax.random.PRNGKey(0), params)
+    step = jax.jit(env.step)
     for t in range(4):
         actions = general.act(obs)
         legal = np.take_along_axis(np.asarray(obs.action_mask), np.asarray(actions)[:, None], 1)
         assert actions.shape == (n,) and legal.all()
-        obs, state, *_ = env.step(jax.random.PRNGKey(t), state, jnp.asarray(actions), params)
+        obs, state, *_ = step(jax.random.PRNGKey(t), state, jnp.asarray(actions), params)
 
 
 def test_eval_policy_general_on_a_map_of_another_size(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

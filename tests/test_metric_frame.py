@@ -5,6 +5,7 @@ the oracle that keep to each map's own cells."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 
 import jax
@@ -83,15 +84,14 @@ def test_a_small_map_in_a_padded_lattice_masks_the_padding() -> None:
         lattice.action_mask(env.config, jnp.zeros((2, 3), jnp.int32))
 
 
-@settings(max_examples=8, deadline=None)
-@given(seed=st.integers(0, 2**16), deployment=st.sampled_from(["margin", "random", "kmeans"]))
-def test_every_move_and_deployment_keeps_to_the_maps_own_cells(seed: int, deployment: str) -> None:
+@functools.cache
+def random_walk(deployment: str):
+    """A jitted ``key -> [25] bool``: a reset and 25 slots of random moves over a small and a large map, True
+    where every UAV is on its map's own cells (one compile per deployment)."""
     small = make_synthetic_trace(seed=1, num_seeds=2, num_frames=30, num_slots=40, area_m=(420.0, 260.0))
     big = make_synthetic_trace(seed=2, num_seeds=2, num_frames=30, num_slots=40, area_m=(1100.0, 700.0))
     env = UAVMecEnv(EnvConfig(num_uavs=3, deployment=deployment, **METRIC), combine_banks([small, big], ["s", "b"]))
     params = env.default_params()
-    key = jax.random.PRNGKey(seed)
-    _, state = env.reset(key, params)
 
     def body(state: object, k: jax.Array) -> tuple[object, jax.Array]:
         acts = jax.random.randint(k, (3,), 0, env.num_actions)
@@ -99,8 +99,17 @@ def test_every_move_and_deployment_keeps_to_the_maps_own_cells(seed: int, deploy
         extent = lattice.geometry(env.config, map_view(params, state.trace_seed)).extent
         return state, (state.uav_cell[:, :2] < extent).all() & (state.uav_cell >= 0).all()
 
-    _, inside = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(key, 25)))(state)
-    assert bool(inside.all())
+    def walk(key: jax.Array) -> jax.Array:
+        _, state = env.reset(key, params)
+        return jax.lax.scan(body, state, jax.random.split(key, 25))[1]
+
+    return jax.jit(walk)
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 2**16), deployment=st.sampled_from(["margin", "random", "kmeans"]))
+def test_every_move_and_deployment_keeps_to_the_maps_own_cells(seed: int, deployment: str) -> None:
+    assert bool(random_walk(deployment)(jax.random.PRNGKey(seed)).all())
 
 
 def test_greedy_and_oracle_pick_cells_on_the_map() -> None:
