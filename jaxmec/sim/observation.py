@@ -19,6 +19,8 @@ does not depend on the map's size, shape or place, is :mod:`jaxmec.sim.egocentri
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -79,6 +81,13 @@ def observe(
     """
     if cfg.frame == "metric":
         return _observe_metric(cfg, res, uav_cell, t, params, alive)
+    return _observe_area(cfg, res, uav_cell, t, params, alive)
+
+
+def _observe_area(
+    cfg: EnvConfig, res: SlotResult, uav_cell: Array, t: Array, params: EnvParams, alive: Array | None
+) -> Observation:
+    """:func:`observe` in the area frame (the module docstring)."""
     r, w, g = cfg.raster_size, cfg.window_size, cfg.global_size
     n = cfg.num_uavs
     m_slots = res.present.shape[0]
@@ -97,19 +106,8 @@ def observe(
     raster = jnp.zeros((r * r, nw), jnp.int32).at[cells].add(jnp.concatenate([veh, uav], 0))  # [R*R, W]
     pooled = raster.reshape(g, k, g, k, nw).sum((1, 3)).reshape(g * g, nw)  # [G*G, W]
 
-    # Per output channel (vehicles, poor QoE, other UAVs, own UAV): the word, shift, mask and scale of its count.
-    # The own-UAV channel reads nothing (mask 0); the own UAV (always at the window centre) moves from the
-    # "other UAVs" count to the "own UAV" channel by a constant adjustment.
     others = 1.0 if cfg.observe_others else 0.0
-    ch_word = np.append(word, 0)
-    ch_shift = np.append(shift, 0).astype(np.int32)
-    ch_mask = np.append(mask, 0).astype(np.int32)
-    scale = (r * r) / vehicle_slots(params, m_slots)
-    ch_scale = jnp.stack([jnp.asarray(scale, jnp.float32)] * 2 + [jnp.float32(others), jnp.float32(0.0)])
-
-    def unpack(words: Array) -> Array:  # [..., W] int32 -> [..., 4] float32 counts, scaled
-        sel = words[..., ch_word] if nw > 1 else words
-        return (jnp.right_shift(sel, ch_shift) & ch_mask).astype(jnp.float32) * ch_scale
+    unpack = _area_unpacker((word, shift, mask), nw, (r * r) / vehicle_slots(params, m_slots), others)
 
     # Local window: one gather from the zero-padded packed raster, unpacked in the pass that writes it.
     p = w // 2
@@ -136,6 +134,29 @@ def observe(
         uav_positions_m=res.uav_xyz,
     )
     return obs if alive is None else without_absent(obs, alive)
+
+
+def _area_unpacker(
+    packing: tuple[np.ndarray, np.ndarray, np.ndarray], nw: int, scale: Any, others: float
+) -> Callable[[Array], Array]:
+    """The area frame's ``unpack``: packed words ``[..., W]`` int32 -> the four channels ``[..., 4]`` float32.
+
+    Per output channel (vehicles, poor QoE, other UAVs, own UAV): the word, shift, mask and scale of its count
+    (``packing`` = :func:`raster_words`; vehicle counts times ``scale``, other UAVs times ``others``). The
+    own-UAV channel reads nothing (mask 0); the own UAV (always at the window centre) moves from the "other
+    UAVs" count to the "own UAV" channel by a constant adjustment where the maps are written.
+    """
+    word, shift, mask = packing
+    ch_word = np.append(word, 0)
+    ch_shift = np.append(shift, 0).astype(np.int32)
+    ch_mask = np.append(mask, 0).astype(np.int32)
+    ch_scale = jnp.stack([jnp.asarray(scale, jnp.float32)] * 2 + [jnp.float32(others), jnp.float32(0.0)])
+
+    def unpack(words: Array) -> Array:
+        sel = words[..., ch_word] if nw > 1 else words
+        return (jnp.right_shift(sel, ch_shift) & ch_mask).astype(jnp.float32) * ch_scale
+
+    return unpack
 
 
 def _observe_metric(
